@@ -1,0 +1,375 @@
+"""D-DQN agent: DQN with the decaying learning rate of eq. (28) (seed paper, Algorithm 1).
+
+Works from (obs_dim, nvec) only: observations are flat float vectors, actions are
+MultiDiscrete index vectors (B, nb).
+
+Decisions (see also docs/model.md):
+
+* Optimiser: plain SGD by default. Algorithm 1's update is
+  theta <- theta - alpha (1/I) sum_i [y_i - Q(s_i, a_i)] grad Q (sign slip aside), i.e.
+  one gradient-descent step; alpha_0 = 0.1 decaying to 0.001 (Table II, Section V) is a
+  sensible SGD step size and would be far too large for Adam. Adam is an option.
+* Loss: ``loss="mse"`` is 1/2 * mean_i (y_i - Q(s_i, a_i))^2 (eq. (26) as a batch
+  mean). The 1/2 makes one SGD step with rate alpha exactly Algorithm 1's update, and
+  makes "mse" and "huber" (smooth L1, delta = 1) agree for small errors.
+* Joint head: y = r + gamma (1 - done) max_a Q_target(s', a) (Algorithm 1).
+* Branching head (Tavakoli et al., AAAI 2018, BDQ): one common target per transition,
+  y = r + gamma (1 - done) (1/nb) sum_d max_{a_d} Q_target_d(s', a_d), and the loss is
+  the mean over branches of the per-branch losses against that y.
+* Target network: theta* <- theta every ``target_update_every`` gradient steps
+  (Algorithm 1 prints it reversed as theta <- theta*).
+* Exploration: eq. (27) per branch (``EpsilonGreedy``). While the replay holds fewer
+  than ``learning_starts`` transitions, exploring actions are uniform per branch
+  ("at the early stage of training, the agent carries out random actions", Sec. III).
+* Truncation: ``dones`` passed to ``observe`` must be the *terminated* flags only.
+  Episodes that end by the time limit are truncated, not terminal, so the target keeps
+  bootstrapping from s' through them.
+* ``update()`` performs exactly one gradient step; a training loop calls it
+  ``config.updates_per_step`` times per (vector) environment step.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from torch import nn
+
+from .networks import (
+    DEFAULT_MAX_JOINT_ACTIONS,
+    BranchingQNetwork,
+    JointQNetwork,
+    branches_to_joint,
+    joint_to_branches,
+)
+from .replay import ReplayBuffer
+from .schedules import EpsilonGreedy, decaying_learning_rate, validate_nvec
+
+__all__ = ["DQNConfig", "DQNAgent", "joint_td_target", "branching_td_target"]
+
+
+# Config fields that fix the shapes of networks, optimiser state and replay.
+_STRUCTURAL = (
+    "head", "dueling", "hidden", "num_hidden_layers", "max_joint_actions", "optimizer",
+    "replay_capacity",
+)
+
+
+class DQNConfig(BaseModel):
+    """Hyper-parameters. Defaults from Table II where the paper gives them."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gamma: float = Field(0.7, ge=0.0, le=1.0, description="discount factor (Table II)")
+    batch_size: int = Field(128, ge=1, description="minibatch size (Table II)")
+    replay_capacity: int = Field(10000, ge=1, description="replay memory size (Table II)")
+    epsilon: float = Field(0.1, ge=0.0, le=1.0, description="exploration ratio, eq. (27)")
+    exploration: Literal["per_branch", "joint"] = "per_branch"
+    lr0: float = Field(0.1, gt=0.0, description="initial learning rate alpha_0 (Table II)")
+    lr_decay_eta: float = Field(0.001, ge=0.0, description="eta of eq. (28) (Table II)")
+    lr_floor: float | None = Field(0.001, ge=0.0, description="'decays from 0.1 to 0.001'")
+    lr_schedule: Literal["decaying", "fixed"] = "decaying"
+    target_update_every: int = Field(
+        100, ge=1, description="gradient steps between theta* <- theta (not in the paper)"
+    )
+    updates_per_step: int = Field(1, ge=1, description="update() calls per env step")
+    learning_starts: int = Field(
+        1000, ge=1, description="stored transitions before the first gradient step"
+    )
+    random_warmup: bool = Field(
+        True, description="uniform exploring actions until learning_starts transitions"
+    )
+    head: Literal["branching", "joint"] = "branching"
+    dueling: bool = False
+    hidden: int = Field(50, ge=1, description="hidden width (Section V: 50)")
+    num_hidden_layers: int = Field(2, ge=1)
+    max_joint_actions: int = Field(DEFAULT_MAX_JOINT_ACTIONS, ge=1)
+    optimizer: Literal["sgd", "adam"] = "sgd"
+    grad_clip_norm: float | None = Field(10.0, gt=0.0)
+    loss: Literal["mse", "huber"] = "mse"
+    reward_scale: float = Field(1.0, gt=0.0, description="rewards are multiplied before storing")
+    seed: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.lr_floor is not None and self.lr_floor > self.lr0:
+            raise ValueError(f"lr_floor={self.lr_floor} must be <= lr0={self.lr0}")
+        return self
+
+
+def joint_td_target(rewards, dones, next_q, gamma: float) -> torch.Tensor:
+    """y = r + gamma (1 - done) max_a Q_target(s', a) (Algorithm 1).
+
+    Args:
+        rewards: (n,) float; dones: (n,) bool (terminated); next_q: (n, A) target Q(s', .).
+    Returns: (n,) float32 targets.
+    """
+    r = torch.as_tensor(rewards, dtype=torch.float32)
+    d = torch.as_tensor(dones, dtype=torch.bool)
+    nq = torch.as_tensor(next_q, dtype=torch.float32)
+    return r + gamma * (~d).float() * nq.max(dim=-1).values
+
+
+def branching_td_target(rewards, dones, next_q, gamma: float) -> torch.Tensor:
+    """BDQ common target y = r + gamma (1 - done) (1/nb) sum_d max_{a_d} Q_target_d(s', a_d).
+
+    Args:
+        rewards: (n,); dones: (n,) bool; next_q: (n, nb, max_n), padded with -inf.
+    Returns: (n,) float32 targets (one per transition, shared by all branches).
+    """
+    r = torch.as_tensor(rewards, dtype=torch.float32)
+    d = torch.as_tensor(dones, dtype=torch.bool)
+    nq = torch.as_tensor(next_q, dtype=torch.float32)
+    return r + gamma * (~d).float() * nq.max(dim=-1).values.mean(dim=-1)
+
+
+class DQNAgent:
+    """DQN / D-DQN agent over a MultiDiscrete action (implements ``Policy``).
+
+    Args:
+        obs_dim: observation length D.
+        nvec: branch sizes (nb,).
+        config: DQNConfig (defaults: Table II, decaying rate, branching head, SGD).
+
+    "DQN with a fixed learning rate" (Fig. 3 of the paper) is this class with
+    ``lr_schedule="fixed"``.
+    """
+
+    def __init__(self, obs_dim: int, nvec, config: DQNConfig | None = None):
+        self.config = config if config is not None else DQNConfig()
+        if int(obs_dim) != obs_dim or obs_dim < 1:
+            raise ValueError(f"obs_dim must be an integer >= 1, got {obs_dim!r}")
+        self.obs_dim = int(obs_dim)
+        self.nvec = validate_nvec(nvec)
+        self.n_branches = int(self.nvec.size)
+        cfg = self.config
+
+        # Independent streams: exploration, minibatch sampling, torch (init).
+        act_ss, sample_ss = np.random.SeedSequence(cfg.seed).spawn(2)
+        self._act_rng = np.random.default_rng(act_ss)
+        self._sample_rng = np.random.default_rng(sample_ss)
+        self._torch_gen = torch.Generator().manual_seed(cfg.seed)
+
+        self.online = self._build()
+        self.target = self._build()
+        self.target.load_state_dict(self.online.state_dict())  # theta* = theta
+        for p in self.target.parameters():
+            p.requires_grad_(False)
+
+        self._lr = float(cfg.lr0)
+        if cfg.optimizer == "sgd":
+            self.optimizer: torch.optim.Optimizer = torch.optim.SGD(
+                self.online.parameters(), lr=self._lr
+            )
+        else:
+            self.optimizer = torch.optim.Adam(self.online.parameters(), lr=self._lr)
+        self._loss_fn = (
+            nn.MSELoss() if cfg.loss == "mse" else nn.SmoothL1Loss(beta=1.0)
+        )
+        self._explorer = EpsilonGreedy(cfg.epsilon, mode=cfg.exploration)
+        self.replay = ReplayBuffer(cfg.replay_capacity, self.obs_dim, self.n_branches)
+        self.grad_steps = 0
+        self.episodes = 0
+
+    def _build(self) -> nn.Module:
+        cfg = self.config
+        if cfg.head == "branching":
+            return BranchingQNetwork(
+                self.obs_dim, self.nvec, cfg.hidden, cfg.num_hidden_layers,
+                dueling=cfg.dueling, generator=self._torch_gen,
+            )
+        if cfg.dueling:
+            raise ValueError("dueling=True is only available with head='branching'")
+        return JointQNetwork(
+            self.obs_dim, self.nvec, cfg.hidden, cfg.num_hidden_layers,
+            max_joint_actions=cfg.max_joint_actions, generator=self._torch_gen,
+        )
+
+    # --- Policy protocol -------------------------------------------------------------
+
+    @property
+    def learning_rate(self) -> float:
+        return self._lr
+
+    @property
+    def epsilon(self) -> float:
+        return self._explorer.epsilon
+
+    def _as_obs(self, obs, name: str = "obs") -> np.ndarray:
+        arr = np.asarray(obs, dtype=np.float32)
+        if arr.ndim != 2 or arr.shape[1] != self.obs_dim:
+            raise ValueError(f"{name} must have shape (B, {self.obs_dim}), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite")
+        return arr
+
+    def q_values(self, obs) -> torch.Tensor:
+        """Online Q-values: (B, nb, max_n) for the branching head, (B, prod(nvec)) joint."""
+        x = torch.from_numpy(self._as_obs(obs))
+        with torch.no_grad():
+            return self.online(x)
+
+    def greedy(self, obs) -> np.ndarray:
+        """argmax_a Q(s, a) as branch indices (B, nb) int64 (first maximum on ties)."""
+        q = self.q_values(obs)
+        idx = q.argmax(dim=-1).numpy().astype(np.int64)
+        if self.config.head == "joint":
+            return joint_to_branches(idx, self.nvec)
+        return idx
+
+    def act(self, obs, explore: bool = True) -> np.ndarray:
+        """Actions (B, nb) int64 for observations (B, D); eq. (27) when ``explore``."""
+        greedy = self.greedy(obs)
+        if not explore:
+            return greedy
+        if self.config.random_warmup and len(self.replay) < self.config.learning_starts:
+            return self._act_rng.integers(0, self.nvec, size=greedy.shape).astype(np.int64)
+        return self._explorer.select(greedy, self.nvec, self._act_rng)
+
+    def observe(self, obs, actions, rewards, next_obs, dones) -> None:
+        """Store B transitions. ``dones``: terminated flags only (not truncation)."""
+        obs = self._as_obs(obs)
+        next_obs = self._as_obs(next_obs, "next_obs")
+        actions = np.asarray(actions)
+        if actions.shape != (obs.shape[0], self.n_branches):
+            raise ValueError(
+                f"actions must have shape ({obs.shape[0]}, {self.n_branches}), got {actions.shape}"
+            )
+        if np.any(actions < 0) or np.any(actions >= self.nvec):
+            raise ValueError(f"actions must satisfy 0 <= a[:, d] < nvec[d] = {self.nvec.tolist()}")
+        rewards = np.asarray(rewards, dtype=np.float64)
+        if not np.all(np.isfinite(rewards)):
+            raise ValueError("rewards must be finite")
+        self.replay.add_batch(
+            obs, actions.astype(np.int64), rewards * self.config.reward_scale, next_obs,
+            np.asarray(dones, dtype=bool),
+        )
+
+    def td_target(self, rewards, next_obs, dones) -> torch.Tensor:
+        """TD targets (n,) from the target network for a batch of (r, s', done)."""
+        x = torch.from_numpy(self._as_obs(next_obs, "next_obs"))
+        with torch.no_grad():
+            nq = self.target(x)
+        fn = branching_td_target if self.config.head == "branching" else joint_td_target
+        return fn(np.asarray(rewards, dtype=np.float32), np.asarray(dones, dtype=bool),
+                  nq, self.config.gamma)
+
+    def loss_on_batch(self, batch: dict) -> torch.Tensor:
+        """Loss of eq. (26) on a batch dict (obs, actions, rewards, next_obs, dones)."""
+        y = self.td_target(batch["rewards"], batch["next_obs"], batch["dones"])
+        q = self.online(torch.from_numpy(self._as_obs(batch["obs"])))
+        a = np.asarray(batch["actions"], dtype=np.int64)
+        if self.config.head == "branching":
+            q_sa = q.gather(2, torch.from_numpy(a)[:, :, None]).squeeze(2)  # (n, nb)
+            target = y[:, None].expand_as(q_sa)
+        else:
+            j = torch.from_numpy(branches_to_joint(a, self.nvec))
+            q_sa = q.gather(1, j[:, None]).squeeze(1)
+            target = y
+        # "mse": 1/2 mean (y - Q)^2 so that an SGD step is Algorithm 1's update exactly;
+        # mean over batch and branches = mean over branches of per-branch losses.
+        scale = 0.5 if self.config.loss == "mse" else 1.0
+        return scale * self._loss_fn(q_sa, target)
+
+    def update(self) -> float | None:
+        """One gradient step on a uniform minibatch; None before ``learning_starts``."""
+        cfg = self.config
+        if len(self.replay) < cfg.learning_starts:
+            return None
+        batch = self.replay.sample(cfg.batch_size, self._sample_rng)
+        loss = self.loss_on_batch(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip_norm is not None:
+            nn.utils.clip_grad_norm_(self.online.parameters(), cfg.grad_clip_norm)
+        self.optimizer.step()
+        self.grad_steps += 1
+        if self.grad_steps % cfg.target_update_every == 0:
+            self.sync_target()
+        return float(loss.detach())
+
+    def sync_target(self) -> None:
+        """theta* <- theta (Algorithm 1, order corrected)."""
+        self.target.load_state_dict(self.online.state_dict())
+
+    def on_episode_end(self, n_e: int) -> None:
+        """Set the learning rate for training episode ``n_e`` (eq. (28), or lr0 if fixed)."""
+        cfg = self.config
+        if int(n_e) != n_e or n_e < 0:
+            raise ValueError(f"n_e must be an integer >= 0, got {n_e!r}")
+        self.episodes = int(n_e)
+        if cfg.lr_schedule == "decaying":
+            self._lr = decaying_learning_rate(cfg.lr0, cfg.lr_decay_eta, int(n_e), cfg.lr_floor)
+        else:
+            self._lr = float(cfg.lr0)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self._lr
+
+    # --- checkpoints -----------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        """Everything needed for a bit-identical resume; tensors and Python values only
+        (loads with ``torch.load(weights_only=True)``)."""
+        return copy.deepcopy(
+            {
+                "kind": "dqn",
+                "config": self.config.model_dump(),
+                "obs_dim": self.obs_dim,
+                "nvec": self.nvec.tolist(),
+                "online": self.online.state_dict(),
+                "target": self.target.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "replay": self.replay.state_dict(),
+                "act_rng": self._act_rng.bit_generator.state,
+                "sample_rng": self._sample_rng.bit_generator.state,
+                "torch_rng": self._torch_gen.get_state(),
+                "grad_steps": self.grad_steps,
+                "episodes": self.episodes,
+                "lr": self._lr,
+            }
+        )
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> "DQNAgent":
+        """Build an agent from a checkpoint (config, obs_dim, nvec taken from it)."""
+        agent = cls(int(state["obs_dim"]), list(state["nvec"]), DQNConfig(**state["config"]))
+        agent.load_state_dict(state)
+        return agent
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a ``state_dict()``; the agent must have the same obs_dim, nvec and
+        network/optimiser layout. Other config fields are taken from the checkpoint."""
+        if state.get("kind") != "dqn":
+            raise ValueError(f"state kind must be 'dqn', got {state.get('kind')!r}")
+        if int(state["obs_dim"]) != self.obs_dim or list(state["nvec"]) != self.nvec.tolist():
+            raise ValueError(
+                f"checkpoint is for obs_dim={state['obs_dim']}, nvec={list(state['nvec'])}; "
+                f"agent has obs_dim={self.obs_dim}, nvec={self.nvec.tolist()}"
+            )
+        state = copy.deepcopy(state)
+        loaded = DQNConfig(**state["config"])
+        for key in _STRUCTURAL:
+            if getattr(loaded, key) != getattr(self.config, key):
+                raise ValueError(
+                    f"checkpoint config has {key}={getattr(loaded, key)!r}, agent was built "
+                    f"with {getattr(self.config, key)!r}; use DQNAgent.from_state_dict"
+                )
+        self.config = loaded
+        self._explorer = EpsilonGreedy(self.config.epsilon, mode=self.config.exploration)
+        self._loss_fn = nn.MSELoss() if self.config.loss == "mse" else nn.SmoothL1Loss(beta=1.0)
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.replay = ReplayBuffer(self.config.replay_capacity, self.obs_dim, self.n_branches)
+        self.replay.load_state_dict(state["replay"])
+        self._act_rng.bit_generator.state = state["act_rng"]
+        self._sample_rng.bit_generator.state = state["sample_rng"]
+        self._torch_gen.set_state(state["torch_rng"])
+        self.grad_steps = int(state["grad_steps"])
+        self.episodes = int(state["episodes"])
+        self._lr = float(state["lr"])
+        for group in self.optimizer.param_groups:
+            group["lr"] = self._lr

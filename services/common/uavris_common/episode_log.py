@@ -1,0 +1,478 @@
+"""One MCAP file per episode: write, read back, and recover after a crash.
+
+Channels (message encoding ``json``, schema encoding ``jsonschema``)::
+
+    /state      uavris.State      (messages.State as JSON)
+    /action     uavris.Action
+    /telemetry  uavris.Telemetry
+    /scene      foxglove.SceneUpdate   (3D view of env 0 in Foxglove)
+
+Crash safety: the writer writes ``<final>.part`` and flushes (closes the open chunk)
+every ``flush_every`` messages, so a SIGKILL loses at most that many messages and
+:func:`recover_truncated` reads the rest linearly. ``close()`` finishes the file
+(summary, indexes) and renames it to ``<final>`` with ``os.replace``, so a finished
+name never points at a partial file.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import platform
+from collections import Counter
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from mcap.decoder import DecoderFactory
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from .messages import Action, State, Telemetry, json_schemas
+
+PART_SUFFIX = ".part"
+MEDIA_TYPE = "application/vnd.mcap"
+TOPICS = ("/state", "/action", "/telemetry", "/scene")
+_PACKAGES = ("uavris-twin", "numpy", "pydantic", "eclipse-zenoh", "mcap", "torch", "gymnasium")
+
+GREEN = {"r": 0.1, "g": 0.8, "b": 0.2, "a": 1.0}
+RED = {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}
+
+
+class EpisodeLogError(ValueError):
+    """An episode file is missing, unfinished or not a readable MCAP file."""
+
+
+def part_path(path_final: Path | str) -> Path:
+    """Where the writer of ``path_final`` writes until it is closed."""
+    final = Path(path_final)
+    return final.with_name(final.name + PART_SUFFIX)
+
+
+def package_versions() -> dict[str, str]:
+    """``{"version.<dist>": version}`` for the installed packages that matter, and python."""
+    out = {"version.python": platform.python_version()}
+    for dist in _PACKAGES:
+        try:
+            out[f"version.{dist}"] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+# --- Foxglove SceneUpdate --------------------------------------------------------------
+# JSON schema written from the field list of Foxglove's SceneUpdate message (docs:
+# "SceneUpdate", "SceneEntity", "CubePrimitive", "SpherePrimitive", "LinePrimitive",
+# "TriangleListPrimitive"); only the fields this module emits.
+
+_NUM = {"type": "number"}
+_VEC3 = {"type": "object", "properties": {"x": _NUM, "y": _NUM, "z": _NUM}}
+_QUAT = {"type": "object", "properties": {"x": _NUM, "y": _NUM, "z": _NUM, "w": _NUM}}
+_COLOR = {"type": "object", "properties": {"r": _NUM, "g": _NUM, "b": _NUM, "a": _NUM}}
+_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
+                                          "nsec": {"type": "integer", "minimum": 0}}}
+_SHAPE = {"type": "object", "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR}}
+_POINTS = {"type": "array", "items": _VEC3}
+SCENE_UPDATE_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "foxglove.SceneUpdate",
+    "description": "An update to the entities displayed in a 3D scene (subset used here)",
+    "type": "object",
+    "properties": {
+        "deletions": {"type": "array", "items": {"type": "object", "properties": {
+            "timestamp": _TIME, "type": {"type": "integer", "enum": [0, 1]},
+            "id": {"type": "string"}}}},
+        "entities": {"type": "array", "items": {"type": "object", "properties": {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string"},
+            "id": {"type": "string"},
+            "lifetime": _TIME,
+            "frame_locked": {"type": "boolean"},
+            "metadata": {"type": "array", "items": {"type": "object", "properties": {
+                "key": {"type": "string"}, "value": {"type": "string"}}}},
+            "cubes": {"type": "array", "items": _SHAPE},
+            "spheres": {"type": "array", "items": _SHAPE},
+            "lines": {"type": "array", "items": {"type": "object", "properties": {
+                "type": {"type": "integer", "enum": [0, 1, 2],
+                         "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST"},
+                "pose": _POSE, "thickness": _NUM, "scale_invariant": {"type": "boolean"},
+                "points": _POINTS, "color": _COLOR,
+                "colors": {"type": "array", "items": _COLOR},
+                "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}}}},
+            "triangles": {"type": "array", "items": {"type": "object", "properties": {
+                "pose": _POSE, "points": _POINTS, "color": _COLOR,
+                "colors": {"type": "array", "items": _COLOR},
+                "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}}}},
+        }}},
+    },
+}
+
+_IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+             "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+def _time(ns: int) -> dict[str, int]:
+    return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
+
+
+def _vec(p: Sequence[float]) -> dict[str, float]:
+    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+
+def _pose_at(p: Sequence[float]) -> dict[str, Any]:
+    return {"position": _vec(p), "orientation": dict(_IDENTITY["orientation"])}
+
+
+def _points3(name: str, value: Any, allow_2d: bool = False) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if allow_2d and arr.ndim == 2 and arr.shape[1] == 2:
+        arr = np.concatenate([arr, np.zeros((arr.shape[0], 1))], axis=1)
+    if arr.ndim != 2 or arr.shape[1] != 3 or not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite (n, 3){' or (n, 2)' if allow_2d else ''} "
+                         f"metres, got shape {arr.shape}")
+    return arr
+
+
+def _entity(eid: str, ts: dict[str, int], frame_id: str, **prims: list) -> dict[str, Any]:
+    entity: dict[str, Any] = {"timestamp": ts, "frame_id": frame_id, "id": eid,
+                              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+                              "metadata": []}
+    for kind in ("cubes", "spheres", "lines", "triangles"):
+        entity[kind] = prims.get(kind, [])
+    return entity
+
+
+def scene_update(buildings_lo_hi: Any, ris_corners_m: Any, uav_m: Any, users_m: Any,
+                 links: Sequence[tuple[Any, Any, bool]], *, timestamp_ns: int = 0,
+                 frame_id: str = "world", include_static: bool = True,
+                 uav_diameter_m: float = 4.0, user_diameter_m: float = 2.0,
+                 link_thickness_m: float = 0.5) -> dict[str, Any]:
+    """Foxglove ``SceneUpdate`` JSON dict for ONE env (pass env 0 of the batch).
+
+    Args:
+        buildings_lo_hi: (n_buildings, 2, 3) float, metres: min and max corner (x, y, z)
+            of each axis-aligned building; drawn as grey cubes.
+        ris_corners_m: (4, 3) float, metres: RIS panel corners in order around the panel;
+            drawn as two triangles.
+        uav_m: (3,) float, metres: UAV position; blue sphere.
+        users_m: (K, 3) or (K, 2) float, metres (z = 0 for 2-D); orange spheres.
+        links: (start_xyz_m, end_xyz_m, los) per link; one LINE_LIST in green for LoS
+            and one in red for NLoS.
+        timestamp_ns: scene time in ns (same clock as the log times).
+        include_static: False omits buildings and RIS (they persist in Foxglove once
+            sent: lifetime 0 means "until replaced"), to keep per-step updates small.
+
+    Entity ids are stable ("buildings", "ris", "uav", "users", "links") so each update
+    replaces the previous one.
+    """
+    ts = _time(timestamp_ns)
+    entities = []
+    if include_static:
+        b = np.asarray(buildings_lo_hi, dtype=np.float64)
+        if b.size == 0:
+            b = b.reshape(0, 2, 3)
+        if b.ndim != 3 or b.shape[1:] != (2, 3) or not np.isfinite(b).all() \
+                or (b[:, 1] < b[:, 0]).any():
+            raise ValueError(f"buildings_lo_hi must be finite (n, 2, 3) [lo, hi] corners with "
+                             f"hi >= lo, got shape {b.shape}")
+        grey = {"r": 0.6, "g": 0.6, "b": 0.65, "a": 0.8}
+        cubes = [{"pose": _pose_at((lo + hi) / 2), "size": _vec(hi - lo), "color": grey}
+                 for lo, hi in b]
+        entities.append(_entity("buildings", ts, frame_id, cubes=cubes))
+        ris = _points3("ris_corners_m", ris_corners_m)
+        if ris.shape != (4, 3):
+            raise ValueError(f"ris_corners_m must be (4, 3) metres, got shape {ris.shape}")
+        tri = {"pose": dict(_IDENTITY), "points": [_vec(p) for p in ris],
+               "color": {"r": 0.8, "g": 0.7, "b": 0.1, "a": 0.9}, "colors": [],
+               "indices": [0, 1, 2, 0, 2, 3]}
+        entities.append(_entity("ris", ts, frame_id, triangles=[tri]))
+    uav = _points3("uav_m", uav_m)
+    if uav.shape != (1, 3):
+        raise ValueError(f"uav_m must be (3,) metres, got shape {np.shape(uav_m)}")
+    d = float(uav_diameter_m)
+    entities.append(_entity("uav", ts, frame_id, spheres=[{
+        "pose": _pose_at(uav[0]), "size": _vec((d, d, d)),
+        "color": {"r": 0.2, "g": 0.4, "b": 1.0, "a": 1.0}}]))
+    users = _points3("users_m", users_m, allow_2d=True) if np.size(users_m) else np.zeros((0, 3))
+    u = float(user_diameter_m)
+    entities.append(_entity("users", ts, frame_id, spheres=[{
+        "pose": _pose_at(p), "size": _vec((u, u, u)),
+        "color": {"r": 1.0, "g": 0.6, "b": 0.1, "a": 1.0}} for p in users]))
+    lines = []
+    for los, color in ((True, GREEN), (False, RED)):
+        pts = []
+        for start, end, link_los in links:
+            if bool(link_los) == los:
+                seg = _points3("links", [start, end])
+                pts += [_vec(seg[0]), _vec(seg[1])]
+        if pts:
+            lines.append({"type": 2, "pose": dict(_IDENTITY), "thickness": float(link_thickness_m),
+                          "scale_invariant": False, "points": pts, "color": color,
+                          "colors": [], "indices": []})
+    entities.append(_entity("links", ts, frame_id, lines=lines))
+    return {"deletions": [], "entities": entities}
+
+
+# --- writer ----------------------------------------------------------------------------
+
+
+class EpisodeWriter:
+    """Write one episode to ``<path_final>.part``; ``close()`` renames it to ``path_final``.
+
+    ``metadata`` (str -> str: scenario, seed, algorithm, ...) is stored as the MCAP
+    metadata record ``"episode"`` together with package versions. As a context manager
+    the file is closed and renamed on success; on an exception it is finished but left
+    as ``.part`` (never served as a complete episode).
+    """
+
+    def __init__(self, path_final: Path | str, metadata: Mapping[str, str], *,
+                 flush_every: int = 200, overwrite: bool = False,
+                 compression: CompressionType = CompressionType.ZSTD):
+        if isinstance(flush_every, bool) or not isinstance(flush_every, int) or flush_every < 1:
+            raise ValueError(f"flush_every must be an int >= 1, got {flush_every!r}")
+        meta = dict(metadata)
+        bad = [k for k, v in meta.items() if not isinstance(k, str) or not isinstance(v, str)]
+        if bad:
+            raise ValueError(f"metadata keys and values must be str; offending keys: {bad!r}")
+        self.path = Path(path_final)
+        self.part = part_path(self.path)
+        if self.path.exists() and not overwrite:
+            raise FileExistsError(f"episode log {self.path} already exists")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.flush_every = flush_every
+        self._file: BinaryIO = open(self.part, "wb")  # noqa: SIM115 - closed in close()
+        try:
+            self._writer = Writer(self._file, compression=compression)
+            self._writer.start(profile="", library="uavris-twin")
+            schemas = json_schemas()
+            self._channels: dict[str, int] = {}
+            for topic, name in (("/state", "State"), ("/action", "Action"),
+                                ("/telemetry", "Telemetry")):
+                sid = self._writer.register_schema(
+                    name=f"uavris.{name}", encoding="jsonschema",
+                    data=json.dumps(schemas[name]).encode())
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding="json", schema_id=sid)
+            sid = self._writer.register_schema(name="foxglove.SceneUpdate", encoding="jsonschema",
+                                               data=json.dumps(SCENE_UPDATE_SCHEMA).encode())
+            self._channels["/scene"] = self._writer.register_channel(
+                topic="/scene", message_encoding="json", schema_id=sid)
+            self._writer.add_metadata("episode", {**meta, **package_versions()})
+            self._sequence: Counter[str] = Counter()
+            self._since_flush = 0
+            self.message_count = 0
+            self._closed = False
+            self._writer.flush()
+        except BaseException:
+            self._file.close()
+            raise
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Add another metadata record (e.g. ``"result"`` with the episode return)."""
+        self._check_open()
+        data = dict(data)
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+            raise ValueError("metadata keys and values must be str")
+        self._writer.add_metadata(name, data)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"episode writer for {self.path} is closed")
+
+    def _write(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        self._check_open()
+        if isinstance(log_time_ns, bool) or not isinstance(log_time_ns, (int, np.integer)) \
+                or log_time_ns < 0:
+            raise ValueError(f"log_time_ns must be an int >= 0, got {log_time_ns!r}")
+        t = int(log_time_ns)
+        self._writer.add_message(channel_id=self._channels[topic], log_time=t, data=data,
+                                 publish_time=t, sequence=self._sequence[topic])
+        self._sequence[topic] += 1
+        self.message_count += 1
+        self._since_flush += 1
+        if self._since_flush >= self.flush_every:
+            self.flush()
+
+    def write_state(self, msg: State, log_time_ns: int) -> None:
+        if not isinstance(msg, State):
+            raise TypeError(f"expected State, got {type(msg).__name__}")
+        self._write("/state", msg.model_dump_json().encode(), log_time_ns)
+
+    def write_action(self, msg: Action, log_time_ns: int) -> None:
+        if not isinstance(msg, Action):
+            raise TypeError(f"expected Action, got {type(msg).__name__}")
+        self._write("/action", msg.model_dump_json().encode(), log_time_ns)
+
+    def write_telemetry(self, msg: Telemetry, log_time_ns: int) -> None:
+        if not isinstance(msg, Telemetry):
+            raise TypeError(f"expected Telemetry, got {type(msg).__name__}")
+        self._write("/telemetry", msg.model_dump_json().encode(), log_time_ns)
+
+    def write_scene(self, scene: Mapping[str, Any], log_time_ns: int) -> None:
+        """Write a SceneUpdate dict (see :func:`scene_update`)."""
+        if not isinstance(scene, Mapping) or "entities" not in scene:
+            raise ValueError("scene must be a SceneUpdate dict with 'entities'")
+        self._write("/scene", json.dumps(scene, separators=(",", ":")).encode(), log_time_ns)
+
+    def flush(self) -> None:
+        """Write the open chunk and push it to the OS (survives a SIGKILL, not a power cut)."""
+        self._check_open()
+        self._writer.flush()
+        self._since_flush = 0
+
+    def _finish_and_close(self) -> None:
+        try:
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
+            self._closed = True
+
+    def close(self) -> Path:
+        """Finish the file and atomically rename ``.part`` to the final name; returns it."""
+        if self._closed:
+            return self.path
+        self._finish_and_close()
+        os.replace(self.part, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Finish what is there but keep the ``.part`` name (the episode did not complete)."""
+        if self._closed:
+            return
+        try:
+            self._finish_and_close()
+        except Exception:  # noqa: BLE001 - best effort; the .part stays recoverable
+            self._closed = True
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+# --- reader ----------------------------------------------------------------------------
+
+
+class JsonDecoderFactory(DecoderFactory):
+    """mcap has no built-in JSON decoder: ``json`` channels decode with ``json.loads``."""
+
+    def decoder_for(self, message_encoding: str, schema: Schema | None):
+        return json.loads if message_encoding == "json" else None
+
+
+@dataclass(frozen=True)
+class LoggedMessage:
+    topic: str
+    log_time_ns: int
+    sequence: int
+    data: Any  # decoded JSON
+
+
+@dataclass(frozen=True)
+class EpisodeSummary:
+    path: Path
+    message_counts: dict[str, int]
+    message_count: int
+    start_time_ns: int
+    end_time_ns: int
+    metadata: dict[str, dict[str, str]]
+    schemas: dict[str, str]  # topic -> schema name
+
+
+def read_episode(path: Path | str) -> EpisodeSummary:
+    """Summary of a finished episode file (counts per topic, time range, metadata)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                raise EpisodeLogError(f"{path}: no summary section (unfinished file?)")
+            stats = summary.statistics
+            topics = {cid: ch.topic for cid, ch in summary.channels.items()}
+            counts = {topic: 0 for topic in topics.values()}
+            for cid, n in stats.channel_message_counts.items():
+                counts[topics.get(cid, f"#{cid}")] = n
+            schemas = {ch.topic: summary.schemas[ch.schema_id].name
+                       for ch in summary.channels.values() if ch.schema_id in summary.schemas}
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    except EpisodeLogError:
+        raise
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - mcap raises many types for a bad file
+        raise EpisodeLogError(f"{path}: not a readable MCAP file ({type(exc).__name__}: "
+                              f"{exc})") from None
+    return EpisodeSummary(path=path, message_counts=counts, message_count=stats.message_count,
+                          start_time_ns=stats.message_start_time,
+                          end_time_ns=stats.message_end_time, metadata=metadata,
+                          schemas=schemas)
+
+
+def iter_episode(path: Path | str, topics: Sequence[str] | str | None = None
+                 ) -> Iterator[LoggedMessage]:
+    """Decoded messages of a finished episode in log-time order, optionally by topic."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[JsonDecoderFactory()])
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
+            yield LoggedMessage(channel.topic, message.log_time, message.sequence, decoded)
+
+
+@dataclass
+class RecoveredEpisode:
+    messages: list[LoggedMessage] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    complete: bool = False  # reached the footer: the file was finished
+    truncated: bool = False  # stopped at a tear or corrupt record
+    error: str | None = None
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        return dict(Counter(m.topic for m in self.messages))
+
+
+def recover_truncated(path_part: Path | str) -> RecoveredEpisode:
+    """Read a possibly torn file front to back and keep every record before the tear.
+
+    Linear reading (mcap's StreamReader, what NonSeekingReader uses) needs no summary or
+    footer; chunks are checked with their CRC, so a chunk cut by the tear is dropped as a
+    whole and everything written before the last completed flush comes back.
+    """
+    out = RecoveredEpisode()
+    channels: dict[int, Channel] = {}
+    try:
+        with open(path_part, "rb") as f:
+            for record in StreamReader(f, validate_crcs=True).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Metadata):
+                    out.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Message):
+                    channel = channels.get(record.channel_id)
+                    if channel is None:
+                        raise EpisodeLogError(f"message on unknown channel {record.channel_id}")
+                    data = (json.loads(record.data) if channel.message_encoding == "json"
+                            else bytes(record.data))
+                    out.messages.append(LoggedMessage(channel.topic, record.log_time,
+                                                      record.sequence, data))
+        out.complete = True
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any failure marks the tear
+        out.truncated = True
+        out.error = f"{type(exc).__name__}: {exc}"
+    return out

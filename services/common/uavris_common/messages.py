@@ -1,0 +1,535 @@
+"""Wire messages between simulator, agent and gateway (pydantic v2 models).
+
+Two encodings:
+
+* **binary** for the lockstep hot path (:class:`State`, :class:`Action`):
+  ``MAGIC | u32 header_len | JSON header | arrays``. The header (UTF-8 JSON, padded
+  with spaces so the first array starts on an 8-byte boundary) holds the scalar
+  fields and, for each array, ``[name, dtype, shape]`` in payload order. Arrays are
+  raw little-endian C-order bytes, each padded with zeros to 8 bytes. Nothing is
+  trusted: magic, lengths, dtypes, shapes and total size are checked before numpy
+  touches the bytes.
+* **JSON** (``model_dump_json``) for everything else, and for logging States and
+  Actions to MCAP.
+
+Every decoder raises :class:`MessageError` and nothing else, whatever bytes it gets.
+
+Models are strict (no ``"1"`` -> 1, no ``True`` -> 1), forbid unknown fields and
+refuse NaN/inf; each carries ``schema_version`` (bump :data:`SCHEMA_VERSION` and the
+snapshots in tests/common/schemas when the wire format changes) and a ``kind`` tag.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from typing import Annotated, Any, ClassVar, Literal, TypeVar, Union
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    JsonValue,
+    PlainSerializer,
+    PlainValidator,
+    TypeAdapter,
+    ValidationError,
+    WithJsonSchema,
+    model_validator,
+)
+
+from .topics import ID_PATTERN, validate_id
+
+SCHEMA_VERSION = 1
+BINARY_MAGIC = b"UVRB"
+_LEN = struct.Struct("<I")
+_PREFIX = len(BINARY_MAGIC) + _LEN.size
+MAX_HEADER_BYTES = 1 << 20  # a header is a few hundred bytes; refuse absurd lengths early
+_ALIGN = 8
+
+
+class MessageError(ValueError):
+    """A payload could not be decoded or a message is inconsistent with its EnvSpec."""
+
+
+# --- field types -----------------------------------------------------------------------
+
+RunId = Annotated[str, Field(pattern=f"^{ID_PATTERN}$"),
+                  AfterValidator(lambda v: validate_id(v, "run_id"))]
+NodeId = Annotated[str, Field(pattern=f"^{ID_PATTERN}$"),
+                   AfterValidator(lambda v: validate_id(v, "node_id"))]
+NonNegInt = Annotated[int, Field(ge=0)]
+PosInt = Annotated[int, Field(ge=1)]
+NonNegFloat = Annotated[float, Field(ge=0.0)]
+
+
+def _nested_schema(item: dict[str, Any], ndim: int, description: str) -> dict[str, Any]:
+    schema: dict[str, Any] = dict(item)
+    for _ in range(ndim):
+        schema = {"type": "array", "items": schema}
+    schema["description"] = description
+    return schema
+
+
+def _array_validator(dtype: np.dtype, ndim: int, finite: bool):
+    def validate(value: Any) -> np.ndarray:
+        if isinstance(value, (str, bytes, dict)):
+            raise ValueError(f"expected a {ndim}-D array, got {type(value).__name__}")
+        arr = value if isinstance(value, np.ndarray) else np.asarray(value)
+        if arr.ndim != ndim:
+            raise ValueError(f"expected a {ndim}-D array, got shape {arr.shape}")
+        if arr.dtype != dtype:
+            # Empty lists come out as float64; otherwise only same-kind casts
+            # (float64->float32, int32->int64): never float->int or int->bool.
+            if arr.size and not np.can_cast(arr.dtype, dtype, casting="same_kind"):
+                raise ValueError(f"expected dtype {dtype.name}, got {arr.dtype.name}")
+            arr = arr.astype(dtype)
+        if finite and arr.size and not np.isfinite(arr).all():
+            raise ValueError("array contains NaN or inf")
+        return arr
+
+    return validate
+
+
+def _array_type(dtype: str, ndim: int, description: str) -> Any:
+    """Annotated ndarray field: numpy in Python, nested lists in JSON."""
+    dt = np.dtype(dtype)
+    item = {"f": {"type": "number"}, "i": {"type": "integer"}, "b": {"type": "boolean"}}[dt.kind]
+    return Annotated[
+        np.ndarray,
+        PlainValidator(_array_validator(dt, ndim, finite=dt.kind == "f")),
+        PlainSerializer(lambda a: a.tolist(), when_used="json"),
+        WithJsonSchema(_nested_schema(item, ndim, description)),
+    ]
+
+
+def _to_plain(value: Any) -> Any:
+    """numpy arrays/scalars and tuples -> lists/Python scalars (the models are strict)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_to_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _to_plain(v) for k, v in value.items()}
+    return value
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    _array_fields: ClassVar[dict[str, np.dtype]] = {}
+
+    @model_validator(mode="before")
+    @classmethod
+    def _plain_inputs(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            return {k: (v if k in cls._array_fields else _to_plain(v)) for k, v in data.items()}
+        return data
+
+    def __eq__(self, other: object) -> bool:
+        # BaseModel.__eq__ would compare ndarrays with ==, which raises.
+        if type(other) is not type(self):
+            return NotImplemented
+        for name in type(self).model_fields:
+            a, b = getattr(self, name), getattr(other, name)
+            if isinstance(a, np.ndarray):
+                if not (isinstance(b, np.ndarray) and a.shape == b.shape and np.array_equal(a, b)):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # mutable, holds arrays
+
+
+# --- models ----------------------------------------------------------------------------
+
+
+class EnvSpec(_Message):
+    """What a simulator offers: batch size, observation box and MultiDiscrete actions."""
+
+    kind: Literal["env_spec"] = "env_spec"
+    run_id: RunId
+    scenario_name: str = Field(min_length=1)
+    scenario_hash: str = Field(min_length=1)
+    num_envs: PosInt = Field(description="batch size B")
+    observation_dim: PosInt
+    observation_low: float = Field(description="lower bound of every observation entry")
+    observation_high: float = Field(description="upper bound of every observation entry")
+    action_nvec: list[PosInt] = Field(min_length=1, description="choices per action branch")
+    action_branch_names: list[str] = Field(min_length=1)
+    noop_action: list[NonNegInt] = Field(min_length=1)
+    episode_length: PosInt = Field(description="steps per episode (truncation)")
+    reward_variant: str = Field(min_length=1)
+    seed: NonNegInt
+
+    @model_validator(mode="after")
+    def _consistent(self) -> EnvSpec:
+        if not self.observation_low < self.observation_high:
+            raise ValueError(f"observation_low ({self.observation_low}) must be < "
+                             f"observation_high ({self.observation_high})")
+        n = len(self.action_nvec)
+        if len(self.action_branch_names) != n or len(self.noop_action) != n:
+            raise ValueError(f"action_branch_names and noop_action need {n} entries "
+                             f"(len(action_nvec)), got {len(self.action_branch_names)} and "
+                             f"{len(self.noop_action)}")
+        if len(set(self.action_branch_names)) != n or not all(self.action_branch_names):
+            raise ValueError("action_branch_names must be distinct non-empty strings")
+        for a, k, name in zip(self.noop_action, self.action_nvec, self.action_branch_names):
+            if not 0 <= a < k:
+                raise ValueError(f"noop_action[{name!r}]={a} must be in [0, {k - 1}]")
+        return self
+
+
+class State(_Message):
+    """One lockstep step of all B envs, simulator -> agent.
+
+    ``observations`` (B, obs_dim) float32; ``rewards`` (B,) float64; ``terminated`` and
+    ``truncated`` (B,) bool. ``step`` counts env steps within ``episode`` (0 = reset).
+    """
+
+    kind: Literal["state"] = "state"
+    run_id: RunId
+    episode: NonNegInt
+    step: NonNegInt
+    observations: _array_type("<f4", 2, "(B, obs_dim) float32 observations")
+    rewards: _array_type("<f8", 1, "(B,) float64 rewards")
+    terminated: _array_type("|b1", 1, "(B,) bool, episode ended by the MDP")
+    truncated: _array_type("|b1", 1, "(B,) bool, episode cut by the time limit")
+    info: dict[str, JsonValue] | None = None
+
+    _array_fields: ClassVar[dict[str, np.dtype]] = {
+        "observations": np.dtype("<f4"), "rewards": np.dtype("<f8"),
+        "terminated": np.dtype("|b1"), "truncated": np.dtype("|b1")}
+
+    @model_validator(mode="after")
+    def _shapes(self) -> State:
+        b, d = self.observations.shape
+        if b < 1 or d < 1:
+            raise ValueError(f"observations must be (B>=1, obs_dim>=1), got {(b, d)}")
+        for name in ("rewards", "terminated", "truncated"):
+            if getattr(self, name).shape != (b,):
+                raise ValueError(f"{name} must have shape ({b},), got {getattr(self, name).shape}")
+        return self
+
+    @property
+    def num_envs(self) -> int:
+        return int(self.observations.shape[0])
+
+    def check_against(self, spec: EnvSpec) -> None:
+        """Raise MessageError unless run id and shapes match ``spec``."""
+        if self.run_id != spec.run_id:
+            raise MessageError(f"State.run_id {self.run_id!r} != spec run_id {spec.run_id!r}")
+        want = (spec.num_envs, spec.observation_dim)
+        if self.observations.shape != want:
+            raise MessageError(f"State.observations shape {self.observations.shape} != {want}")
+
+
+class Action(_Message):
+    """Actions for all B envs, agent -> simulator; ``step`` echoes the State answered.
+
+    ``actions`` (B, n_branches) int64, entry [b, j] in [0, action_nvec[j]).
+    """
+
+    kind: Literal["action"] = "action"
+    run_id: RunId
+    episode: NonNegInt
+    step: NonNegInt
+    actions: _array_type("<i8", 2, "(B, n_branches) int64 branch choices")
+
+    _array_fields: ClassVar[dict[str, np.dtype]] = {"actions": np.dtype("<i8")}
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Action:
+        b, n = self.actions.shape
+        if b < 1 or n < 1:
+            raise ValueError(f"actions must be (B>=1, n_branches>=1), got {(b, n)}")
+        return self
+
+    @property
+    def num_envs(self) -> int:
+        return int(self.actions.shape[0])
+
+    def check_against(self, spec: EnvSpec) -> None:
+        """Raise MessageError unless run id, shape and every choice fit ``spec``."""
+        if self.run_id != spec.run_id:
+            raise MessageError(f"Action.run_id {self.run_id!r} != spec run_id {spec.run_id!r}")
+        want = (spec.num_envs, len(spec.action_nvec))
+        if self.actions.shape != want:
+            raise MessageError(f"Action.actions shape {self.actions.shape} != {want}")
+        nvec = np.asarray(spec.action_nvec, dtype=np.int64)
+        bad = (self.actions < 0) | (self.actions >= nvec)
+        if bad.any():
+            b, j = (int(i) for i in np.argwhere(bad)[0])
+            raise MessageError(f"Action.actions[{b}, {j}]={int(self.actions[b, j])} outside "
+                               f"[0, {int(nvec[j]) - 1}] (branch {spec.action_branch_names[j]!r})")
+
+
+class Telemetry(_Message):
+    """Physics summary of every env after a step (JSON lists; for dashboards and logs).
+
+    Shapes: uav_position_m (B, 3); user_positions_m (B, K, 2); rates_bps and satisfied
+    (B, K); propulsion_power_w, energy_j, tx_power_w, reward (B,); each ``los`` value
+    has B rows (e.g. "uav_user" (B, K), "uav_ris" (B,)).
+    """
+
+    kind: Literal["telemetry"] = "telemetry"
+    run_id: RunId
+    episode: NonNegInt
+    step: NonNegInt
+    uav_position_m: list[list[float]]
+    user_positions_m: list[list[list[float]]]
+    rates_bps: list[list[NonNegFloat]]
+    rate_min_bps: NonNegFloat
+    satisfied: list[list[bool]]
+    propulsion_power_w: list[NonNegFloat]
+    energy_j: list[NonNegFloat]
+    tx_power_w: list[NonNegFloat]
+    reward: list[float]
+    los: dict[str, list[bool] | list[list[bool]]] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Telemetry:
+        b = len(self.uav_position_m)
+        if b < 1:
+            raise ValueError("uav_position_m must have at least one env row")
+        if any(len(p) != 3 for p in self.uav_position_m):
+            raise ValueError("uav_position_m rows must be [x, y, z]")
+        if len(self.user_positions_m) != b:
+            raise ValueError(f"user_positions_m must have {b} rows")
+        k = len(self.user_positions_m[0])
+        if any(len(row) != k or any(len(p) != 2 for p in row) for row in self.user_positions_m):
+            raise ValueError(f"user_positions_m must be ({b}, K, 2)")
+        for name in ("rates_bps", "satisfied"):
+            rows = getattr(self, name)
+            if len(rows) != b or any(len(r) != k for r in rows):
+                raise ValueError(f"{name} must be ({b}, {k})")
+        for name in ("propulsion_power_w", "energy_j", "tx_power_w", "reward"):
+            if len(getattr(self, name)) != b:
+                raise ValueError(f"{name} must have {b} entries")
+        for link, rows in self.los.items():
+            if len(rows) != b:
+                raise ValueError(f"los[{link!r}] must have {b} rows")
+        return self
+
+
+class Status(_Message):
+    """Progress of one node in one run (published on change and periodically)."""
+
+    kind: Literal["status"] = "status"
+    run_id: RunId
+    node_id: NodeId
+    node_kind: Literal["sim", "agent"]
+    state: Literal["idle", "queued", "running", "completed", "failed", "stopped"]
+    episode: NonNegInt = 0
+    episodes_total: NonNegInt = 0
+    step: NonNegInt = 0
+    metrics: dict[str, float] = Field(default_factory=dict)
+    counters: dict[str, NonNegInt] = Field(
+        default_factory=dict, description="e.g. malformed_actions, stale_actions, rerequests")
+    reason: str | None = None
+    wall_time_s: NonNegFloat = 0.0
+
+
+class Control(_Message):
+    """Command from the gateway to one node. ``run_id`` is required except for ``ping``.
+
+    ``payload`` of start_run: scenario (config dict), algorithm, episodes, seed, agent options.
+    """
+
+    kind: Literal["control"] = "control"
+    command: Literal["start_run", "stop_run", "ping"]
+    run_id: RunId | None = None
+    payload: dict[str, JsonValue] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _run_id_needed(self) -> Control:
+        if self.command != "ping" and self.run_id is None:
+            raise ValueError(f"run_id is required for command {self.command!r}")
+        return self
+
+
+MODELS: dict[str, type[_Message]] = {
+    "EnvSpec": EnvSpec, "State": State, "Action": Action,
+    "Telemetry": Telemetry, "Status": Status, "Control": Control,
+}
+
+AnyMessage = Annotated[Union[EnvSpec, State, Action, Telemetry, Status, Control],
+                       Field(discriminator="kind")]
+_ANY_ADAPTER: TypeAdapter[Any] = TypeAdapter(AnyMessage)
+
+M = TypeVar("M", bound=_Message)
+
+
+def json_schemas() -> dict[str, dict[str, Any]]:
+    """JSON schema (validation mode) of each message model, keyed by model name."""
+    return {name: model.model_json_schema() for name, model in MODELS.items()}
+
+
+# --- JSON codec ------------------------------------------------------------------------
+
+
+def _errors(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors(include_url=False)[:5]:
+        loc = ".".join(str(p) for p in err.get("loc", ())) or "<root>"
+        parts.append(f"{loc}: {err.get('msg')}")
+    more = exc.error_count() - len(parts)
+    return "; ".join(parts) + (f" (+{more} more)" if more > 0 else "")
+
+
+def encode_json(msg: _Message) -> bytes:
+    """UTF-8 JSON of any message (``model_dump_json``)."""
+    if not isinstance(msg, _Message):
+        raise TypeError(f"expected a message model, got {type(msg).__name__}")
+    return msg.model_dump_json().encode()
+
+
+def decode_json(payload: bytes | bytearray | memoryview | str, model: type[M] | None = None) -> M:
+    """Parse JSON into ``model`` (or any message, chosen by its ``kind``); MessageError if bad."""
+    what = model.__name__ if model is not None else "message"
+    try:
+        data = bytes(payload) if isinstance(payload, (bytearray, memoryview)) else payload
+        if not isinstance(data, (bytes, str)):
+            raise MessageError(f"{what} payload must be bytes, got {type(payload).__name__}")
+        if model is None:
+            return _ANY_ADAPTER.validate_json(data)
+        if model not in MODELS.values():
+            raise MessageError(f"{model!r} is not a message model")
+        return model.model_validate_json(data)
+    except MessageError:
+        raise
+    except ValidationError as exc:
+        raise MessageError(f"invalid {what} JSON: {_errors(exc)}") from None
+    except Exception as exc:  # noqa: BLE001 - the contract is: only MessageError escapes
+        raise MessageError(f"invalid {what} JSON: {type(exc).__name__}: {exc}") from None
+
+
+# --- binary codec ----------------------------------------------------------------------
+
+
+def _pad(n: int) -> int:
+    return -n % _ALIGN
+
+
+def _encode_binary(msg: _Message) -> bytes:
+    arrays = type(msg)._array_fields
+    fields = msg.model_dump(mode="json", exclude=set(arrays))
+    parts: list[Any] = []
+    specs = []
+    for name, dtype in arrays.items():
+        arr = np.ascontiguousarray(getattr(msg, name), dtype=dtype)
+        specs.append([name, dtype.str, list(arr.shape)])
+        parts.append(arr)
+    header = json.dumps({"fields": fields, "arrays": specs}, separators=(",", ":")).encode()
+    header += b" " * _pad(_PREFIX + len(header))
+    out = [BINARY_MAGIC, _LEN.pack(len(header)), header]
+    for arr in parts:
+        out.append(memoryview(arr).cast("B"))
+        pad = _pad(arr.nbytes)
+        if pad:
+            out.append(b"\0" * pad)
+    return b"".join(out)
+
+
+def _decode_binary(payload: Any, model: type[M]) -> M:
+    name = model.__name__
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise MessageError(f"{name} payload must be bytes, got {type(payload).__name__}")
+    buf = memoryview(payload).cast("B")
+    if len(buf) < _PREFIX or bytes(buf[:len(BINARY_MAGIC)]) != BINARY_MAGIC:
+        raise MessageError(f"{name} payload: missing binary magic {BINARY_MAGIC!r} "
+                           f"(got {bytes(buf[:8])!r}, {len(buf)} bytes)")
+    (hlen,) = _LEN.unpack_from(buf, len(BINARY_MAGIC))
+    if hlen > MAX_HEADER_BYTES or _PREFIX + hlen > len(buf):
+        raise MessageError(f"{name} payload: header length {hlen} does not fit "
+                           f"{len(buf)} bytes")
+    try:
+        header = json.loads(bytes(buf[_PREFIX:_PREFIX + hlen]).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MessageError(f"{name} payload: header is not UTF-8 JSON ({exc})") from None
+    if (not isinstance(header, dict) or set(header) != {"fields", "arrays"}
+            or not isinstance(header["fields"], dict) or not isinstance(header["arrays"], list)):
+        raise MessageError(f"{name} payload: header must be {{'fields': {{...}}, "
+                           f"'arrays': [...]}}")
+    expected = model._array_fields
+    fields: dict[str, Any] = header["fields"]
+    clash = set(fields) & set(expected)
+    if clash:
+        raise MessageError(f"{name} payload: array fields {sorted(clash)} given as scalars")
+    arrays: dict[str, np.ndarray] = {}
+    offset = _PREFIX + hlen
+    for spec in header["arrays"]:
+        if (not isinstance(spec, list) or len(spec) != 3 or spec[0] not in expected
+                or spec[0] in arrays):
+            raise MessageError(f"{name} payload: bad or repeated array entry {spec!r:.80}")
+        aname, dtype_str, shape = spec
+        dtype = expected[aname]
+        if dtype_str != dtype.str:
+            raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r}, "
+                               f"expected {dtype.str!r}")
+        if (not isinstance(shape, list) or not 1 <= len(shape) <= 4
+                or not all(type(d) is int and d >= 0 for d in shape)):
+            raise MessageError(f"{name} payload: {aname} shape {shape!r:.80} is not a "
+                               f"list of 1-4 non-negative ints")
+        count = 1
+        for d in shape:
+            count *= d
+        nbytes = count * dtype.itemsize
+        end = offset + nbytes
+        if end + _pad(nbytes) > len(buf):
+            raise MessageError(f"{name} payload: {aname} {tuple(shape)} needs {nbytes} bytes "
+                               f"at offset {offset}, payload has {len(buf)}")
+        raw = np.frombuffer(buf, dtype=np.uint8, count=nbytes, offset=offset)
+        if dtype.kind == "b" and nbytes and raw.max() > 1:
+            raise MessageError(f"{name} payload: {aname} holds non-boolean bytes")
+        # Copy: the result must not pin (or alias) the transport buffer, and must be writable.
+        arrays[aname] = raw.view(dtype).reshape(shape).copy()
+        offset = end + _pad(nbytes)
+    if set(arrays) != set(expected):
+        raise MessageError(f"{name} payload: arrays {sorted(arrays)}, expected "
+                           f"{sorted(expected)}")
+    if offset != len(buf):
+        raise MessageError(f"{name} payload: {len(buf) - offset} trailing bytes")
+    try:
+        return model.model_validate({**fields, **arrays})
+    except ValidationError as exc:
+        raise MessageError(f"invalid {name}: {_errors(exc)}") from None
+
+
+def _decode_guarded(payload: Any, model: type[M]) -> M:
+    try:
+        return _decode_binary(payload, model)
+    except MessageError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the contract is: only MessageError escapes
+        raise MessageError(f"{model.__name__} payload: {type(exc).__name__}: {exc}") from None
+
+
+def encode_state(state: State) -> bytes:
+    """Compact binary encoding of a State (see module docstring)."""
+    if not isinstance(state, State):
+        raise TypeError(f"expected State, got {type(state).__name__}")
+    return _encode_binary(state)
+
+
+def decode_state(payload: bytes | bytearray | memoryview) -> State:
+    """Inverse of :func:`encode_state`; raises MessageError on any malformed payload."""
+    return _decode_guarded(payload, State)
+
+
+def encode_action(action: Action) -> bytes:
+    """Compact binary encoding of an Action (see module docstring)."""
+    if not isinstance(action, Action):
+        raise TypeError(f"expected Action, got {type(action).__name__}")
+    return _encode_binary(action)
+
+
+def decode_action(payload: bytes | bytearray | memoryview) -> Action:
+    """Inverse of :func:`encode_action`; raises MessageError on any malformed payload."""
+    return _decode_guarded(payload, Action)

@@ -1,0 +1,135 @@
+"""Process settings (environment variables ``UAVRIS_*``), the Zenoh config and data paths.
+
+Lists come from comma-separated values, e.g.
+``UAVRIS_ZENOH_CONNECT=tcp/router:7447,tcp/10.0.0.2:7447``; a JSON list also works.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Literal
+
+import zenoh
+from pydantic import Field, SecretStr, ValidationInfo, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from .topics import validate_id
+
+MAX_EPISODE = 999_999  # six digits keep episode files sorted by name
+
+
+def _split_list(value: object) -> object:
+    """Parse ``"a, b"`` (or ``'["a","b"]'``) into a list; leave other inputs to pydantic."""
+    if isinstance(value, str):
+        text = value.strip()
+        if text.startswith("["):
+            try:
+                return json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"not a JSON list: {exc}") from None
+        return [part.strip() for part in text.split(",") if part.strip()]
+    return value
+
+
+def _check_endpoints(endpoints: list[str], name: str) -> list[str]:
+    for endpoint in endpoints:
+        proto, sep, address = endpoint.partition("/")
+        if not sep or not proto.isalnum() or not address:
+            raise ValueError(f"{name} entries must look like '<proto>/<address>' "
+                             f"(e.g. tcp/127.0.0.1:7447), got {endpoint!r}")
+    return endpoints
+
+
+class Settings(BaseSettings):
+    """Settings shared by every service; read from ``UAVRIS_<FIELD>`` environment variables."""
+
+    model_config = SettingsConfigDict(env_prefix="UAVRIS_", extra="ignore")
+
+    data_dir: Path = Path("./data")
+    zenoh_mode: Literal["peer", "client", "router"] = "peer"
+    zenoh_connect: Annotated[list[str], NoDecode] = Field(
+        default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    zenoh_listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    api_host: str = "127.0.0.1"
+    api_port: int = Field(8000, ge=1, le=65535)
+    api_token: SecretStr | None = None
+    node_id: str | None = None
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"] = "INFO"
+
+    @field_validator("zenoh_connect", "zenoh_listen", mode="before")
+    @classmethod
+    def _lists_from_csv(cls, value: object) -> object:
+        return _split_list(value)
+
+    @field_validator("zenoh_connect", "zenoh_listen")
+    @classmethod
+    def _endpoints(cls, value: list[str], info: ValidationInfo) -> list[str]:
+        return _check_endpoints(value, info.field_name)
+
+    @field_validator("node_id")
+    @classmethod
+    def _node_id(cls, value: str | None) -> str | None:
+        return None if value is None else validate_id(value, "node_id")
+
+    @field_validator("log_level", mode="before")
+    @classmethod
+    def _upper(cls, value: object) -> object:
+        return value.strip().upper() if isinstance(value, str) else value
+
+
+def zenoh_config(settings: Settings) -> zenoh.Config:
+    """Build a ``zenoh.Config``: mode and endpoints from ``settings``, multicast scouting off.
+
+    Scouting off: opening takes ~1 ms instead of ~500 ms, and container networks rarely
+    carry multicast anyway (SYSTEMS_NOTES). Raises ``zenoh.ZError`` on a value zenoh refuses.
+    """
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(settings.zenoh_mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps(list(settings.zenoh_connect)))
+    config.insert_json5("listen/endpoints", json.dumps(list(settings.zenoh_listen)))
+    return config
+
+
+# --- data paths ------------------------------------------------------------------------
+# Layout: {data_dir}/runs/{run_id}/episodes/{episode:06d}.mcap
+
+
+def runs_dir(data_dir: Path | str) -> Path:
+    """Folder holding one sub-folder per run."""
+    return Path(data_dir) / "runs"
+
+
+def run_dir(data_dir: Path | str, run_id: str) -> Path:
+    """Folder of one run; ``run_id`` is validated so it cannot escape ``runs_dir``."""
+    return runs_dir(data_dir) / validate_id(run_id, "run_id")
+
+
+def episodes_dir(data_dir: Path | str, run_id: str) -> Path:
+    """Folder of the MCAP episode logs of one run."""
+    return run_dir(data_dir, run_id) / "episodes"
+
+
+def _check_episode(episode: object) -> int:
+    if isinstance(episode, bool) or not isinstance(episode, int) or not 0 <= episode <= MAX_EPISODE:
+        raise ValueError(f"episode must be an int in [0, {MAX_EPISODE}], got {episode!r}")
+    return episode
+
+
+def episode_path(data_dir: Path | str, run_id: str, episode: int) -> Path:
+    """``{data_dir}/runs/{run_id}/episodes/{episode:06d}.mcap`` (finished log of one episode)."""
+    return episodes_dir(data_dir, run_id) / f"{_check_episode(episode):06d}.mcap"
+
+
+def list_episodes(data_dir: Path | str, run_id: str) -> list[int]:
+    """Sorted episode numbers of the finished logs of a run (``.part`` files are skipped)."""
+    folder = episodes_dir(data_dir, run_id)
+    if not folder.is_dir():
+        return []
+    found = []
+    for path in folder.glob("*.mcap"):
+        stem = path.stem
+        if len(stem) == 6 and stem.isascii() and stem.isdigit() and path.is_file():
+            found.append(int(stem))
+    return sorted(found)

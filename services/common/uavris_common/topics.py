@@ -1,0 +1,114 @@
+"""Zenoh key expressions: the only module that spells them.
+
+Layout (one run = one simulator and one agent exchanging lockstep messages)::
+
+    uavris/runs/{run_id}/state       sim -> agent, binary State (BLOCK)
+    uavris/runs/{run_id}/action      agent -> sim, binary Action (BLOCK)
+    uavris/runs/{run_id}/telemetry   sim -> anyone, JSON Telemetry (DROP)
+    uavris/runs/{run_id}/status      sim/agent -> anyone, JSON Status
+    uavris/runs/{run_id}/spec        sim -> agent, JSON EnvSpec
+    uavris/control/{kind}/{node_id}  gateway -> one node, JSON Control
+    uavris/nodes/{kind}/{node_id}    liveliness token of a running node
+
+Every id that becomes a key chunk (and, in ``settings``, a path component) goes
+through :func:`validate_id`, so no crafted id can add chunks, wildcards or
+``..`` to a key or a path.
+"""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "uavris"
+
+#: Allowed ids: a letter or digit, then up to 63 letters, digits, ``_`` or ``-``.
+ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}"
+_ID_RE = re.compile(ID_PATTERN)
+
+RUNS_ALL_STATUS = f"{ROOT}/runs/*/status"
+RUNS_ALL_TELEMETRY = f"{ROOT}/runs/*/telemetry"
+CONTROL_ALL = f"{ROOT}/control/**"
+NODES_ALL = f"{ROOT}/nodes/**"
+
+_RUN_CHANNELS = ("state", "action", "telemetry", "status", "spec")
+
+
+def validate_id(value: object, name: str = "id") -> str:
+    """Return ``value`` if it is a safe id, else raise ValueError.
+
+    ``re.fullmatch`` (not ``match`` with ``$``) so a trailing newline is refused too.
+    """
+    if not isinstance(value, str) or _ID_RE.fullmatch(value) is None:
+        raise ValueError(f"{name} must match ^{ID_PATTERN}$ (letters, digits, '_', '-'; "
+                         f"1-64 chars, not starting with '_' or '-'), got {value!r}")
+    return value
+
+
+def _run_key(run_id: str, channel: str) -> str:
+    return f"{ROOT}/runs/{validate_id(run_id, 'run_id')}/{channel}"
+
+
+def state(run_id: str) -> str:
+    """Key of the State batches a simulator publishes for ``run_id``."""
+    return _run_key(run_id, "state")
+
+
+def action(run_id: str) -> str:
+    """Key of the Action batches an agent publishes for ``run_id``."""
+    return _run_key(run_id, "action")
+
+
+def telemetry(run_id: str) -> str:
+    """Key of the physics Telemetry of ``run_id`` (lossy, for dashboards)."""
+    return _run_key(run_id, "telemetry")
+
+
+def status(run_id: str) -> str:
+    """Key of the Status messages of the nodes taking part in ``run_id``."""
+    return _run_key(run_id, "status")
+
+
+def spec(run_id: str) -> str:
+    """Key of the EnvSpec a simulator announces for ``run_id``."""
+    return _run_key(run_id, "spec")
+
+
+def parse_run_key(key: str) -> tuple[str, str]:
+    """Split ``uavris/runs/{run_id}/{channel}`` into ``(run_id, channel)``.
+
+    Raises ValueError for any other key (e.g. when a wildcard subscriber gets a
+    sample it cannot attribute).
+    """
+    parts = key.split("/") if isinstance(key, str) else []
+    if len(parts) != 4 or parts[0] != ROOT or parts[1] != "runs" or parts[3] not in _RUN_CHANNELS:
+        raise ValueError(f"key must look like {ROOT}/runs/<run_id>/<{'|'.join(_RUN_CHANNELS)}>, "
+                         f"got {key!r}")
+    return validate_id(parts[2], "run_id"), parts[3]
+
+
+def control_node(kind: str, node_id: str) -> str:
+    """Key a node of ``kind`` with id ``node_id`` receives Control messages on."""
+    return f"{ROOT}/control/{validate_id(kind, 'kind')}/{validate_id(node_id, 'node_id')}"
+
+
+def control_kind(kind: str) -> str:
+    """Key expression matching the control keys of every node of ``kind``."""
+    return f"{ROOT}/control/{validate_id(kind, 'kind')}/*"
+
+
+def node_token(kind: str, node_id: str) -> str:
+    """Liveliness token key of a node (present while its session is alive)."""
+    return f"{ROOT}/nodes/{validate_id(kind, 'kind')}/{validate_id(node_id, 'node_id')}"
+
+
+def nodes_of_kind(kind: str) -> str:
+    """Key expression matching the liveliness tokens of every node of ``kind``."""
+    return f"{ROOT}/nodes/{validate_id(kind, 'kind')}/*"
+
+
+def parse_node_token(key: str) -> tuple[str, str]:
+    """Split ``uavris/nodes/{kind}/{node_id}`` into ``(kind, node_id)``; ValueError otherwise."""
+    parts = key.split("/") if isinstance(key, str) else []
+    if len(parts) != 4 or parts[0] != ROOT or parts[1] != "nodes":
+        raise ValueError(f"key must look like {ROOT}/nodes/<kind>/<node_id>, got {key!r}")
+    return validate_id(parts[2], "kind"), validate_id(parts[3], "node_id")

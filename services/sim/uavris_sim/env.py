@@ -1,0 +1,177 @@
+"""Thin shells around the pure world: a batched core, a Gymnasium Env and VectorEnv.
+
+``BatchedSim`` owns the state and the RNG of B worlds and steps them in one
+numpy pass; the trainer and the simulator node use it directly (explicit
+resets, no autoreset), so in-process and networked runs share one code path.
+``UavRisEnv`` is the one-row case, ``UavRisVectorEnv`` the Gymnasium vector
+API with same-step autoreset (all rows end together: episodes have a fixed
+length and are never terminated early).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from uavris_common.config import ScenarioConfig, load_scenario
+
+from .physics.rng import BatchRng
+from .world import WorldParams, WorldState, reset_world, step_world
+
+
+def _squeeze_info(info: dict[str, Any], row: int = 0) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        if isinstance(value, dict):
+            out[key] = _squeeze_info(value, row)
+        elif isinstance(value, np.ndarray) and value.ndim >= 1:
+            out[key] = value[row]
+        else:
+            out[key] = value
+    return out
+
+
+class BatchedSim:
+    """B worlds stepped together. ``reset(seeds)`` then ``step(actions)``."""
+
+    def __init__(self, scenario: ScenarioConfig | str, num_envs: int = 1, **overrides):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.scenario = load_scenario(scenario, overrides or None)
+        self.params = WorldParams.from_scenario(self.scenario)
+        self.num_envs = int(num_envs)
+        self.rng: BatchRng | None = None
+        self.state: WorldState | None = None
+        self.episode = -1
+
+    # -- spaces ---------------------------------------------------------
+    @property
+    def observation_dim(self) -> int:
+        return self.params.observations.dim
+
+    @property
+    def action_nvec(self) -> tuple[int, ...]:
+        return self.params.actions.nvec
+
+    def single_observation_space(self) -> spaces.Box:
+        return spaces.Box(0.0, 1.0, shape=(self.observation_dim,), dtype=np.float32)
+
+    def single_action_space(self) -> spaces.MultiDiscrete:
+        return spaces.MultiDiscrete(np.asarray(self.action_nvec, dtype=np.int64))
+
+    # -- dynamics -------------------------------------------------------
+    def reset(self, seeds=None):
+        """Start a new episode in every row. ``seeds``: int (row i gets seed+i), a
+        sequence of B ints, or None to continue each row's stream."""
+        if seeds is not None:
+            if np.isscalar(seeds):
+                seeds = int(seeds) + np.arange(self.num_envs)
+            seeds = np.asarray(seeds, dtype=np.int64)
+            if seeds.shape != (self.num_envs,):
+                raise ValueError(f"seeds must have {self.num_envs} entries, got {seeds.shape}")
+            self.rng = BatchRng.from_seeds(seeds)
+        elif self.rng is None:
+            entropy = np.random.SeedSequence().generate_state(self.num_envs, dtype=np.uint32)
+            self.rng = BatchRng.from_seeds(entropy.astype(np.int64))
+        self.state, out = reset_world(self.params, self.rng)
+        self.episode += 1
+        return out.observation, out.info
+
+    def step(self, actions):
+        if self.state is None:
+            raise RuntimeError("call reset() before step()")
+        self.state, out = step_world(self.state, actions, self.params, self.rng)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        return out.observation, out.reward, terminated, out.truncated, out.info
+
+    # -- checkpointing --------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "episode": self.episode,
+            "rng": None if self.rng is None else self.rng.state(),
+            "world": None if self.state is None else self.state.as_dict(),
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        self.episode = int(d["episode"])
+        self.rng = None if d["rng"] is None else BatchRng.from_state(d["rng"])
+        self.state = None if d["world"] is None else WorldState(**d["world"])
+
+
+class UavRisEnv(gym.Env):
+    """One UAV-RIS world as a Gymnasium Env (the batched core with one row)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, scenario: ScenarioConfig | str = "paper-default", **overrides):
+        self.sim = BatchedSim(scenario, 1, **overrides)
+        self.observation_space = self.sim.single_observation_space()
+        self.action_space = self.sim.single_action_space()
+
+    @property
+    def scenario(self) -> ScenarioConfig:
+        return self.sim.scenario
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is None and self.sim.rng is None:
+            seed = int(self.np_random.integers(0, 2**62))
+        obs, info = self.sim.reset(None if seed is None else [seed])
+        return obs[0], _squeeze_info(info)
+
+    def step(self, action):
+        a = np.asarray(action)
+        if a.shape != (self.sim.params.actions.num_branches,):
+            raise ValueError(
+                f"action must have shape ({self.sim.params.actions.num_branches},), got {a.shape}"
+            )
+        obs, reward, terminated, truncated, info = self.sim.step(a[None, :])
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), _squeeze_info(info)
+
+
+class UavRisVectorEnv(VectorEnv):
+    """B worlds in one numpy pass, Gymnasium vector API, same-step autoreset.
+
+    When the episodes end (all rows at once), the returned observations are
+    the first of the next episode; the last ones are in ``info['final_obs']``
+    and the last infos in ``info['final_info']``.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, scenario: ScenarioConfig | str = "paper-default", num_envs: int = 1, **overrides):
+        self.sim = BatchedSim(scenario, num_envs, **overrides)
+        self.num_envs = self.sim.num_envs
+        self.single_observation_space = self.sim.single_observation_space()
+        self.single_action_space = self.sim.single_action_space()
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        obs, info = self.sim.reset(seed)
+        return obs, info
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.sim.step(actions)
+        done = terminated | truncated
+        if done.any():
+            final_obs, final_info = obs, info
+            obs, info = self.sim.reset(None)
+            info = dict(info)
+            info["final_obs"] = final_obs
+            info["_final_obs"] = done
+            info["final_info"] = final_info
+        return obs, reward, terminated, truncated, info
+
+
+def make_env(scenario: ScenarioConfig | str = "paper-default", **overrides) -> UavRisEnv:
+    return UavRisEnv(scenario, **overrides)
+
+
+def make_vector_env(
+    scenario: ScenarioConfig | str = "paper-default", num_envs: int = 1, **overrides
+) -> UavRisVectorEnv:
+    return UavRisVectorEnv(scenario, num_envs, **overrides)

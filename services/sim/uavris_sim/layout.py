@@ -1,0 +1,118 @@
+"""The RL view of the world: the action table and the observation layout.
+
+Kept apart from the physics (ARCHITECTURE habit 11) so that a new action
+encoding or observation feature is a change here only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from uavris_common.config import ScenarioConfig
+
+# Paper Sec. III.B.2: Delta c_UAV in {(-1,0), (1,0), (0,0), (0,-1), (0,1)}, in this order.
+MOVE_DIRECTIONS = np.array([[-1, 0], [1, 0], [0, 0], [0, -1], [0, 1]], dtype=np.float64)
+MOVE_NAMES = ("-x", "+x", "stay", "-y", "+y")
+MOVE_STAY = 2
+# Phase and power branches: index 0 = -step, 1 = no change, 2 = +step.
+DELTA_NOOP = 1
+
+
+@dataclass(frozen=True)
+class ActionLayout:
+    """Which branches the MultiDiscrete action has, for one scenario.
+
+    Branches the scenario fixes are left out (a static UAV keeps a move
+    branch of size 1, so the action is never empty).
+    """
+
+    nvec: tuple[int, ...]
+    names: tuple[str, ...]
+    noop: tuple[int, ...]
+    move_slice: slice
+    phase_slice: slice
+    power_slice: slice
+
+    @property
+    def num_branches(self) -> int:
+        return len(self.nvec)
+
+    @classmethod
+    def for_scenario(cls, scenario: ScenarioConfig) -> "ActionLayout":
+        nvec: list[int] = []
+        names: list[str] = []
+        noop: list[int] = []
+        if scenario.uav.mobility == "mobile":
+            nvec.append(5)
+            noop.append(MOVE_STAY)
+        else:
+            nvec.append(1)
+            noop.append(0)
+        names.append("move")
+        start = len(nvec)
+        if scenario.ris.mode == "controlled":
+            n = scenario.ris.num_elements
+            nvec += [3] * n
+            noop += [DELTA_NOOP] * n
+            names += [f"phase_{i}" for i in range(n)]
+        phase_slice = slice(start, len(nvec))
+        start = len(nvec)
+        if scenario.access.power_allocation == "agent":
+            k = scenario.users.num_users
+            nvec += [3] * k
+            noop += [DELTA_NOOP] * k
+            names += [f"power_{i}" for i in range(k)]
+        power_slice = slice(start, len(nvec))
+        return cls(tuple(nvec), tuple(names), tuple(noop), slice(0, 1), phase_slice, power_slice)
+
+    def validate(self, actions: np.ndarray, batch_size: int) -> np.ndarray:
+        """(B, branches) integer actions, or a ValueError naming the bad branch."""
+        a = np.asarray(actions)
+        if a.ndim == 1 and batch_size == 1:
+            a = a[None, :]
+        if a.shape != (batch_size, self.num_branches):
+            raise ValueError(
+                f"action must have shape ({batch_size}, {self.num_branches}) "
+                f"(branches {', '.join(self.names[:3])}...), got {a.shape}"
+            )
+        if not np.issubdtype(a.dtype, np.integer):
+            if not np.all(np.mod(a, 1) == 0):
+                raise ValueError("action entries must be integers")
+            a = a.astype(np.int64)
+        nvec = np.asarray(self.nvec)
+        bad = (a < 0) | (a >= nvec[None, :])
+        if bad.any():
+            row, col = np.argwhere(bad)[0]
+            raise ValueError(
+                f"action[{row}] branch {self.names[col]!r} = {a[row, col]} is outside "
+                f"[0, {nvec[col] - 1}]"
+            )
+        return a.astype(np.int64, copy=False)
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """The paper's state (Sec. III.B.1), each part normalised to [0, 1]:
+    RIS phases / 2pi (when there is a RIS), UAV (x, y), users (x, y), powers / P_max."""
+
+    num_phases: int
+    num_users: int
+
+    @property
+    def dim(self) -> int:
+        return self.num_phases + 2 + 3 * self.num_users
+
+    @classmethod
+    def for_scenario(cls, scenario: ScenarioConfig) -> "ObservationLayout":
+        n = 0 if scenario.ris.mode == "none" else scenario.ris.num_elements
+        return cls(n, scenario.users.num_users)
+
+    def slices(self) -> dict[str, slice]:
+        n, k = self.num_phases, self.num_users
+        return {
+            "phase": slice(0, n),
+            "uav_xy": slice(n, n + 2),
+            "user_xy": slice(n + 2, n + 2 + 2 * k),
+            "power": slice(n + 2 + 2 * k, n + 2 + 3 * k),
+        }

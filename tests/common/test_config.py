@@ -1,0 +1,101 @@
+"""Scenario configuration: validation errors name the field, packaged scenarios load."""
+
+import json
+
+import pytest
+from uavris_common.config import (
+    ScenarioConfig,
+    ScenarioError,
+    load_scenario,
+    nest_overrides,
+    packaged_scenarios,
+)
+
+
+def test_packaged_scenarios_exist():
+    names = packaged_scenarios()
+    assert {"paper-default", "small"} <= set(names)
+    for name in names:
+        cfg = load_scenario(name)
+        assert cfg.name == name
+
+
+def test_paper_default_matches_table_ii():
+    cfg = load_scenario("paper-default")
+    # Table II of the paper
+    assert cfg.channel.carrier_ghz == 2.0
+    assert cfg.uav.speed_mps == 5.0
+    assert cfg.channel.uav_user_exponent == 3.5
+    assert cfg.channel.uav_ris_exponent == 2.2
+    assert cfg.channel.ris_user_exponent == 2.8
+    assert cfg.channel.ris_c0_db == -30.0
+    assert cfg.channel.noise_psd_dbm_hz == -169.0
+    # the issue's paper-default: K=4, M=4, N=24, NOMA, radio map
+    assert (cfg.users.num_users, cfg.uav.num_antennas, cfg.ris.num_elements) == (4, 4, 24)
+    assert cfg.access.multiple_access == "noma" and cfg.channel.mode == "radiomap"
+
+
+def test_unknown_key_is_rejected_with_its_path():
+    with pytest.raises(ScenarioError, match=r"uav\.altitude"):
+        load_scenario("paper-default", {"uav.altitude": 100})
+
+
+def test_altitude_range_for_umi_av():
+    with pytest.raises(ScenarioError, match=r"altitude_m must be in \(22.5, 300.0\]"):
+        load_scenario("paper-default", {"uav.altitude_m": 20.0})
+    with pytest.raises(ScenarioError, match="altitude_m"):
+        load_scenario("paper-default", {"uav.altitude_m": 301.0})
+    # the exponent model has no such range
+    cfg = load_scenario(
+        "paper-default", {"uav.altitude_m": 20.0, "channel.direct_link_model": "exponent"}
+    )
+    assert cfg.uav.altitude_m == 20.0
+
+
+def test_noma_needs_even_users_and_enough_antennas():
+    with pytest.raises(ScenarioError, match="even for NOMA"):
+        load_scenario("paper-default", {"users.num_users": 5})
+    with pytest.raises(ScenarioError, match=r"num_antennas \(M=2\) must be >= the number of ZF beams \(4"):
+        load_scenario("paper-oma", {"uav.num_antennas": 2})
+    # NOMA needs only K/2 beams
+    assert load_scenario("paper-default", {"uav.num_antennas": 2}).num_beams == 2
+
+
+def test_out_of_range_value_names_field():
+    with pytest.raises(ScenarioError, match=r"ris\.amplitude"):
+        load_scenario("paper-default", {"ris.amplitude": 1.5})
+    with pytest.raises(ScenarioError, match=r"access\.multiple_access"):
+        load_scenario("paper-default", {"access.multiple_access": "cdma"})
+
+
+def test_overrides_forms_are_equivalent():
+    a = load_scenario("paper-default", {"ris.mode": "none"})
+    b = load_scenario("paper-default", {"ris__mode": "none"})
+    c = load_scenario("paper-default", {"ris": {"mode": "none"}})
+    assert a == b == c
+    assert nest_overrides({"a.b": 1, "a.c": 2}) == {"a": {"b": 1, "c": 2}}
+
+
+def test_files_yaml_json_toml(tmp_path):
+    base = load_scenario("small").model_dump(mode="json")
+    (tmp_path / "s.json").write_text(json.dumps(base))
+    (tmp_path / "s.yaml").write_text("users: {num_users: 2}\nuav: {num_antennas: 2}\n")
+    (tmp_path / "s.toml").write_text("[users]\nnum_users = 2\n")
+    assert load_scenario(str(tmp_path / "s.json")).stable_hash() == load_scenario("small").stable_hash()
+    assert load_scenario(str(tmp_path / "s.yaml")).users.num_users == 2
+    assert load_scenario(str(tmp_path / "s.toml")).name == "s"
+    (tmp_path / "bad.yaml").write_text("- just\n- a list\n")
+    with pytest.raises(ScenarioError, match="mapping"):
+        load_scenario(str(tmp_path / "bad.yaml"))
+    with pytest.raises(ScenarioError, match="unknown scenario"):
+        load_scenario("no-such-scenario")
+
+
+def test_frozen_and_hash_ignores_name():
+    cfg = load_scenario("small")
+    with pytest.raises(Exception):
+        cfg.users.num_users = 3  # type: ignore[misc]
+    renamed = ScenarioConfig.model_validate({**cfg.model_dump(), "name": "other"})
+    assert renamed.stable_hash() == cfg.stable_hash()
+    changed = load_scenario("small", {"users.rate_min_bps": 1.0e6})
+    assert changed.stable_hash() != cfg.stable_hash()
