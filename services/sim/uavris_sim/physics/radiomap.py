@@ -265,7 +265,10 @@ def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768,
     buf_out = np.empty((rows, nb_block), dtype)
     buf_tmp = np.empty((rows, nb_block), dtype)
     buf_cmp = np.empty((rows, nb_block), bool)
-    zero, one = dtype.type(0.0), dtype.type(1.0)
+    # Full-size constants: numpy's maximum/minimum against a scalar is ~2x
+    # slower than against an array of the same shape.
+    zeros = np.zeros((rows, nb_block), dtype)
+    ones = np.ones((rows, nb_block), dtype)
 
     with np.errstate(invalid="ignore"):  # 0 * inf -> NaN is intended (see docstring)
         for g in range(8):
@@ -313,13 +316,13 @@ def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768,
                             if j:
                                 reduce_(acc, tmp, out=acc)
                     if near_terms:
-                        np.maximum(t_in, zero, out=t_in)
+                        np.maximum(t_in, zeros[:k, :nbk], out=t_in)
                     else:
-                        t_in.fill(zero)
+                        t_in.fill(0.0)
                     if far_terms:
-                        np.minimum(t_out, one, out=t_out)
+                        np.minimum(t_out, ones[:k, :nbk], out=t_out)
                     else:
-                        t_out.fill(one)
+                        t_out.fill(1.0)
                     t_in += eps  # demand an overlap longer than the tolerance
                     np.greater(t_out, t_in, out=cmp)
                     g_blocked[r0:r1] |= cmp.any(axis=1)

@@ -1,0 +1,213 @@
+"""Tests of physics.radiomap: the slab test (closed-form cases, an exact rational
+reference) and the ITU-R P.1410 city generator (statistics of the construction)."""
+
+import math
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uavris_sim.physics.radiomap import (
+    BuildingMap,
+    generate_buildings_itu_p1410,
+    segments_blocked,
+)
+
+UNIT = BuildingMap(np.array([[0.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]))
+DTYPES = [np.float32, np.float64]
+
+
+def blocked(start, end, bm=UNIT, **kw):
+    outs = [segments_blocked(np.array(start, float), np.array(end, float), bm, dtype=dt, **kw)
+            for dt in DTYPES]
+    assert outs[0].shape == outs[1].shape
+    np.testing.assert_array_equal(outs[0], outs[1])
+    return outs[0]
+
+
+CASES = [
+    # (start, end, blocked?, what)
+    ((-5, 0.5, 0.5), (5, 0.5, 0.5), True, "straight through"),
+    ((-5, -5, 0.5), (5, 5, 0.5), True, "diagonal through"),
+    ((-5, 0.5, 2.0), (5, 0.5, 2.0), False, "over the roof"),
+    ((-1, 0.5, 0.0), (1, 0.5, 2.0), False, "touches the west roof edge only"),
+    ((-1, 0.5, -0.5), (1, 0.5, 1.5), True, "enters the west face, leaves through the roof"),
+    ((-5, 1.5, 0.5), (5, 1.5, 0.5), False, "beside the box"),
+    ((-5, 1.0, 0.5), (5, 1.0, 0.5), False, "grazes the north face in its plane"),
+    ((-5, 0.0, 1.0), (5, 0.0, 1.0), False, "runs along the top south edge"),
+    ((0.0, 2.0, 0.5), (2.0, 0.0, 0.5), False, "touches the vertical edge x=1,y=1"),
+    ((-1, -1, -1), (2, 2, 2), True, "main diagonal through the corners"),
+    ((-1, -1, 2), (0, 0, 1), False, "ends on the top corner"),
+    ((1.0, 0.5, 0.5), (5, 0.5, 0.5), False, "starts on the east facade, leaves outward"),
+    ((5, 0.5, 0.5), (1.0, 0.5, 0.5), False, "ends on the east facade from outside"),
+    ((1.0, 0.5, 0.5), (-5, 0.5, 0.5), True, "starts on the facade, goes in"),
+    ((1.0, 0.5, 0.5), (3, 0.5, 5), False, "starts on the facade, climbs away"),
+    ((0.5, 0.5, 5), (0.5, 0.5, 0.5), True, "vertical, through the roof (dx = dy = 0)"),
+    ((0.5, 0.5, 5), (0.5, 0.5, 1.0), False, "vertical, stops on the roof"),
+    ((1.5, 0.5, 5), (1.5, 0.5, 0.0), False, "vertical, beside"),
+    ((1.0, 0.5, 5), (1.0, 0.5, 0.0), False, "vertical, in the east face plane"),
+    ((0.2, 0.3, 0.4), (0.8, 0.9, 0.6), True, "entirely inside"),
+    ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5), True, "degenerate point strictly inside"),
+    ((1.0, 0.5, 0.5), (1.0, 0.5, 0.5), False, "degenerate point on a face"),
+    ((0.5, -5, 0.5), (0.5, 5, 0.5), True, "along y only (dx = dz = 0)"),
+    ((0.5, 5, 0.5), (0.5, -5, 0.5), True, "along -y only"),
+]
+
+
+@pytest.mark.parametrize("start,end,expected,what", CASES, ids=[c[3] for c in CASES])
+def test_closed_form_cases(start, end, expected, what):
+    assert bool(blocked(start, end)) is expected
+    # a segment is blocked in one direction iff in the other
+    assert bool(blocked(end, start)) is expected
+
+
+def test_negative_zero_direction():
+    # d_x = -0.0 - 0.0 = -0.0: must behave like +0.0 (a zero component).
+    bm = BuildingMap(np.array([[-1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]))
+    assert blocked((0.0, 0.5, 5.0), (-0.0, 0.5, 0.5), bm)
+    assert blocked((-0.0, 0.5, 5.0), (0.0, 0.5, 0.5), bm)
+
+
+def test_shapes_broadcast_and_many_buildings():
+    # three boxes along x, a vertical fan of segments from above
+    lo = np.array([[0.0, 0, 0], [10, 0, 0], [20, 0, 0]])
+    bm = BuildingMap(lo, lo + [5.0, 5.0, 10.0])
+    uav = np.array([12.5, 2.5, 100.0])
+    users = np.array([[[2.5, 2.5, 1.5], [7.5, 2.5, 1.5]], [[12.5, 2.5, 1.5], [22.5, 7.5, 1.5]]])
+    out = blocked(uav, users, bm)
+    assert out.shape == (2, 2)
+    np.testing.assert_array_equal(out, [[True, False], [True, False]])
+    # chunking over buildings and rows gives the same answer
+    for chunk in (1, 2, 5):
+        np.testing.assert_array_equal(blocked(uav, users, bm, chunk=chunk), out)
+    assert blocked(np.zeros((0, 3)), np.zeros((0, 3)), bm).shape == (0,)
+
+
+def test_empty_map_blocks_nothing():
+    assert not blocked((0, 0, 0), (1, 1, 1), BuildingMap.empty()).any()
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="start_m"):
+        segments_blocked(np.zeros(2), np.zeros(3), UNIT)
+    with pytest.raises(ValueError, match="finite"):
+        segments_blocked(np.array([np.nan, 0, 0]), np.zeros(3), UNIT)
+    with pytest.raises(ValueError, match="chunk"):
+        segments_blocked(np.zeros(3), np.ones(3), UNIT, chunk=0)
+    with pytest.raises(ValueError, match="dtype"):
+        segments_blocked(np.zeros(3), np.ones(3), UNIT, dtype=np.int32)
+
+
+def _exact_blocked(s, e, lo, hi) -> bool:
+    """Rational-arithmetic reference: open box, segment t in [0, 1], positive length."""
+    t_in, t_out = Fraction(0), Fraction(1)
+    for a in range(3):
+        d = Fraction(e[a]) - Fraction(s[a])
+        if d == 0:
+            if not (lo[a] < s[a] < hi[a]):
+                return False
+            continue
+        t1, t2 = (Fraction(lo[a]) - s[a]) / d, (Fraction(hi[a]) - s[a]) / d
+        t_in, t_out = max(t_in, min(t1, t2)), min(t_out, max(t1, t2))
+    return t_out > t_in
+
+
+coord = st.integers(min_value=-6, max_value=6)
+point = st.tuples(coord, coord, coord)
+
+
+@st.composite
+def box(draw):
+    lo = draw(point)
+    size = draw(st.tuples(*[st.integers(min_value=1, max_value=5)] * 3))
+    return lo, tuple(a + b for a, b in zip(lo, size))
+
+
+@settings(max_examples=150, deadline=None)
+@given(boxes=st.lists(box(), min_size=1, max_size=4),
+       segs=st.lists(st.tuples(point, point), min_size=1, max_size=6))
+def test_matches_exact_rational_reference(boxes, segs):
+    # Integer geometry: any positive overlap is >= 1/144 of the segment, far above the
+    # tolerance, so the float answer must equal the exact one (touching cases included).
+    bm = BuildingMap(np.array([b[0] for b in boxes], float), np.array([b[1] for b in boxes], float))
+    start = np.array([s for s, _ in segs], float)
+    end = np.array([e for _, e in segs], float)
+    expected = [any(_exact_blocked(s, e, lo, hi) for lo, hi in boxes) for s, e in segs]
+    np.testing.assert_array_equal(blocked(start, end, bm), expected)
+    np.testing.assert_array_equal(blocked(start, end, bm, chunk=3), expected)
+
+
+# --- BuildingMap -------------------------------------------------------------------------
+
+
+def test_building_map_validation_and_roundtrip():
+    boxes = [dict(x_min_m=0, x_max_m=10, y_min_m=5, y_max_m=8, height_m=20),
+             dict(x_min_m=-3, x_max_m=-1, y_min_m=0, y_max_m=1, height_m=4.5)]
+    bm = BuildingMap.from_list(boxes)
+    assert bm.num_buildings == 2
+    np.testing.assert_array_equal(bm.lo_m, [[0, 5, 0], [-3, 0, 0]])
+    np.testing.assert_array_equal(bm.hi_m, [[10, 8, 20], [-1, 1, 4.5]])
+    assert bm.to_list() == [{k: float(v) for k, v in b.items()} for b in boxes]
+    assert BuildingMap.from_list(bm.to_list()) == bm
+    with pytest.raises(ValueError, match="lo_m < hi_m"):
+        BuildingMap(np.array([[0.0, 0, 0]]), np.array([[1.0, 0, 1]]))
+    with pytest.raises(ValueError, match="shape"):
+        BuildingMap(np.zeros((2, 2)), np.ones((2, 2)))
+    with pytest.raises(ValueError, match="height_m"):
+        BuildingMap.from_list([dict(x_min_m=0, x_max_m=1, y_min_m=0, y_max_m=1)])
+    with pytest.raises(ValueError):
+        bm.lo_m[0, 0] = 5.0  # read-only
+
+
+# --- ITU-R P.1410 generator -------------------------------------------------------------
+
+
+def test_generator_statistics_large_area():
+    # ITU-R P.1410 urban (Al-Hourani et al. 2014): alpha = 0.3, beta = 500 /km^2, gamma = 15 m.
+    alpha, beta, gamma = 0.3, 500.0, 15.0
+    side = 1000 * math.sqrt(alpha / beta)  # 24.49 m
+    bm = generate_buildings_itu_p1410(2000.0, 2000.0, alpha, beta, gamma,
+                                      np.random.default_rng(1))
+    expected_count = beta * 4.0  # 2 km x 2 km
+    # whole grid cells only: floor(2000 / 44.72) = 44 per axis -> 1936 (3.2 % under)
+    assert abs(bm.num_buildings - expected_count) / expected_count < 0.05
+    foot = (bm.hi_m[:, 0] - bm.lo_m[:, 0]) * (bm.hi_m[:, 1] - bm.lo_m[:, 1])
+    np.testing.assert_allclose(foot, side**2)
+    assert abs(foot.sum() / 4.0e6 - alpha) < 0.02
+    h = bm.hi_m[:, 2]
+    assert np.all(h > 0) and np.all(bm.lo_m[:, 2] == 0)
+    # Rayleigh mean gamma sqrt(pi/2) = 18.80 m; std of the mean 15*0.655/44 = 0.22 m -> 1 m.
+    assert abs(h.mean() - gamma * math.sqrt(math.pi / 2)) < 1.0
+    # buildings inside the area and disjoint (street width S = 1000/sqrt(beta) - W = 20.2 m)
+    assert bm.lo_m[:, :2].min() >= 0 and bm.hi_m[:, :2].max() <= 2000
+    xs = np.unique(bm.lo_m[:, 0])
+    np.testing.assert_allclose(np.diff(xs), 1000 / math.sqrt(beta))
+
+
+def test_generator_keep_out_clip_and_origin():
+    rng = np.random.default_rng(3)
+    full = generate_buildings_itu_p1410(500.0, 500.0, rng=np.random.default_rng(3))
+    assert full.num_buildings == 121  # floor(500 / 44.72) = 11 per axis
+    cut = generate_buildings_itu_p1410(500.0, 500.0, rng=rng, keep_out_xy_m=[(240, 240, 260, 260)],
+                                       max_height_m=30.0)
+    assert cut.hi_m[:, 2].max() <= 30.0
+    assert cut.num_buildings == 120  # the centre building is removed
+    # the other buildings keep their heights (draws are taken before removal)
+    keep = ~((full.lo_m[:, 0] < 260) & (full.hi_m[:, 0] > 240)
+             & (full.lo_m[:, 1] < 260) & (full.hi_m[:, 1] > 240))
+    np.testing.assert_allclose(cut.hi_m[:, 2], np.minimum(full.hi_m[keep, 2], 30.0))
+    shifted = generate_buildings_itu_p1410(500.0, 500.0, rng=np.random.default_rng(3),
+                                           origin_m=(-250.0, 100.0))
+    np.testing.assert_allclose(shifted.lo_m, full.lo_m + [-250.0, 100.0, 0.0])
+
+
+def test_generator_bad_inputs():
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="built_up_ratio"):
+        generate_buildings_itu_p1410(100, 100, 1.0, 500, 15, rng)
+    with pytest.raises(ValueError, match="area_x_m"):
+        generate_buildings_itu_p1410(0, 100, 0.3, 500, 15, rng)
+    with pytest.raises(ValueError, match="keep_out_xy_m"):
+        generate_buildings_itu_p1410(100, 100, 0.3, 500, 15, rng, keep_out_xy_m=[(5, 5, 0, 0)])
