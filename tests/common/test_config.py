@@ -97,5 +97,5 @@ def test_frozen_and_hash_ignores_name():
         cfg.users.num_users = 3  # type: ignore[misc]
     renamed = ScenarioConfig.model_validate({**cfg.model_dump(), "name": "other"})
     assert renamed.stable_hash() == cfg.stable_hash()
-    changed = load_scenario("small", {"users.rate_min_bps": 1.0e6})
+    changed = load_scenario("small", {"users.rate_min_bps": 3.0e6})
     assert changed.stable_hash() != cfg.stable_hash()

@@ -95,7 +95,7 @@ class UsersConfig(_Frozen):
     trace_path: str | None = Field(
         None, description="CSV with columns t_s,user,x_m,y_m (mobility='trace')."
     )
-    rate_min_bps: float = Field(2.0e6, gt=0, description="R_min per user, eq. (21b).")
+    rate_min_bps: float = Field(1.0e6, gt=0, description="R_min per user, eq. (21b).")
 
     @model_validator(mode="after")
     def _trace(self) -> "UsersConfig":
@@ -193,13 +193,13 @@ class AccessConfig(_Frozen):
         "agent", description="'agent': power branches in the action; 'fixed': constant split."
     )
     max_tx_power_dbm: float = Field(
-        30.0, ge=-10, le=50, description="P_max, eq. (21f), radiated power over all beams."
+        20.0, ge=-10, le=50, description="P_max, eq. (21f), radiated power over all beams."
     )
     power_levels: int = Field(
         16, ge=2, le=1000, description="p~ = P_max / power_levels is one power action step."
     )
     fixed_weak_power_fraction: float = Field(
-        0.8, gt=0.5, lt=1, description="NOMA with fixed power: share of the cluster's power "
+        0.8, gt=0.5, lt=1, description="NOMA: share of the cluster's power "
         "given to the weak user (the strong user gets the rest).",
     )
 

@@ -468,17 +468,26 @@ def _evaluate(
 def _initial_power(b: int, clusters: np.ndarray, params: WorldParams) -> np.ndarray:
     k = params.num_users
     acc = params.scenario.access
-    if acc.power_allocation == "fixed" and params.is_noma:
-        p_cluster = params.max_tx_power_w / params.num_clusters
+    rows = np.arange(b)[:, None]
+    if params.is_noma:
+        # Each cluster gets an equal share; the weak user (clusters[..., 1], the
+        # weaker at reset, pair_strong_weak) the larger part, as NOMA needs.
+        if acc.power_allocation == "fixed":
+            p_cluster = params.max_tx_power_w / params.num_clusters
+            weak = acc.fixed_weak_power_fraction * p_cluster
+            strong = p_cluster - weak
+        else:  # agent-controlled: the same split in whole power steps
+            units = acc.power_levels // params.num_clusters
+            weak_units = int(round(acc.fixed_weak_power_fraction * units))
+            weak = weak_units * params.power_step_w
+            strong = (units - weak_units) * params.power_step_w
         power = np.zeros((b, k))
-        rows = np.arange(b)[:, None]
-        # clusters[..., 0] is the stronger user at reset (pair_strong_weak).
-        power[rows, clusters[..., 0]] = (1 - acc.fixed_weak_power_fraction) * p_cluster
-        power[rows, clusters[..., 1]] = acc.fixed_weak_power_fraction * p_cluster
+        power[rows, clusters[..., 0]] = strong
+        power[rows, clusters[..., 1]] = weak
         return power
     if acc.power_allocation == "fixed":
         return np.full((b, k), params.max_tx_power_w / k)
-    # Agent-controlled: equal split in whole power steps.
+    # Agent-controlled OMA: equal split in whole power steps.
     return np.full((b, k), (acc.power_levels // k) * params.power_step_w)
 
 

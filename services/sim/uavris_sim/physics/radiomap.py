@@ -54,12 +54,12 @@ class BuildingMap:
     hi_m: np.ndarray
 
     def __post_init__(self):
-        lo = np.array(self.lo_m, dtype=np.float64).reshape(-1, 3) if np.size(self.lo_m) == 0 else (
-            np.array(self.lo_m, dtype=np.float64)
-        )
-        hi = np.array(self.hi_m, dtype=np.float64).reshape(-1, 3) if np.size(self.hi_m) == 0 else (
-            np.array(self.hi_m, dtype=np.float64)
-        )
+        lo = np.array(self.lo_m, dtype=np.float64)
+        hi = np.array(self.hi_m, dtype=np.float64)
+        if lo.size == 0:
+            lo = lo.reshape(0, 3)
+        if hi.size == 0:
+            hi = hi.reshape(0, 3)
         if lo.ndim != 2 or lo.shape[1] != 3:
             raise ValueError(f"lo_m must have shape (NB, 3), got {lo.shape}")
         if hi.shape != lo.shape:
@@ -71,6 +71,8 @@ class BuildingMap:
             raise ValueError(f"need lo_m < hi_m on every axis; building {int(bad[0])} violates it")
         object.__setattr__(self, "lo_m", _readonly(lo))
         object.__setattr__(self, "hi_m", _readonly(hi))
+        # Derived acceleration tables for segments_blocked, built on first use.
+        object.__setattr__(self, "_cache", {})
 
     @property
     def num_buildings(self) -> int:
@@ -198,12 +200,20 @@ def generate_buildings_itu_p1410(
     return BuildingMap(lo, hi)
 
 
+# --- segment test ---------------------------------------------------------------------
+
+# Below this many buildings the flat test is as fast as the two-level one.
+_FLAT_MAX_BUILDINGS = 32
+# Target buildings per tile of the two-level test (measured best for ~100-2000).
+_BUILDINGS_PER_TILE = 12
+
+
 def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768, dtype=np.float32):
     """Whether each segment runs through the interior of any building (slab test).
 
     start_m, end_m: (..., 3) float, segment ends in m; broadcast together.
     buildings: the boxes.
-    chunk: most (segment, building) pairs evaluated at once (bounds the
+    chunk: most (segment, box) pairs evaluated at once (bounds the
     temporaries to a few x chunk elements; the default fits in L2 cache).
     dtype: float32 (default, fast) or float64 for the per-pair arithmetic.
     Returns (...) bool, True = blocked (NLoS).
@@ -216,13 +226,16 @@ def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768,
     segment (start == end) is blocked iff the point is strictly inside a box.
 
     Method: per axis, the open slab ``lo < P_a(t) < hi`` is the t-interval
-    between ``(near - s)/d`` and ``(far - s)/d``; the segment is blocked iff
-    ``max(entries, 0) < min(exits, 1)``. Segments are grouped by the octant of
-    their direction, so near/far faces are fixed per group (no per-pair
-    min/max). A zero direction component gives an infinite inverse: +-inf
-    when the start is off the slab's planes (the slab then holds for all or
-    no t), NaN when it lies on one, and NaN compares False (not blocked), which
-    is exactly the grazing case.
+    between ``(near - s)/d`` and ``(far - s)/d``, where near/far are the faces
+    met first/last given the sign of d; the segment is blocked iff
+    ``max(entries, 0) + tol < min(exits, 1)``. A zero direction component
+    gives an infinite inverse: +-inf when the start is off the slab's planes
+    (the slab then holds for all or no t), NaN when it lies on one, and NaN
+    compares False (not blocked), which is exactly the in-plane grazing case.
+    With more than 32 buildings the test is two-level: buildings are grouped
+    into ~12-building tiles on an x/y quantile grid, segments are first tested
+    against each tile's bounding box (grown by a margin, so no candidate is
+    lost), and only candidate (segment, tile) pairs are tested exactly.
     """
     start = np.asarray(start_m, dtype=np.float64)
     end = np.asarray(end_m, dtype=np.float64)
@@ -234,97 +247,228 @@ def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768,
         raise ValueError("start_m and end_m must be finite")
     if int(chunk) < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk!r}")
+    chunk = int(chunk)
     dtype = np.dtype(dtype)
     if dtype not in _T_TOLERANCE:
         raise ValueError(f"dtype must be float32 or float64, got {dtype}")
     nb = buildings.num_buildings
     s = start.reshape(-1, 3)
-    n_seg = s.shape[0]
-    blocked = np.zeros(n_seg, dtype=bool)
-    if nb == 0 or n_seg == 0:
-        return blocked.reshape(out_shape)
+    if nb == 0 or s.shape[0] == 0:
+        return np.zeros(out_shape, dtype=bool)
+    seg = _Segments(s, end.reshape(-1, 3), dtype)
+    tol = dtype.type(_T_TOLERANCE[dtype])
+    if nb <= _FLAT_MAX_BUILDINGS:
+        hit = _octant_slab(seg, buildings.lo_m, buildings.hi_m, tol, chunk, pairs=False)
+    else:
+        hit = _two_level(seg, buildings, tol, chunk)
+    return hit.reshape(out_shape)
 
-    eps = dtype.type(_T_TOLERANCE[dtype])
-    e = end.reshape(-1, 3)
-    d = e - s
-    d += 0.0  # -0.0 -> +0.0, so a zero component has inverse +inf in the d >= 0 group
-    with np.errstate(divide="ignore"):
-        inv = (1.0 / d).astype(dtype)
-    s_t = s.astype(dtype)
-    lo_t = np.ascontiguousarray(buildings.lo_m.T, dtype=dtype)  # (3, NB)
-    hi_t = np.ascontiguousarray(buildings.hi_m.T, dtype=dtype)
 
-    neg = d < 0.0
-    octant = neg[:, 0] * 1 + neg[:, 1] * 2 + neg[:, 2] * 4
+class _Segments:
+    """Per-segment arrays shared by the stages (n segments)."""
+
+    def __init__(self, s: np.ndarray, e: np.ndarray, dtype: np.dtype):
+        self.s64, self.e64, self.dtype = s, e, dtype
+        d = e - s
+        d += 0.0  # -0.0 -> +0.0: a zero component then has inverse +inf and sign "+"
+        with np.errstate(divide="ignore"):
+            self.inv = (1.0 / d).astype(dtype)
+        self.s = s.astype(dtype)
+        self.flip = d < 0.0  # (n, 3): enter through hi, leave through lo
+        self.n = s.shape[0]
+
+
+def _skip_faces(flip_a: np.ndarray, s_a, e_a, lo_a, hi_a):
+    """(skip_near, skip_far) for axis a over all given segments and boxes.
+
+    A face can be dropped when its time is <= 0 (entry) or >= 1 (exit) for
+    every pair, since the clamps to [0, 1] then decide. For ground boxes and
+    segment ends above the ground this drops the floor: 3-4 of ~20 passes.
+    Strict tests where d can be 0 keep the NaN (in-plane) cases.
+    """
+    if flip_a.all():  # d < 0: near = hi, far = lo
+        return bool(hi_a.min() >= s_a.max()), bool(lo_a.max() <= e_a.min())
+    if not flip_a.any():  # d >= 0: near = lo, far = hi
+        return bool(lo_a.max() < s_a.min()), bool(hi_a.min() > e_a.max())
+    return False, False
+
+
+def _octant_slab(seg: _Segments, lo64, hi64, tol, chunk: int, pairs: bool):
+    """Flat slab test of every segment against every box.
+
+    lo64, hi64: (NB, 3) float64 box corners. tol: tolerance in t.
+    Returns (n,) bool (any box) or, with pairs, (n, NB) bool per pair.
+    Segments are grouped by the octant of their direction so the near and far
+    faces are fixed per group: no per-pair min/max of the two slab times.
+    Blocks are (boxes, segments): segments run along the contiguous axis, which
+    stays long even for few boxes (numpy is slow on short inner loops).
+    """
+    dtype = seg.dtype
+    nb = lo64.shape[0]
+    lo_c = lo64.astype(dtype)[:, :, None]  # (NB, 3, 1): per-box columns
+    hi_c = hi64.astype(dtype)[:, :, None]
+    s_rows = np.ascontiguousarray(seg.s.T)  # (3, n)
+    inv_rows = np.ascontiguousarray(seg.inv.T)
+    octant = seg.flip[:, 0] * 1 + seg.flip[:, 1] * 2 + seg.flip[:, 2] * 4
     order = np.argsort(octant, kind="stable")
     bounds = np.concatenate([[0], np.cumsum(np.bincount(octant, minlength=8))])
+    out = np.zeros((seg.n, nb) if pairs else seg.n, dtype=bool)
 
-    nb_block = min(nb, int(chunk))
-    rows = max(1, int(chunk) // nb_block)
-    buf_in = np.empty((rows, nb_block), dtype)
-    buf_out = np.empty((rows, nb_block), dtype)
-    buf_tmp = np.empty((rows, nb_block), dtype)
-    buf_cmp = np.empty((rows, nb_block), bool)
-    # Full-size constants: numpy's maximum/minimum against a scalar is ~2x
-    # slower than against an array of the same shape.
-    zeros = np.zeros((rows, nb_block), dtype)
-    ones = np.ones((rows, nb_block), dtype)
+    nb_block = min(nb, chunk)
+    cols = max(1, chunk // nb_block)
+    buf_in, buf_out, buf_tmp = (np.empty((nb_block, cols), dtype) for _ in range(3))
+    buf_cmp = np.empty((nb_block, cols), bool)
+    # Full-size constants: maximum/minimum against a scalar is ~2x slower.
+    zeros, ones = np.zeros((nb_block, cols), dtype), np.ones((nb_block, cols), dtype)
 
-    with np.errstate(invalid="ignore"):  # 0 * inf -> NaN is intended (see docstring)
+    with np.errstate(invalid="ignore"):  # 0 * inf -> NaN is intended
         for g in range(8):
             g0, g1 = int(bounds[g]), int(bounds[g + 1])
             if g0 == g1:
                 continue
             idx = order[g0:g1]
             flip = [(g >> a) & 1 for a in range(3)]
-            g_s, g_inv = s_t[idx], inv[idx]
-            g_s64, g_e64 = s[idx], e[idx]
-            g_blocked = np.zeros(idx.size, dtype=bool)
+            g_s, g_inv = s_rows[:, idx], inv_rows[:, idx]
+            g_s64, g_e64 = seg.s64[idx], seg.e64[idx]
+            g_any = None if pairs else np.zeros(idx.size, dtype=bool)
             for b0 in range(0, nb, nb_block):
                 b1 = min(nb, b0 + nb_block)
                 nbk = b1 - b0
-                lo_b, hi_b = buildings.lo_m[b0:b1], buildings.hi_m[b0:b1]
-                # (axis, near faces, far faces) still needed: a face whose time is
-                # <= 0 (entry) or >= 1 (exit) for every pair of this block cannot
-                # change the result and is skipped. For ground boxes and ends above
-                # the ground this drops one z face (the floor), 3 of ~18 passes.
                 near_terms, far_terms = [], []
                 for a in range(3):
-                    if flip[a]:  # d < 0: enter through hi, leave through lo
-                        if not hi_b[:, a].min() >= g_s64[:, a].max():
-                            near_terms.append((a, hi_t[a, b0:b1]))
-                        if not lo_b[:, a].max() <= g_e64[:, a].min():
-                            far_terms.append((a, lo_t[a, b0:b1]))
-                    else:  # d >= 0 (strict tests keep the d = 0 NaN cases)
-                        if not lo_b[:, a].max() < g_s64[:, a].min():
-                            near_terms.append((a, lo_t[a, b0:b1]))
-                        if not hi_b[:, a].min() > g_e64[:, a].max():
-                            far_terms.append((a, hi_t[a, b0:b1]))
-                for r0 in range(0, idx.size, rows):
-                    r1 = min(idx.size, r0 + rows)
-                    k = r1 - r0
-                    t_in, t_out = buf_in[:k, :nbk], buf_out[:k, :nbk]
-                    tmp, cmp = buf_tmp[:k, :nbk], buf_cmp[:k, :nbk]
+                    skip_near, skip_far = _skip_faces(
+                        np.full(1, bool(flip[a])), g_s64[:, a], g_e64[:, a],
+                        lo64[b0:b1, a], hi64[b0:b1, a],
+                    )
+                    near, far = (hi_c, lo_c) if flip[a] else (lo_c, hi_c)
+                    if not skip_near:
+                        near_terms.append((a, near[b0:b1, a]))
+                    if not skip_far:
+                        far_terms.append((a, far[b0:b1, a]))
+                for c0 in range(0, idx.size, cols):
+                    c1 = min(idx.size, c0 + cols)
+                    k = c1 - c0
+                    t_in, t_out = buf_in[:nbk, :k], buf_out[:nbk, :k]
+                    tmp, cmp = buf_tmp[:nbk, :k], buf_cmp[:nbk, :k]
                     for terms, acc, reduce_ in (
                         (near_terms, t_in, np.maximum),
                         (far_terms, t_out, np.minimum),
                     ):
                         for j, (a, face) in enumerate(terms):
                             target = acc if j == 0 else tmp
-                            np.subtract(face, g_s[r0:r1, a, None], out=target)
-                            target *= g_inv[r0:r1, a, None]
+                            np.subtract(face, g_s[a, c0:c1], out=target)
+                            target *= g_inv[a, c0:c1]
                             if j:
                                 reduce_(acc, tmp, out=acc)
                     if near_terms:
-                        np.maximum(t_in, zeros[:k, :nbk], out=t_in)
+                        np.maximum(t_in, zeros[:nbk, :k], out=t_in)
                     else:
                         t_in.fill(0.0)
                     if far_terms:
-                        np.minimum(t_out, ones[:k, :nbk], out=t_out)
+                        np.minimum(t_out, ones[:nbk, :k], out=t_out)
                     else:
                         t_out.fill(1.0)
-                    t_in += eps  # demand an overlap longer than the tolerance
+                    t_in += tol
                     np.greater(t_out, t_in, out=cmp)
-                    g_blocked[r0:r1] |= cmp.any(axis=1)
-            blocked[idx] = g_blocked
-    return blocked.reshape(out_shape)
+                    if pairs:
+                        out[idx[c0:c1], b0:b1] = cmp.T
+                    else:
+                        g_any[c0:c1] |= np.logical_or.reduce(cmp, axis=0)
+            if not pairs:
+                out[idx] = g_any
+    return out
+
+
+def _tiles(buildings: BuildingMap, dtype: np.dtype):
+    """Tile tables of the two-level test, cached on the map per dtype.
+
+    Returns (box_lo, box_hi, near, far): the tiles' grown bounding boxes
+    (T, 3) float64, and per axis a (Tb, 2T) table whose column j (j + T) holds
+    the lo (hi) faces of tile j's buildings, padded with NaN (a NaN box never
+    blocks: every comparison with NaN is False).
+    """
+    key = ("tiles", dtype.str)
+    cached = buildings._cache.get(key)
+    if cached is not None:
+        return cached
+    lo, hi = buildings.lo_m, buildings.hi_m
+    centre = 0.5 * (lo + hi)
+    per_axis = max(1, int(round(np.sqrt(lo.shape[0] / _BUILDINGS_PER_TILE))))
+    groups = []
+    for column in np.array_split(np.argsort(centre[:, 0], kind="stable"), per_axis):
+        by_y = column[np.argsort(centre[column, 1], kind="stable")]
+        groups += [g for g in np.array_split(by_y, per_axis) if g.size]
+    n_tiles, width = len(groups), max(g.size for g in groups)
+    t_lo = np.full((n_tiles, width, 3), np.nan)
+    t_hi = np.full((n_tiles, width, 3), np.nan)
+    box_lo, box_hi = np.empty((n_tiles, 3)), np.empty((n_tiles, 3))
+    for j, g in enumerate(groups):
+        t_lo[j, : g.size], t_hi[j, : g.size] = lo[g], hi[g]
+        box_lo[j], box_hi[j] = lo[g].min(axis=0), hi[g].max(axis=0)
+    # Grow the tile boxes well past float32 rounding so the coarse test keeps
+    # every segment that enters a building.
+    margin = 1e-3 + 1e-5 * float(np.abs(np.concatenate([lo, hi])).max())
+    near = [np.ascontiguousarray(np.concatenate([t_lo[:, :, a], t_hi[:, :, a]]).T, dtype=dtype)
+            for a in range(3)]
+    far = [np.ascontiguousarray(np.concatenate([t_hi[:, :, a], t_lo[:, :, a]]).T, dtype=dtype)
+           for a in range(3)]
+    cached = (box_lo - margin, box_hi + margin, near, far)
+    buildings._cache[key] = cached
+    return cached
+
+
+def _two_level(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarray:
+    box_lo, box_hi, near_tab, far_tab = _tiles(buildings, seg.dtype)
+    n_tiles = box_lo.shape[0]
+    # Coarse: which tiles' grown boxes does each segment enter (tolerance 0)?
+    cand = _octant_slab(seg, box_lo, box_hi, seg.dtype.type(0.0), chunk, pairs=True)
+    seg_idx, tile_idx = np.nonzero(cand)
+    out = np.zeros(seg.n, dtype=bool)
+    if seg_idx.size == 0:
+        return out
+    dtype = seg.dtype
+    width = near_tab[0].shape[0]
+    lo64, hi64 = buildings.lo_m, buildings.hi_m
+    # Fine: (Tb, pairs) layout, so the per-pair values are rows and every
+    # operation runs along a long contiguous axis.
+    terms = []
+    for a in range(3):
+        skip_near, skip_far = _skip_faces(
+            seg.flip[:, a], seg.s64[:, a], seg.e64[:, a], lo64[:, a], hi64[:, a]
+        )
+        terms.append((a, not skip_near, not skip_far))
+    cols = max(1, chunk // width)
+    n_pairs = seg_idx.size
+    zeros = np.zeros((width, min(cols, n_pairs)), dtype)
+    ones = np.ones((width, min(cols, n_pairs)), dtype)
+    with np.errstate(invalid="ignore"):
+        for p0 in range(0, n_pairs, cols):
+            p1 = min(n_pairs, p0 + cols)
+            ii, jj = seg_idx[p0:p1], tile_idx[p0:p1]
+            t_in = t_out = None
+            for a, use_near, use_far in terms:
+                col = jj + n_tiles * seg.flip[ii, a]  # picks lo or hi faces per pair
+                s_a, inv_a = seg.s[ii, a], seg.inv[ii, a]
+                if use_near:
+                    t = np.take(near_tab[a], col, axis=1)
+                    t -= s_a
+                    t *= inv_a
+                    t_in = t if t_in is None else np.maximum(t_in, t, out=t_in)
+                if use_far:
+                    t = np.take(far_tab[a], col, axis=1)
+                    t -= s_a
+                    t *= inv_a
+                    t_out = t if t_out is None else np.minimum(t_out, t, out=t_out)
+            k = p1 - p0
+            if t_in is None:
+                t_in = np.zeros((width, k), dtype)
+            else:
+                np.maximum(t_in, zeros[:, :k], out=t_in)
+            if t_out is None:
+                t_out = np.ones((width, k), dtype)
+            else:
+                np.minimum(t_out, ones[:, :k], out=t_out)
+            t_in += tol
+            hit = np.logical_or.reduce(t_out > t_in, axis=0)
+            out[ii[hit]] = True
+    return out
