@@ -20,7 +20,8 @@ from uavris_sim.physics.energy import (
 
 # Zeng Table I: W = 20 N, rho = 1.225, R = 0.4, A = 0.503, Omega = 300, Utip = 120,
 # s = 0.05, d0 = 0.6, k = 0.1, delta = 0.012, v0 = 4.03.
-P0 = 0.012 / 8 * 1.225 * 0.05 * 0.503 * 300**3 * 0.4**3  # Zeng eq. (12): delta/8 rho s A Omega^3 R^3
+# Zeng eq. (12): P0 = delta/8 rho s A Omega^3 R^3
+P0 = 0.012 / 8 * 1.225 * 0.05 * 0.503 * 300**3 * 0.4**3
 PI = 1.1 * 20**1.5 / math.sqrt(2 * 1.225 * 0.503)  # (1 + k) W^1.5 / sqrt(2 rho A)
 
 
@@ -46,7 +47,8 @@ def test_table_i_defaults():
     p = ZENG_TABLE_I
     assert (p.weight_n, p.air_density_kg_m3, p.rotor_radius_m, p.rotor_disc_area_m2) == (
         20.0, 1.225, 0.4, 0.503)
-    assert (p.blade_angular_velocity_rad_s, p.tip_speed_mps, p.rotor_solidity) == (300.0, 120.0, 0.05)
+    assert (p.blade_angular_velocity_rad_s, p.tip_speed_mps, p.rotor_solidity) == (
+        300.0, 120.0, 0.05)
     assert (p.fuselage_drag_ratio, p.induced_power_correction, p.profile_drag_coefficient) == (
         0.6, 0.1, 0.012)
     assert p.mean_induced_velocity_hover_mps == 4.03

@@ -211,3 +211,48 @@ def test_generator_bad_inputs():
         generate_buildings_itu_p1410(0, 100, 0.3, 500, 15, rng)
     with pytest.raises(ValueError, match="keep_out_xy_m"):
         generate_buildings_itu_p1410(100, 100, 0.3, 500, 15, rng, keep_out_xy_m=[(5, 5, 0, 0)])
+
+
+# --- the two-level path (more than 24 buildings) ------------------------------------------
+
+# 40 far-away boxes push the map onto the tiled path without touching the unit box's cases.
+_FAR_LO = np.array([[100.0 + 3 * i, 100.0 + 3 * j, 0.0] for i in range(8) for j in range(5)])
+UNIT_PLUS_FAR = BuildingMap(np.vstack([[0.0, 0, 0], _FAR_LO]),
+                            np.vstack([[1.0, 1, 1], _FAR_LO + 1]))
+
+
+@pytest.mark.parametrize("start,end,expected,what", CASES, ids=[c[3] for c in CASES])
+def test_closed_form_cases_on_tiled_path(start, end, expected, what):
+    assert UNIT_PLUS_FAR.num_buildings > 24
+    assert bool(blocked(start, end, UNIT_PLUS_FAR)) is expected
+    assert bool(blocked(end, start, UNIT_PLUS_FAR)) is expected
+
+
+@settings(max_examples=40, deadline=None)
+@given(boxes=st.lists(box(), min_size=25, max_size=40),
+       segs=st.lists(st.tuples(point, point), min_size=1, max_size=6))
+def test_tiled_path_matches_exact_rational_reference(boxes, segs):
+    bm = BuildingMap(np.array([b[0] for b in boxes], float), np.array([b[1] for b in boxes], float))
+    start = np.array([s for s, _ in segs], float)
+    end = np.array([e for _, e in segs], float)
+    expected = [any(_exact_blocked(s, e, lo, hi) for lo, hi in boxes) for s, e in segs]
+    np.testing.assert_array_equal(blocked(start, end, bm), expected)
+    np.testing.assert_array_equal(blocked(start, end, bm, chunk=7), expected)
+
+
+def test_city_matches_plain_slab_reference():
+    # Generated city, UAV at 100 m to handsets at 1.5 m and back: compare with the textbook
+    # slab test (Kay & Kajiya 1986 style min/max of the two slab times) in float64.
+    rng = np.random.default_rng(7)
+    bm = generate_buildings_itu_p1410(500.0, 500.0, rng=rng)
+    uav = np.c_[rng.uniform(0, 500, (64, 2)), np.full(64, 100.0)]
+    users = np.c_[rng.uniform(0, 500, (64, 5, 2)), np.full((64, 5, 1), 1.5)]
+    s = np.broadcast_to(uav[:, None, :], users.shape).reshape(-1, 1, 3)
+    d = users.reshape(-1, 1, 3) - s
+    t1, t2 = (bm.lo_m - s) / d, (bm.hi_m - s) / d
+    t_in = np.maximum(np.minimum(t1, t2).max(axis=-1), 0.0)
+    t_out = np.minimum(np.maximum(t1, t2).min(axis=-1), 1.0)
+    expected = (t_out > t_in).any(axis=-1).reshape(64, 5)
+    assert 0.2 < expected.mean() < 0.95  # a real mix of LoS and NLoS
+    np.testing.assert_array_equal(blocked(uav[:, None, :], users, bm), expected)
+    np.testing.assert_array_equal(blocked(users, uav[:, None, :], bm), expected)

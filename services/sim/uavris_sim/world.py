@@ -100,7 +100,6 @@ class WorldParams:
                     [b.model_dump() for b in s.buildings.boxes]
                 )
             elif s.buildings.source == "generated":
-                keep_out = None
                 rx, ry, _ = s.ris.position_m
                 # keep the RIS facade itself free: a 20 m square in front of it
                 keep_out = [(rx - 10.0, ry - 10.0, rx + 10.0, ry + 10.0)]
@@ -113,10 +112,8 @@ class WorldParams:
                     np.random.default_rng(s.buildings.map_seed),
                     keep_out_xy_m=keep_out,
                     max_height_m=s.buildings.max_height_m,
+                    origin_m=(s.area.x_min_m, s.area.y_min_m),
                 )
-                if s.area.x_min_m or s.area.y_min_m:
-                    offset = np.array([s.area.x_min_m, s.area.y_min_m, 0.0])
-                    buildings = radiomap.BuildingMap(buildings.lo_m + offset, buildings.hi_m + offset)
         trace = None
         if s.users.mobility == "trace":
             trace = mobility.TraceMobility.from_csv(s.users.trace_path)

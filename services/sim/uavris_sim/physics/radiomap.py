@@ -203,7 +203,7 @@ def generate_buildings_itu_p1410(
 # --- segment test ---------------------------------------------------------------------
 
 # Below this many buildings the flat test is as fast as the two-level one.
-_FLAT_MAX_BUILDINGS = 32
+_FLAT_MAX_BUILDINGS = 24
 # Target buildings per tile of the two-level test (measured best for ~100-2000).
 _BUILDINGS_PER_TILE = 12
 
@@ -232,7 +232,7 @@ def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768,
     gives an infinite inverse: +-inf when the start is off the slab's planes
     (the slab then holds for all or no t), NaN when it lies on one, and NaN
     compares False (not blocked), which is exactly the in-plane grazing case.
-    With more than 32 buildings the test is two-level: buildings are grouped
+    With more than 24 buildings the test is two-level: buildings are grouped
     into ~12-building tiles on an x/y quantile grid, segments are first tested
     against each tile's bounding box (grown by a margin, so no candidate is
     lost), and only candidate (segment, tile) pairs are tested exactly.
@@ -309,7 +309,8 @@ def _octant_slab(seg: _Segments, lo64, hi64, tol, chunk: int, pairs: bool):
     hi_c = hi64.astype(dtype)[:, :, None]
     s_rows = np.ascontiguousarray(seg.s.T)  # (3, n)
     inv_rows = np.ascontiguousarray(seg.inv.T)
-    octant = seg.flip[:, 0] * 1 + seg.flip[:, 1] * 2 + seg.flip[:, 2] * 4
+    f = seg.flip.view(np.uint8)
+    octant = f[:, 0] | (f[:, 1] << 1) | (f[:, 2] << 2)  # uint8: radix argsort
     order = np.argsort(octant, kind="stable")
     bounds = np.concatenate([[0], np.cumsum(np.bincount(octant, minlength=8))])
     out = np.zeros((seg.n, nb) if pairs else seg.n, dtype=bool)

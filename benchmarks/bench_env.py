@@ -1,0 +1,130 @@
+"""Simulator throughput, printed as JSON.
+
+Figures (all in one run, same machine state):
+- single env: Gymnasium ``UavRisEnv.step`` steps/s;
+- batched core at B = 1, 64, 1024: env-steps/s (B x batched steps per second);
+- the ceiling: a bare numpy kernel of the per-step math only (cascade channel,
+  ZF and rates on pre-drawn channels, no geometry, fading, radio map or
+  bookkeeping) at B = 1024;
+- ratios: batched(1024) / ceiling, batched(1024) / single.
+
+Each figure is the median of ``--repeats`` timed blocks. Usage:
+    python benchmarks/bench_env.py [--scenario paper-default] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+from uavris_sim import BatchedSim, make_env
+from uavris_sim.physics import noma, oma, ris
+from uavris_sim.physics.rng import BatchRng
+
+
+def _median_rate(fn, units_per_call: int, min_time_s: float, repeats: int) -> float:
+    fn()  # warm-up
+    rates = []
+    for _ in range(repeats):
+        n = 0
+        t0 = time.perf_counter()
+        while True:
+            fn()
+            n += 1
+            dt = time.perf_counter() - t0
+            if dt >= min_time_s:
+                break
+        rates.append(n * units_per_call / dt)
+    return float(np.median(rates))
+
+
+def bench_single(scenario: str, repeats: int) -> float:
+    env = make_env(scenario)
+    env.reset(seed=0)
+    nvec = env.action_space.nvec
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, nvec, size=(256, len(nvec)))
+    i = [0]
+
+    def step():
+        _, _, _, trunc, _ = env.step(actions[i[0] % 256])
+        i[0] += 1
+        if trunc:
+            env.reset()
+
+    return _median_rate(step, 1, 0.5, repeats)
+
+
+def bench_batched(scenario: str, b: int, repeats: int) -> float:
+    sim = BatchedSim(scenario, b)
+    sim.reset(0)
+    nvec = np.asarray(sim.action_nvec)
+    actions = np.random.default_rng(0).integers(0, nvec, size=(b, len(nvec)))
+
+    def step():
+        _, _, _, trunc, _ = sim.step(actions)
+        if trunc.all():
+            sim.reset(None)
+
+    return _median_rate(step, b, 0.5 if b < 1024 else 1.0, repeats)
+
+
+def bench_kernel(sim: BatchedSim, b: int, repeats: int) -> float:
+    """Cascade + ZF + rates on fixed random channels: the floor of any step."""
+    p = sim.params
+    k, m, n = p.num_users, p.num_antennas, p.num_elements
+    rng = BatchRng.from_seeds(np.arange(b))
+    h_d = rng.complex_normal((b, k, m))
+    h_r = rng.complex_normal((b, k, n))
+    H = rng.complex_normal((b, n, m))
+    theta = ris.phase_from_index(np.zeros((b, n), dtype=np.int64), 20)
+    phi = ris.reflection_coefficients(theta, 1.0)
+    power = np.full((b, k), p.max_tx_power_w / k)
+    clusters = np.tile(np.array([[0, 3], [1, 2]]), (b, 1, 1))
+
+    def kernel():
+        Hh = ris.combined_channel(h_d, h_r, H, phi)
+        if p.is_noma:
+            noma.noma_rates_bps(Hh, power, clusters, 1e-12, p.bandwidth_hz, p.rate_min_bps)
+        else:
+            oma.oma_rates_bps(Hh, power, 1e-12, p.bandwidth_hz)
+
+    return _median_rate(kernel, b, 1.0, repeats)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper-default")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args(argv)
+    sim = BatchedSim(args.scenario, 1024)
+    out = {
+        "benchmark": "bench_env",
+        "scenario": args.scenario,
+        "scenario_hash": sim.scenario.stable_hash(),
+        "machine": {"python": platform.python_version(), "numpy": np.__version__,
+                    "cpu_count": __import__("os").cpu_count()},
+        "repeats": args.repeats,
+        "single_env_steps_per_s": bench_single(args.scenario, args.repeats),
+        "batched_env_steps_per_s": {},
+    }
+    for b in (1, 64, 1024):
+        out["batched_env_steps_per_s"][str(b)] = bench_batched(args.scenario, b, args.repeats)
+    out["bare_kernel_env_steps_per_s_b1024"] = bench_kernel(sim, 1024, args.repeats)
+    b1024 = out["batched_env_steps_per_s"]["1024"]
+    out["ratio_batched1024_to_kernel"] = b1024 / out["bare_kernel_env_steps_per_s_b1024"]
+    out["ratio_batched1024_to_single"] = b1024 / out["single_env_steps_per_s"]
+    out["targets"] = {
+        "single_env_steps_per_s>=5000": out["single_env_steps_per_s"] >= 5000,
+        "batched1024>=200000": b1024 >= 200_000,
+        "batched1024/kernel>=0.5": out["ratio_batched1024_to_kernel"] >= 0.5,
+    }
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
