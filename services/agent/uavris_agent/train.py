@@ -133,7 +133,8 @@ def _pack(obj):
     if isinstance(obj, np.ndarray):
         arr = np.ascontiguousarray(obj)
         return {"__ndarray__": True, "dtype": arr.dtype.str, "shape": list(arr.shape),
-                "data": arr.tobytes()}
+                # b"" pickles as a call to bytes(), which weights_only refuses
+                "data": arr.tobytes() if arr.size else None}
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, dict):
@@ -146,7 +147,7 @@ def _pack(obj):
 def _unpack(obj):
     if isinstance(obj, dict):
         if obj.get("__ndarray__") is True:
-            arr = np.frombuffer(obj["data"], dtype=np.dtype(obj["dtype"]))
+            arr = np.frombuffer(obj["data"] or b"", dtype=np.dtype(obj["dtype"]))
             return arr.reshape(obj["shape"]).copy()
         return {k: _unpack(v) for k, v in obj.items()}
     if isinstance(obj, list):
@@ -183,8 +184,10 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         raw = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds for a damaged file
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"checkpoint {str(p)!r} is not readable: {reason[:200]}") from None
+        raise CheckpointError(
+            f"checkpoint {str(p)!r} is damaged or not a torch checkpoint "
+            f"({type(exc).__name__})"
+        ) from None
     if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{str(p)!r} is not a uavris training checkpoint")
     if raw.get("version") != CHECKPOINT_VERSION:
@@ -192,10 +195,14 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
             f"checkpoint {str(p)!r} has version {raw.get('version')!r}, this code reads "
             f"version {CHECKPOINT_VERSION}"
         )
-    missing = [k for k in ("algo", "scenario", "agent", "sim", "episodes_done") if k not in raw]
+    missing = [k for k in ("algo", "seed", "num_envs", "options", "overrides", "scenario",
+                           "agent", "sim", "episodes_done") if k not in raw]
     if missing:
         raise CheckpointError(f"checkpoint {str(p)!r} lacks {', '.join(missing)}")
-    return _unpack(raw)
+    try:
+        return _unpack(raw)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {str(p)!r} holds a damaged array ({exc})") from None
 
 
 def _format_value(v) -> str:
@@ -257,7 +264,7 @@ def write_learning_curve(path: Path, rows: list[dict[str, float]], title: str) -
     os.replace(tmp, path)
 
 
-def _prepare_out_dir(out: Path, force: bool) -> None:
+def _prepare_out_dir(out: Path, force: bool, resumable: bool = True) -> None:
     """Refuse a non-empty folder unless ``force``; with ``force``, remove run files only."""
     if out.exists() and not out.is_dir():
         raise TrainError(f"output path {str(out)!r} exists and is not a directory")
@@ -265,9 +272,10 @@ def _prepare_out_dir(out: Path, force: bool) -> None:
         present = sorted(p.name for p in out.iterdir())
         if present and not force:
             shown = ", ".join(present[:4]) + (", ..." if len(present) > 4 else "")
+            also = " or resume=True (--resume) to continue it" if resumable else ""
             raise TrainError(
                 f"output directory {str(out)!r} is not empty ({shown}); pass force=True "
-                f"(--force) to overwrite it or resume=True (--resume) to continue it"
+                f"(--force) to overwrite it{also}"
             )
         if force:
             for name in RUN_FILES:
@@ -546,7 +554,7 @@ def evaluate(
                 f"evaluation output {str(out)!r} is the training run's own directory; "
                 f"choose another folder"
             )
-        _prepare_out_dir(out, force)
+        _prepare_out_dir(out, force, resumable=False)
         _write_metrics_file(out / METRICS_NAME, [])
     bar = _Progress(progress, episodes, 0, f"eval {ckpt['algo']}/{sc.name}")
 

@@ -14,6 +14,13 @@ with :class:`QueueSubscription`. Exceptions raised by callbacks are logged and d
 Congestion control: ``publish(..., reliable_block=True)`` (State, Action, Control)
 blocks the publisher when the transmit queue is full instead of dropping - a dropped
 action would deadlock the lockstep loop. ``reliable_block=False`` (Telemetry) drops.
+
+Request/reply (run control): ``declare_queryable(key, handler)`` answers queries on a
+concrete key with ``handler(key, payload) -> bytes | None``, called on a worker thread
+owned by the bus (not the transport thread), so a handler may publish, subscribe and
+take its time; ``query(key_expr, payload, timeout_s)`` returns the ``(key, payload)``
+replies of every matching queryable. A query reaches only queryables whose declaration
+has already arrived: an empty answer right after a peer appeared means "ask again".
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ log = logging.getLogger(__name__)
 
 SampleCallback = Callable[[str, bytes], None]
 TokenCallback = Callable[[str, bool], None]
+QueryHandler = Callable[[str, bytes], "bytes | None"]
 
 
 @runtime_checkable
@@ -59,6 +67,16 @@ class Bus(Protocol):
         """``on_change(key, True)`` when a matching token appears, ``(key, False)`` when it
         goes (undeclared, or its session closed or was lost); with ``history`` the tokens
         alive now are reported first."""
+
+    def declare_queryable(self, key: str, handler: QueryHandler) -> Handle:
+        """Answer queries matching the concrete ``key``: ``handler(key, payload)`` returns
+        the reply payload (None: no reply). Runs on a bus worker thread, one query at a time."""
+
+    def query(self, key_expr: str, payload: bytes, *,
+              timeout_s: float = 2.0) -> list[tuple[str, bytes]]:
+        """Send ``payload`` to every queryable matching ``key_expr``; their replies as
+        ``(key, payload)``, after all answered or ``timeout_s`` passed (empty at once when
+        no queryable is known)."""
 
     def close(self) -> None:
         """Undeclare everything declared through this bus and disconnect. Idempotent."""
@@ -145,6 +163,51 @@ def _safe_call(fn: Callable[..., None], *args: object) -> None:
         log.exception("bus callback %r failed", fn)
 
 
+def _answer(handler: QueryHandler, key: str, payload: bytes) -> bytes | None:
+    """Run a query handler; a failure is logged and answered with no reply."""
+    try:
+        reply = handler(key, payload)
+    except Exception:  # noqa: BLE001 - a failing handler must not kill the worker
+        log.exception("query handler %r failed", handler)
+        return None
+    if reply is not None and not isinstance(reply, (bytes, bytearray, memoryview)):
+        log.error("query handler %r returned %s, not bytes", handler, type(reply).__name__)
+        return None
+    return None if reply is None else bytes(reply)
+
+
+class _QueryWorker:
+    """One thread answering the queries of one queryable, in arrival order."""
+
+    _STOP = object()
+
+    def __init__(self, key: str, handler: QueryHandler):
+        self.key = key
+        self.handler = handler
+        self.queue: queue.Queue = queue.Queue()
+        self.thread = threading.Thread(target=self._run, name=f"queryable {key}", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while True:
+            query = self.queue.get()
+            if query is self._STOP:
+                return
+            try:
+                with query:  # drop() on exit finalizes the query for the querier
+                    payload = query.payload.to_bytes() if query.payload is not None else b""
+                    reply = _answer(self.handler, str(query.key_expr), payload)
+                    if reply is not None:
+                        query.reply(self.key, reply)
+            except Exception:  # noqa: BLE001 - e.g. the session closed meanwhile
+                log.exception("answering a query on %s failed", self.key)
+
+    def stop(self) -> None:
+        self.queue.put(self._STOP)
+        if threading.current_thread() is not self.thread:
+            self.thread.join(timeout=5.0)
+
+
 # --- zenoh -----------------------------------------------------------------------------
 
 
@@ -226,6 +289,43 @@ class ZenohBus:
         sub = self._session.liveliness().declare_subscriber(key_expr, on_sample, history=history)
         return self._register(sub, sub.undeclare)
 
+    def declare_queryable(self, key: str, handler: QueryHandler) -> _Handle:
+        check_key(key, wildcards=False)
+        worker = _QueryWorker(key, handler)
+        try:
+            # The zenoh callback only enqueues: the handler runs on the worker thread.
+            queryable = self._session.declare_queryable(key, worker.queue.put)
+        except BaseException:
+            worker.stop()
+            raise
+
+        def undeclare() -> None:
+            try:
+                queryable.undeclare()
+            finally:
+                worker.stop()
+        return self._register(queryable, undeclare)
+
+    def query(self, key_expr: str, payload: bytes, *,
+              timeout_s: float = 2.0) -> list[tuple[str, bytes]]:
+        check_key(key_expr, wildcards=True)
+        if not timeout_s > 0:
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("bus is closed")
+        replies = self._session.get(
+            key_expr, payload=bytes(payload), timeout=float(timeout_s),
+            target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE)
+        out: list[tuple[str, bytes]] = []
+        for reply in replies:  # ends when every queryable answered or at the timeout
+            if reply.ok is not None:
+                out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+            else:
+                log.warning("query %s: error reply %r", key_expr,
+                            reply.err.payload.to_bytes()[:200])
+        return out
+
     def close(self) -> None:
         with self._lock:
             if self._closed:
@@ -289,6 +389,7 @@ class InMemoryNetwork:
         self._subs: dict[int, tuple[str, SampleCallback, InMemoryBus]] = {}
         self._watchers: dict[int, tuple[str, TokenCallback, InMemoryBus]] = {}
         self._tokens: dict[int, tuple[str, InMemoryBus]] = {}
+        self._queryables: dict[int, tuple[str, QueryHandler, InMemoryBus]] = {}
         self._queue: queue.Queue | None = None
         if threaded:
             self._queue = queue.Queue()
@@ -365,6 +466,28 @@ class InMemoryNetwork:
         with self._lock:
             self._watchers.pop(wid, None)
 
+    def add_queryable(self, key: str, handler: QueryHandler, bus: InMemoryBus) -> int:
+        with self._lock:
+            qid = next(self._ids)
+            self._queryables[qid] = (key, handler, bus)
+            return qid
+
+    def remove_queryable(self, qid: int) -> None:
+        with self._lock:
+            self._queryables.pop(qid, None)
+
+    def query(self, key_expr: str, payload: bytes) -> list[tuple[str, bytes]]:
+        """Call every matching handler in the caller's thread (outside the lock)."""
+        with self._lock:
+            targets = [(key, handler) for key, handler, _ in self._queryables.values()
+                       if key_matches(key_expr, key)]
+        out = []
+        for key, handler in targets:
+            reply = _answer(handler, key_expr, payload)
+            if reply is not None:
+                out.append((key, reply))
+        return out
+
     def alive_tokens(self) -> list[str]:
         """Keys of the tokens alive now (test helper)."""
         with self._lock:
@@ -424,6 +547,26 @@ class InMemoryBus:
         check_key(key_expr, wildcards=True)
         wid = self.network.add_watcher(key_expr, on_change, self, history)
         return self._track(lambda: self.network.remove_watcher(wid))
+
+    def declare_queryable(self, key: str, handler: QueryHandler) -> _Handle:
+        """Handlers run in the querying thread (synchronously), one query at a time."""
+        self._check_open()
+        check_key(key, wildcards=False)
+        lock = threading.Lock()
+
+        def serialized(k: str, payload: bytes) -> bytes | None:
+            with lock:
+                return handler(k, payload)
+        qid = self.network.add_queryable(key, serialized, self)
+        return self._track(lambda: self.network.remove_queryable(qid))
+
+    def query(self, key_expr: str, payload: bytes, *,
+              timeout_s: float = 2.0) -> list[tuple[str, bytes]]:
+        self._check_open()
+        check_key(key_expr, wildcards=True)
+        if not timeout_s > 0:
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
+        return self.network.query(key_expr, bytes(payload))
 
     def close(self) -> None:
         with self._lock:

@@ -12,6 +12,11 @@ Two encodings:
 * **JSON** (``model_dump_json``) for everything else, and for logging States and
   Actions to MCAP.
 
+A State may also carry ``info_arrays``: named per-env arrays (batch first; dtype
+float64, float32, int64 or bool), sent in binary as header entries named
+``info_arrays.<name>`` after the fixed arrays, so a B=1024 batch of rates and
+energies costs no JSON.
+
 Every decoder raises :class:`MessageError` and nothing else, whatever bytes it gets.
 
 Models are strict (no ``"1"`` -> 1, no ``True`` -> 1), forbid unknown fields and
@@ -22,6 +27,7 @@ snapshots in tests/common/schemas when the wire format changes) and a ``kind`` t
 from __future__ import annotations
 
 import json
+import re
 import struct
 from typing import Annotated, Any, ClassVar, Literal, TypeVar, Union
 
@@ -48,6 +54,11 @@ _LEN = struct.Struct("<I")
 _PREFIX = len(BINARY_MAGIC) + _LEN.size
 MAX_HEADER_BYTES = 1 << 20  # a header is a few hundred bytes; refuse absurd lengths early
 _ALIGN = 8
+#: dtypes an ``info_arrays`` entry may have (JSON input: bool, int -> int64, float -> float64).
+INFO_ARRAY_DTYPES = (np.dtype("<f8"), np.dtype("<f4"), np.dtype("<i8"), np.dtype("|b1"))
+INFO_ARRAY_NAME = r"[a-z][a-z0-9_]{0,63}"
+MAX_INFO_ARRAYS = 64
+_INFO_NAME_RE = re.compile(INFO_ARRAY_NAME)
 
 
 class MessageError(ValueError):
@@ -105,6 +116,60 @@ def _array_type(dtype: str, ndim: int, description: str) -> Any:
     ]
 
 
+def _validate_info_arrays(value: Any) -> dict[str, np.ndarray]:
+    """name -> ndarray (1-4 dims, dtype in INFO_ARRAY_DTYPES, finite floats)."""
+    if not isinstance(value, dict):
+        raise ValueError(f"expected a dict of arrays, got {type(value).__name__}")
+    if len(value) > MAX_INFO_ARRAYS:
+        raise ValueError(f"at most {MAX_INFO_ARRAYS} info arrays, got {len(value)}")
+    out: dict[str, np.ndarray] = {}
+    for name, item in value.items():
+        if not isinstance(name, str) or _INFO_NAME_RE.fullmatch(name) is None:
+            raise ValueError(f"info array names must match ^{INFO_ARRAY_NAME}$, got {name!r}")
+        if isinstance(item, (str, bytes, dict)) or item is None:
+            raise ValueError(f"info_arrays[{name!r}] must be an array, got {type(item).__name__}")
+        arr = item if isinstance(item, np.ndarray) else np.asarray(item)
+        if arr.dtype not in INFO_ARRAY_DTYPES:
+            if arr.dtype.kind == "i":
+                arr = arr.astype("<i8")
+            elif arr.dtype.kind == "f":
+                arr = arr.astype("<f8")
+            elif arr.dtype.kind == "b":
+                arr = arr.astype("|b1")
+            else:
+                raise ValueError(f"info_arrays[{name!r}] dtype {arr.dtype} is not one of "
+                                 f"float64, float32, int64, bool")
+        if not 1 <= arr.ndim <= 4:
+            raise ValueError(f"info_arrays[{name!r}] must have 1-4 dims, got shape {arr.shape}")
+        if arr.dtype.kind == "f" and arr.size and not np.isfinite(arr).all():
+            raise ValueError(f"info_arrays[{name!r}] contains NaN or inf")
+        out[name] = arr
+    return out
+
+
+InfoArrays = Annotated[
+    dict[str, np.ndarray],
+    PlainValidator(_validate_info_arrays),
+    PlainSerializer(lambda d: {k: v.tolist() for k, v in d.items()}, when_used="json"),
+    WithJsonSchema({
+        "type": "object",
+        "propertyNames": {"pattern": f"^{INFO_ARRAY_NAME}$"},
+        "additionalProperties": {"type": "array"},
+        "description": "per-env info arrays, batch first (name -> nested lists)",
+    }),
+]
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equality that understands ndarrays (also inside dicts)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.shape == b.shape
+                and a.dtype == b.dtype and np.array_equal(a, b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    return a == b
+
+
 def _to_plain(value: Any) -> Any:
     """numpy arrays/scalars and tuples -> lists/Python scalars (the models are strict)."""
     if isinstance(value, np.ndarray):
@@ -123,12 +188,15 @@ class _Message(BaseModel):
 
     schema_version: Literal[1] = SCHEMA_VERSION
     _array_fields: ClassVar[dict[str, np.dtype]] = {}
+    #: name of a dict-of-arrays field sent as binary arrays too (State.info_arrays)
+    _array_dict_field: ClassVar[str | None] = None
 
     @model_validator(mode="before")
     @classmethod
     def _plain_inputs(cls, data: Any) -> Any:
         if isinstance(data, dict):
-            return {k: (v if k in cls._array_fields else _to_plain(v)) for k, v in data.items()}
+            keep = set(cls._array_fields) | {cls._array_dict_field}
+            return {k: (v if k in keep else _to_plain(v)) for k, v in data.items()}
         return data
 
     def __eq__(self, other: object) -> bool:
@@ -140,7 +208,7 @@ class _Message(BaseModel):
             if isinstance(a, np.ndarray):
                 if not (isinstance(b, np.ndarray) and a.shape == b.shape and np.array_equal(a, b)):
                     return False
-            elif a != b:
+            elif not _same(a, b):
                 return False
         return True
 
@@ -191,6 +259,8 @@ class State(_Message):
 
     ``observations`` (B, obs_dim) float32; ``rewards`` (B,) float64; ``terminated`` and
     ``truncated`` (B,) bool. ``step`` counts env steps within ``episode`` (0 = reset).
+    ``info_arrays``: per-env physics arrays, batch first (e.g. ``energy_j`` (B,) J,
+    ``rates_bps`` (B, K) bit/s), binary on the wire.
     """
 
     kind: Literal["state"] = "state"
@@ -202,10 +272,12 @@ class State(_Message):
     terminated: _array_type("|b1", 1, "(B,) bool, episode ended by the MDP")
     truncated: _array_type("|b1", 1, "(B,) bool, episode cut by the time limit")
     info: dict[str, JsonValue] | None = None
+    info_arrays: InfoArrays = Field(default_factory=dict)
 
     _array_fields: ClassVar[dict[str, np.dtype]] = {
         "observations": np.dtype("<f4"), "rewards": np.dtype("<f8"),
         "terminated": np.dtype("|b1"), "truncated": np.dtype("|b1")}
+    _array_dict_field: ClassVar[str | None] = "info_arrays"
 
     @model_validator(mode="after")
     def _shapes(self) -> State:
@@ -215,6 +287,10 @@ class State(_Message):
         for name in ("rewards", "terminated", "truncated"):
             if getattr(self, name).shape != (b,):
                 raise ValueError(f"{name} must have shape ({b},), got {getattr(self, name).shape}")
+        for name, arr in self.info_arrays.items():
+            if arr.shape[0] != b:
+                raise ValueError(f"info_arrays[{name!r}] must have {b} rows (batch first), "
+                                 f"got shape {arr.shape}")
         return self
 
     @property
@@ -334,6 +410,9 @@ class Status(_Message):
         default_factory=dict, description="e.g. malformed_actions, stale_actions, rerequests")
     reason: str | None = None
     wall_time_s: NonNegFloat = 0.0
+    assignment_id: str | None = Field(
+        None, pattern=f"^{ID_PATTERN}$",
+        description="the start_run this status belongs to (a resumed run gets a new one)")
 
 
 class Control(_Message):
@@ -354,12 +433,44 @@ class Control(_Message):
         return self
 
 
+RunState = Literal["idle", "queued", "running", "completed", "failed", "stopped"]
+
+
+class ControlReply(_Message):
+    """A node's answer to a Control query (every command, accepted or not).
+
+    ``runs``: the node's runs and their state (finished ones too, most recent last);
+    a node is idle for one more run while fewer than ``max_runs`` are queued or running.
+    ``payload`` of an accepted start_run: e.g. ``start_episode`` of a resumed run.
+    """
+
+    kind: Literal["control_reply"] = "control_reply"
+    node_id: NodeId
+    node_kind: Literal["sim", "agent"]
+    command: Literal["start_run", "stop_run", "ping"]
+    ok: bool
+    run_id: RunId | None = None
+    reason: str | None = None
+    max_runs: PosInt = 1
+    runs: dict[str, RunState] = Field(default_factory=dict)
+    payload: dict[str, JsonValue] = Field(default_factory=dict)
+
+    @property
+    def active_runs(self) -> list[str]:
+        return [r for r, st in self.runs.items() if st in ("queued", "running")]
+
+    @property
+    def free_slots(self) -> int:
+        return max(self.max_runs - len(self.active_runs), 0)
+
+
 MODELS: dict[str, type[_Message]] = {
     "EnvSpec": EnvSpec, "State": State, "Action": Action,
     "Telemetry": Telemetry, "Status": Status, "Control": Control,
+    "ControlReply": ControlReply,
 }
 
-AnyMessage = Annotated[Union[EnvSpec, State, Action, Telemetry, Status, Control],
+AnyMessage = Annotated[Union[EnvSpec, State, Action, Telemetry, Status, Control, ControlReply],
                        Field(discriminator="kind")]
 _ANY_ADAPTER: TypeAdapter[Any] = TypeAdapter(AnyMessage)
 
@@ -419,13 +530,20 @@ def _pad(n: int) -> int:
 
 def _encode_binary(msg: _Message) -> bytes:
     arrays = type(msg)._array_fields
-    fields = msg.model_dump(mode="json", exclude=set(arrays))
+    dict_field = type(msg)._array_dict_field
+    exclude = set(arrays) | ({dict_field} if dict_field else set())
+    fields = msg.model_dump(mode="json", exclude=exclude)
     parts: list[Any] = []
     specs = []
     for name, dtype in arrays.items():
         arr = np.ascontiguousarray(getattr(msg, name), dtype=dtype)
         specs.append([name, dtype.str, list(arr.shape)])
         parts.append(arr)
+    if dict_field:
+        for name, value in getattr(msg, dict_field).items():
+            arr = np.ascontiguousarray(value)
+            specs.append([f"{dict_field}.{name}", arr.dtype.str, list(arr.shape)])
+            parts.append(arr)
     header = json.dumps({"fields": fields, "arrays": specs}, separators=(",", ":")).encode()
     header += b" " * _pad(_PREFIX + len(header))
     out = [BINARY_MAGIC, _LEN.pack(len(header)), header]
@@ -458,21 +576,38 @@ def _decode_binary(payload: Any, model: type[M]) -> M:
         raise MessageError(f"{name} payload: header must be {{'fields': {{...}}, "
                            f"'arrays': [...]}}")
     expected = model._array_fields
+    dict_field = model._array_dict_field
+    prefix = f"{dict_field}." if dict_field else None
     fields: dict[str, Any] = header["fields"]
-    clash = set(fields) & set(expected)
+    clash = set(fields) & (set(expected) | ({dict_field} if dict_field else set()))
     if clash:
         raise MessageError(f"{name} payload: array fields {sorted(clash)} given as scalars")
     arrays: dict[str, np.ndarray] = {}
+    extra: dict[str, np.ndarray] = {}
     offset = _PREFIX + hlen
+    allowed_extra = {d.str: d for d in INFO_ARRAY_DTYPES}
     for spec in header["arrays"]:
-        if (not isinstance(spec, list) or len(spec) != 3 or spec[0] not in expected
-                or spec[0] in arrays):
-            raise MessageError(f"{name} payload: bad or repeated array entry {spec!r:.80}")
+        if not isinstance(spec, list) or len(spec) != 3 or not isinstance(spec[0], str):
+            raise MessageError(f"{name} payload: bad array entry {spec!r:.80}")
         aname, dtype_str, shape = spec
-        dtype = expected[aname]
-        if dtype_str != dtype.str:
-            raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r}, "
-                               f"expected {dtype.str!r}")
+        if prefix is not None and aname.startswith(prefix):
+            key = aname[len(prefix):]
+            if _INFO_NAME_RE.fullmatch(key) is None or key in extra \
+                    or len(extra) >= MAX_INFO_ARRAYS:
+                raise MessageError(f"{name} payload: bad or repeated array entry {spec!r:.80}")
+            if dtype_str not in allowed_extra:
+                raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r} is not one of "
+                                   f"{sorted(allowed_extra)}")
+            dtype = allowed_extra[dtype_str]
+            target = extra
+        else:
+            if aname not in expected or aname in arrays:
+                raise MessageError(f"{name} payload: bad or repeated array entry {spec!r:.80}")
+            dtype = expected[aname]
+            if dtype_str != dtype.str:
+                raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r}, "
+                                   f"expected {dtype.str!r}")
+            key, target = aname, arrays
         if (not isinstance(shape, list) or not 1 <= len(shape) <= 4
                 or not all(type(d) is int and d >= 0 for d in shape)):
             raise MessageError(f"{name} payload: {aname} shape {shape!r:.80} is not a "
@@ -489,13 +624,15 @@ def _decode_binary(payload: Any, model: type[M]) -> M:
         if dtype.kind == "b" and nbytes and raw.max() > 1:
             raise MessageError(f"{name} payload: {aname} holds non-boolean bytes")
         # Copy: the result must not pin (or alias) the transport buffer, and must be writable.
-        arrays[aname] = raw.view(dtype).reshape(shape).copy()
+        target[key] = raw.view(dtype).reshape(shape).copy()
         offset = end + _pad(nbytes)
     if set(arrays) != set(expected):
         raise MessageError(f"{name} payload: arrays {sorted(arrays)}, expected "
                            f"{sorted(expected)}")
     if offset != len(buf):
         raise MessageError(f"{name} payload: {len(buf) - offset} trailing bytes")
+    if extra:
+        arrays[dict_field] = extra
     try:
         return model.model_validate({**fields, **arrays})
     except ValidationError as exc:

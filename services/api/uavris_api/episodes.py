@@ -1,0 +1,116 @@
+"""Finished MCAP episode files of a run: paths, listing and decoded summaries.
+
+Only complete files are ever served: the simulator writes ``<n>.mcap.part`` and renames
+it when the episode is finished (``uavris_common.episode_log``), and the listing and the
+path lookup here only see ``NNNNNN.mcap`` names. Paths are built by
+``uavris_common.settings.episode_path`` from a validated run id and an int index, so a
+request can never name a file outside the run's folder.
+
+Summaries (a read of the MCAP summary section, ~1 ms) are cached per
+``(path, mtime, size)``, so a rewritten file is read again.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+from uavris_common.episode_log import EpisodeLogError, EpisodeSummary, read_episode
+from uavris_common.settings import MAX_EPISODE, episode_path, list_episodes
+
+STEP_TOPICS = ("/telemetry", "/action")  # first one present counts the env steps
+
+
+@dataclass(frozen=True)
+class EpisodeFile:
+    index: int
+    path: Path
+    bytes: int
+    summary: EpisodeSummary | None  # None: unreadable (reported, never a 500)
+
+    @property
+    def steps(self) -> int:
+        if self.summary is None:
+            return 0
+        result = self.summary.metadata.get("result", {})
+        if "steps" in result:
+            value = _number(result["steps"])
+            if value is not None:
+                return int(value)
+        for topic in STEP_TOPICS:
+            if self.summary.message_counts.get(topic):
+                return self.summary.message_counts[topic]
+        return 0
+
+    def result_value(self, *names: str) -> float | None:
+        if self.summary is None:
+            return None
+        for record in ("result", "episode"):
+            data = self.summary.metadata.get(record, {})
+            for name in names:
+                if name in data:
+                    value = _number(data[name])
+                    if value is not None:
+                        return value
+        return None
+
+
+def _number(text: str) -> float | None:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) else None
+
+
+class EpisodeIndex:
+    def __init__(self, data_dir: Path, cache_size: int = 4096):
+        self.data_dir = Path(data_dir)
+        self._cache: OrderedDict[tuple[str, int, int], EpisodeSummary | None] = OrderedDict()
+        self._cache_size = cache_size
+        self._lock = threading.Lock()
+
+    def path(self, run_id: str, index: int) -> Path | None:
+        """The finished file of episode ``index``, or None. ``run_id`` must be validated."""
+        if not 0 <= index <= MAX_EPISODE:
+            return None
+        path = episode_path(self.data_dir, run_id, index)
+        return path if path.is_file() else None
+
+    def _summary(self, path: Path, st_mtime_ns: int, st_size: int) -> EpisodeSummary | None:
+        key = (str(path), st_mtime_ns, st_size)
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+        try:
+            summary: EpisodeSummary | None = read_episode(path)
+        except (EpisodeLogError, OSError):
+            summary = None
+        with self._lock:
+            self._cache[key] = summary
+            while len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+        return summary
+
+    def get(self, run_id: str, index: int) -> EpisodeFile | None:
+        path = self.path(run_id, index)
+        if path is None:
+            return None
+        try:
+            st = path.stat()
+        except OSError:
+            return None
+        return EpisodeFile(index, path, st.st_size, self._summary(path, st.st_mtime_ns,
+                                                                  st.st_size))
+
+    def list(self, run_id: str) -> list[EpisodeFile]:
+        out = []
+        for index in list_episodes(self.data_dir, run_id):
+            ep = self.get(run_id, index)
+            if ep is not None:
+                out.append(ep)
+        return out

@@ -1,0 +1,211 @@
+"""Request and response bodies of the REST API (pydantic v2).
+
+Requests are strict (no ``"4"`` or ``true`` for an int) and forbid unknown fields;
+ids follow the shared id rule of ``uavris_common.topics``.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, JsonValue, model_validator
+from uavris_common.config import ScenarioConfig
+from uavris_common.topics import ID_PATTERN
+
+from .store import RunRecord
+
+ScenarioName = Annotated[str, Field(pattern=f"^{ID_PATTERN}$", min_length=1, max_length=64,
+                                    description="Scenario name (letters, digits, '_', '-').")]
+RunStatus = Literal["queued", "running", "completed", "failed", "stopped"]
+Algorithm = Literal["ddqn", "dqn", "qlearning", "random", "static", "greedy"]
+
+MAX_EPISODES = 100_000
+MAX_NUM_ENVS = 4096
+MAX_SEED = 2**32 - 1
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class _Response(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+def _utc(ts: float | None) -> datetime | None:
+    return None if ts is None else datetime.fromtimestamp(ts, tz=timezone.utc)
+
+
+# --- health ----------------------------------------------------------------------------
+
+
+class NodeInfo(_Response):
+    kind: str = Field(description="'sim' or 'agent'.")
+    node_id: str
+    state: str | None = Field(None, description="Last reported state (idle, running, ...).")
+    run_id: str | None = Field(None, description="Run the node last reported on.")
+
+
+class Health(_Response):
+    status: Literal["ok"]
+    zenoh: Literal["connected", "disabled"]
+    nodes: list[NodeInfo]
+    runs: dict[str, int] = Field(description="Number of runs per status.")
+    run_control: bool = Field(description="Whether runs can be handed to nodes.")
+
+
+# --- scenarios -------------------------------------------------------------------------
+
+
+class ScenarioSpec(_Request):
+    """Either a full ``config`` or a ``base`` scenario with ``overrides``."""
+
+    config: dict[str, JsonValue] | None = Field(
+        None, description="A scenario config (see the ScenarioConfig schema); missing fields "
+        "take their defaults.")
+    base: ScenarioName | None = Field(None, description="Built-in or stored scenario to start "
+                                      "from, e.g. 'paper-default'.")
+    overrides: dict[str, JsonValue] | None = Field(
+        None, description="Changes to ``base``: dotted keys ('ris.mode': 'none') or nested "
+        "objects ({'ris': {'mode': 'none'}}).")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> ScenarioSpec:
+        if (self.config is None) == (self.base is None):
+            raise ValueError("give exactly one of 'config' or 'base'")
+        if self.overrides is not None and self.base is None:
+            raise ValueError("'overrides' needs 'base' (put the values into 'config' instead)")
+        return self
+
+
+class ScenarioCreate(ScenarioSpec):
+    name: ScenarioName
+
+
+class ScenarioSummary(_Response):
+    name: str
+    description: str
+    builtin: bool
+    hash: str = Field(description="Physics hash: equal hash, equal episodes for a seed.")
+
+
+class ScenarioDetail(ScenarioSummary):
+    config: ScenarioConfig
+    created_at: datetime | None = None
+    updated_at: datetime | None = None
+
+
+# --- runs ------------------------------------------------------------------------------
+
+
+class RunCreate(_Request):
+    scenario: ScenarioName = Field(description="Built-in or stored scenario name.")
+    algorithm: Algorithm = "ddqn"
+    episodes: int = Field(ge=1, le=MAX_EPISODES)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
+    num_envs: int = Field(16, ge=1, le=MAX_NUM_ENVS, description="Batch of worlds B.")
+    options: dict[str, JsonValue] = Field(
+        default_factory=dict, description="Agent options (DQNConfig / QLearningConfig fields).")
+
+
+class Progress(_Response):
+    episode: int = Field(ge=0, description="Episodes finished so far.")
+    episodes: int = Field(ge=1)
+    fraction: float = Field(ge=0, le=1)
+
+
+class Run(_Response):
+    id: str
+    scenario: str
+    algorithm: str
+    episodes: int
+    seed: int
+    num_envs: int
+    options: dict[str, JsonValue]
+    status: RunStatus
+    progress: Progress
+    metrics: dict[str, float] = Field(description="Latest metrics reported by the nodes.")
+    reason: str | None = Field(None, description="Why the run failed or was stopped.")
+    sim_node: str | None = None
+    agent_node: str | None = None
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    updated_at: datetime
+
+    @classmethod
+    def from_record(cls, r: RunRecord) -> Run:
+        done = min(r.episode, r.episodes)
+        return cls(id=r.id, scenario=r.scenario_name, algorithm=r.algorithm,
+                   episodes=r.episodes, seed=r.seed, num_envs=r.num_envs, options=r.options,
+                   status=r.status, progress=Progress(episode=done, episodes=r.episodes,
+                                                      fraction=done / r.episodes),
+                   metrics=r.metrics, reason=r.reason, sim_node=r.sim_node,
+                   agent_node=r.agent_node, created_at=_utc(r.created_at),
+                   started_at=_utc(r.started_at), finished_at=_utc(r.finished_at),
+                   updated_at=_utc(r.updated_at))
+
+
+class RunDetail(Run):
+    scenario_config: ScenarioConfig
+
+
+class RunList(_Response):
+    runs: list[Run]
+    limit: int
+    offset: int
+
+
+class MetricRow(_Response):
+    episode: int = Field(ge=0)
+    metrics: dict[str, float]
+    recorded_at: datetime
+
+
+class MetricTable(_Response):
+    run_id: str
+    rows: list[MetricRow]
+
+
+# --- episodes --------------------------------------------------------------------------
+
+
+class EpisodeInfo(_Response):
+    index: int = Field(ge=0)
+    steps: int = Field(ge=0, description="Env steps logged (messages on /telemetry, else "
+                       "/action).")
+    bytes: int = Field(ge=0)
+    energy_j: float | None = None
+    reward: float | None = None
+
+
+class EpisodeList(_Response):
+    run_id: str
+    episodes: list[EpisodeInfo]
+
+
+class EpisodeSummaryOut(_Response):
+    run_id: str
+    index: int
+    bytes: int
+    steps: int
+    message_count: int
+    message_counts: dict[str, int] = Field(description="Messages per channel.")
+    schemas: dict[str, str] = Field(description="Schema name per channel.")
+    start_time_ns: int
+    end_time_ns: int
+    metadata: dict[str, dict[str, str]]
+    energy_j: float | None = None
+    reward: float | None = None
+
+
+# --- live events -----------------------------------------------------------------------
+
+
+class StopResult(Run):
+    pass
+
+
+def describe(config: ScenarioConfig) -> dict[str, Any]:
+    return {"description": config.description, "hash": config.stable_hash()}

@@ -1,0 +1,356 @@
+"""The gateway's persistent state: one SQLite file in the data directory.
+
+Tables: ``scenarios`` (user-defined), ``runs`` (request, assignment, status, progress,
+latest metrics) and ``episode_metrics`` (one row per finished episode). Nothing the
+gateway needs after a restart lives only in memory.
+
+Crash safety: WAL journal with ``synchronous=FULL`` and every write in one
+``BEGIN IMMEDIATE ... COMMIT`` transaction, so a killed process leaves either the old or
+the new state, never half of a change. One connection behind a lock: the gateway's
+queries take microseconds, and one writer is what SQLite wants anyway.
+
+The SQL is plain (no SQLite-only functions beyond ``ON CONFLICT``), so a PostgreSQL
+store with the same methods can replace this one.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+SCHEMA_VERSION = 1
+DB_NAME = "gateway.sqlite3"
+
+RUN_STATUSES = ("queued", "running", "completed", "failed", "stopped")
+TERMINAL = frozenset({"completed", "failed", "stopped"})
+ACTIVE = frozenset({"queued", "running"})
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (
+    key   TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS scenarios (
+    name       TEXT PRIMARY KEY,
+    config     TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    updated_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS runs (
+    seq             INTEGER PRIMARY KEY AUTOINCREMENT,
+    id              TEXT NOT NULL UNIQUE,
+    scenario_name   TEXT NOT NULL,
+    scenario_config TEXT NOT NULL,
+    algorithm       TEXT NOT NULL,
+    episodes        INTEGER NOT NULL,
+    seed            INTEGER NOT NULL,
+    num_envs        INTEGER NOT NULL,
+    options         TEXT NOT NULL,
+    status          TEXT NOT NULL,
+    episode         INTEGER NOT NULL DEFAULT 0,
+    metrics         TEXT NOT NULL DEFAULT '{}',
+    reason          TEXT,
+    sim_node        TEXT,
+    agent_node      TEXT,
+    created_at      REAL NOT NULL,
+    started_at      REAL,
+    finished_at     REAL,
+    updated_at      REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS runs_status ON runs (status);
+CREATE TABLE IF NOT EXISTS episode_metrics (
+    run_id      TEXT NOT NULL REFERENCES runs (id) ON DELETE CASCADE,
+    episode     INTEGER NOT NULL,
+    metrics     TEXT NOT NULL,
+    recorded_at REAL NOT NULL,
+    PRIMARY KEY (run_id, episode)
+);
+"""
+
+_RUN_COLUMNS = ("id", "scenario_name", "scenario_config", "algorithm", "episodes", "seed",
+                "num_envs", "options", "status", "episode", "metrics", "reason", "sim_node",
+                "agent_node", "created_at", "started_at", "finished_at", "updated_at")
+
+
+class StoreError(Exception):
+    """Base of the store's own errors."""
+
+
+class NotFound(StoreError):
+    pass
+
+
+class Conflict(StoreError):
+    pass
+
+
+@dataclass(frozen=True)
+class StoredScenario:
+    name: str
+    config: dict[str, Any]
+    created_at: float
+    updated_at: float
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    id: str
+    scenario_name: str
+    scenario_config: dict[str, Any]
+    algorithm: str
+    episodes: int
+    seed: int
+    num_envs: int
+    options: dict[str, Any]
+    status: str
+    episode: int
+    metrics: dict[str, float]
+    reason: str | None
+    sim_node: str | None
+    agent_node: str | None
+    created_at: float
+    started_at: float | None
+    finished_at: float | None
+    updated_at: float
+
+    @property
+    def terminal(self) -> bool:
+        return self.status in TERMINAL
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    run_id: str
+    episode: int
+    metrics: dict[str, float]
+    recorded_at: float
+
+
+@dataclass
+class RunUpdate:
+    """Fields to change on a run; ``None`` leaves a field as it is."""
+
+    status: str | None = None
+    episode: int | None = None
+    metrics: Mapping[str, float] | None = None
+    reason: str | None = None
+    sim_node: str | None = None
+    agent_node: str | None = None
+    started_at: float | None = None
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+class Store:
+    """SQLite store at ``{data_dir}/gateway.sqlite3`` (or ``path``); thread-safe."""
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        # isolation_level=None: no implicit transactions, we open them ourselves.
+        self._conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None,
+                                     timeout=10.0)
+        self._conn.row_factory = sqlite3.Row
+        self._lock = threading.RLock()
+        with self._lock:
+            self._conn.execute("PRAGMA journal_mode=WAL")
+            self._conn.execute("PRAGMA synchronous=FULL")
+            self._conn.execute("PRAGMA foreign_keys=ON")
+            with self._tx() as c:
+                for stmt in filter(str.strip, _SCHEMA.split(";")):
+                    c.execute(stmt)
+                row = c.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+                if row is None:
+                    c.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?)",
+                              (str(SCHEMA_VERSION),))
+                elif int(row["value"]) != SCHEMA_VERSION:
+                    raise StoreError(f"{self.path}: schema version {row['value']}, this gateway "
+                                     f"knows {SCHEMA_VERSION}")
+
+    @classmethod
+    def in_data_dir(cls, data_dir: Path | str) -> Store:
+        return cls(Path(data_dir) / DB_NAME)
+
+    # -- plumbing ----------------------------------------------------------------------
+
+    @contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction: all of it is committed, or none of it."""
+        with self._lock:
+            self._conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._conn
+            except BaseException:
+                self._conn.execute("ROLLBACK")
+                raise
+            self._conn.execute("COMMIT")
+
+    def _read(self, sql: str, args: tuple = ()) -> list[sqlite3.Row]:
+        with self._lock:
+            return self._conn.execute(sql, args).fetchall()
+
+    def close(self) -> None:
+        with self._lock:
+            self._conn.close()
+
+    # -- scenarios ---------------------------------------------------------------------
+
+    def list_scenarios(self) -> list[StoredScenario]:
+        rows = self._read("SELECT * FROM scenarios ORDER BY name")
+        return [self._scenario(r) for r in rows]
+
+    def get_scenario(self, name: str) -> StoredScenario | None:
+        rows = self._read("SELECT * FROM scenarios WHERE name = ?", (name,))
+        return self._scenario(rows[0]) if rows else None
+
+    def create_scenario(self, name: str, config: Mapping[str, Any]) -> StoredScenario:
+        now = time.time()
+        with self._tx() as c:
+            if c.execute("SELECT 1 FROM scenarios WHERE name = ?", (name,)).fetchone():
+                raise Conflict(f"scenario {name!r} already exists")
+            c.execute("INSERT INTO scenarios (name, config, created_at, updated_at) "
+                      "VALUES (?, ?, ?, ?)", (name, _dumps(dict(config)), now, now))
+        return StoredScenario(name, dict(config), now, now)
+
+    def put_scenario(self, name: str, config: Mapping[str, Any]) -> tuple[StoredScenario, bool]:
+        """Create or replace; returns the scenario and whether it was created."""
+        now = time.time()
+        with self._tx() as c:
+            row = c.execute("SELECT created_at FROM scenarios WHERE name = ?", (name,)).fetchone()
+            if row is None:
+                c.execute("INSERT INTO scenarios (name, config, created_at, updated_at) "
+                          "VALUES (?, ?, ?, ?)", (name, _dumps(dict(config)), now, now))
+                return StoredScenario(name, dict(config), now, now), True
+            c.execute("UPDATE scenarios SET config = ?, updated_at = ? WHERE name = ?",
+                      (_dumps(dict(config)), now, name))
+            return StoredScenario(name, dict(config), row["created_at"], now), False
+
+    def delete_scenario(self, name: str) -> None:
+        with self._tx() as c:
+            if c.execute("DELETE FROM scenarios WHERE name = ?", (name,)).rowcount == 0:
+                raise NotFound(f"scenario {name!r} not found")
+
+    @staticmethod
+    def _scenario(row: sqlite3.Row) -> StoredScenario:
+        return StoredScenario(row["name"], json.loads(row["config"]), row["created_at"],
+                              row["updated_at"])
+
+    # -- runs --------------------------------------------------------------------------
+
+    def create_run(self, *, run_id: str, scenario_name: str, scenario_config: Mapping[str, Any],
+                   algorithm: str, episodes: int, seed: int, num_envs: int,
+                   options: Mapping[str, Any]) -> RunRecord:
+        now = time.time()
+        with self._tx() as c:
+            if c.execute("SELECT 1 FROM runs WHERE id = ?", (run_id,)).fetchone():
+                raise Conflict(f"run {run_id!r} already exists")
+            c.execute(
+                "INSERT INTO runs (id, scenario_name, scenario_config, algorithm, episodes, seed, "
+                "num_envs, options, status, created_at, updated_at) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'queued', ?, ?)",
+                (run_id, scenario_name, _dumps(dict(scenario_config)), algorithm, episodes, seed,
+                 num_envs, _dumps(dict(options)), now, now))
+        run = self.get_run(run_id)
+        assert run is not None
+        return run
+
+    def get_run(self, run_id: str) -> RunRecord | None:
+        rows = self._read("SELECT * FROM runs WHERE id = ?", (run_id,))
+        return self._run(rows[0]) if rows else None
+
+    def list_runs(self, *, status: str | None = None, limit: int = 100,
+                  offset: int = 0) -> list[RunRecord]:
+        """Newest first."""
+        if status is None:
+            rows = self._read("SELECT * FROM runs ORDER BY seq DESC LIMIT ? OFFSET ?",
+                              (limit, offset))
+        else:
+            rows = self._read("SELECT * FROM runs WHERE status = ? ORDER BY seq DESC "
+                              "LIMIT ? OFFSET ?", (status, limit, offset))
+        return [self._run(r) for r in rows]
+
+    def runs_with_status(self, *statuses: str) -> list[RunRecord]:
+        """Oldest first (the order queued runs are dispatched in)."""
+        marks = ",".join("?" * len(statuses))
+        rows = self._read(f"SELECT * FROM runs WHERE status IN ({marks}) ORDER BY seq",
+                          tuple(statuses))
+        return [self._run(r) for r in rows]
+
+    def update_run(self, run_id: str, update: RunUpdate, *,
+                   only_from: frozenset[str] | set[str] = ACTIVE) -> RunRecord | None:
+        """Apply ``update`` if the run's status is in ``only_from`` (default: not terminal).
+
+        Returns the new record, or None when the run is missing or in another status
+        (terminal runs never change: a late Status cannot revive a stopped run).
+        """
+        sets: list[str] = []
+        args: list[Any] = []
+        now = time.time()
+        if update.status is not None:
+            if update.status not in RUN_STATUSES:
+                raise ValueError(f"status must be one of {RUN_STATUSES}, got {update.status!r}")
+            sets.append("status = ?")
+            args.append(update.status)
+            if update.status in TERMINAL:
+                sets.append("finished_at = ?")
+                args.append(now)
+        for name in ("episode", "reason", "sim_node", "agent_node", "started_at"):
+            value = getattr(update, name)
+            if value is not None:
+                sets.append(f"{name} = ?")
+                args.append(value)
+        if update.metrics is not None:
+            sets.append("metrics = ?")
+            args.append(_dumps(dict(update.metrics)))
+        sets.append("updated_at = ?")
+        args.append(now)
+        marks = ",".join("?" * len(only_from))
+        with self._tx() as c:
+            cur = c.execute(f"UPDATE runs SET {', '.join(sets)} WHERE id = ? "
+                            f"AND status IN ({marks})", (*args, run_id, *sorted(only_from)))
+            if cur.rowcount == 0:
+                return None
+            row = c.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
+        return self._run(row)
+
+    @staticmethod
+    def _run(row: sqlite3.Row) -> RunRecord:
+        data = {k: row[k] for k in _RUN_COLUMNS}
+        for k in ("scenario_config", "options", "metrics"):
+            data[k] = json.loads(data[k])
+        return RunRecord(**data)
+
+    # -- per-episode metrics -----------------------------------------------------------
+
+    def record_episode(self, run_id: str, episode: int, metrics: Mapping[str, float]) -> bool:
+        """Insert or replace the metrics row of one finished episode; False if no such run."""
+        now = time.time()
+        with self._tx() as c:
+            if not c.execute("SELECT 1 FROM runs WHERE id = ?", (run_id,)).fetchone():
+                return False
+            c.execute("INSERT INTO episode_metrics (run_id, episode, metrics, recorded_at) "
+                      "VALUES (?, ?, ?, ?) ON CONFLICT (run_id, episode) DO UPDATE SET "
+                      "metrics = excluded.metrics, recorded_at = excluded.recorded_at",
+                      (run_id, episode, _dumps(dict(metrics)), now))
+        return True
+
+    def episode_metrics(self, run_id: str) -> list[EpisodeMetrics]:
+        rows = self._read("SELECT * FROM episode_metrics WHERE run_id = ? ORDER BY episode",
+                          (run_id,))
+        return [EpisodeMetrics(r["run_id"], r["episode"], json.loads(r["metrics"]),
+                               r["recorded_at"]) for r in rows]
+
+    def count_runs(self) -> dict[str, int]:
+        rows = self._read("SELECT status, COUNT(*) AS n FROM runs GROUP BY status")
+        out = dict.fromkeys(RUN_STATUSES, 0)
+        out.update({r["status"]: r["n"] for r in rows})
+        return out

@@ -1,0 +1,216 @@
+"""Episode logging shared by the in-process trainer and the simulator node.
+
+``EpisodeLogger`` is a ``runner.EpisodeSink``: pass it to ``SimRun(..., episode_sink=)``
+and every record of the run lands in one MCAP file per episode at
+``{data_dir}/runs/{run_id}/episodes/{episode:06d}.mcap`` (written as ``.part``, renamed
+when the episode ends). Both paths log through this class, so the same seed gives
+byte-identical message payloads in-process and over Zenoh.
+
+What is logged (a bounded slice, to keep files small): rows ``0 .. log_envs - 1`` of
+the batch (default 4; ``logged_envs`` in the metadata says how many) on ``/state``,
+``/action`` and ``/telemetry``, and env 0 only on ``/scene``. A 1024-env batch therefore
+costs the same as a 4-env one.
+
+Log times come from the step index, not the wall clock: a record of step k is logged
+at ``k * slot_s`` seconds (in ns) from the start of its episode, and the action that
+answered step k at the same time as that State. Two runs with the same seed give the
+same files, timestamps included.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from uavris_common.config import ScenarioConfig, load_scenario
+from uavris_common.episode_log import EpisodeWriter, scene_update
+from uavris_common.messages import Action, State, Telemetry
+from uavris_common.settings import episode_path
+
+from .runner import StepRecord
+from .world import WorldParams
+
+__all__ = ["DEFAULT_LOG_ENVS", "EpisodeLogger", "state_message", "action_message",
+           "telemetry_message", "scene_of", "slot_ns"]
+
+DEFAULT_LOG_ENVS = 4
+RIS_DISPLAY_WIDTH_M = 8.0  # the real panel is centimetres wide: drawn enlarged, not to scale
+
+
+def slot_ns(scenario: ScenarioConfig) -> int:
+    """Length of one slot in ns (the log-time unit of a step)."""
+    return int(round(scenario.episode.slot_s * 1e9))
+
+
+def _rows(n: int, limit: int | None) -> slice:
+    return slice(0, n if limit is None else max(1, min(int(limit), n)))
+
+
+def state_message(run_id: str, record: StepRecord, rows: int | None = None) -> State:
+    """State of rows ``0 .. rows-1`` (all when None), info arrays included."""
+    sl = _rows(record.num_envs, rows)
+    return State(run_id=run_id, episode=int(record.episode), step=int(record.step),
+                 observations=record.observations[sl], rewards=record.rewards[sl],
+                 terminated=record.terminated[sl], truncated=record.truncated[sl],
+                 info_arrays={k: np.asarray(v)[sl] for k, v in record.info.items()})
+
+
+def action_message(run_id: str, episode: int, step: int, actions: np.ndarray,
+                   rows: int | None = None) -> Action:
+    """Action answering State (episode, step), rows ``0 .. rows-1`` (all when None)."""
+    a = np.asarray(actions, dtype=np.int64)
+    return Action(run_id=run_id, episode=int(episode), step=int(step),
+                  actions=a[_rows(a.shape[0], rows)])
+
+
+def telemetry_message(run_id: str, record: StepRecord, rows: int | None = None) -> Telemetry:
+    """Physics summary of rows ``0 .. rows-1`` (units in the field names)."""
+    sl = _rows(record.num_envs, rows)
+    info = record.info
+    return Telemetry(
+        run_id=run_id, episode=int(record.episode), step=int(record.step),
+        uav_position_m=info["uav_position_m"][sl],
+        user_positions_m=info["user_positions_m"][sl],
+        rates_bps=info["rates_bps"][sl],
+        rate_min_bps=float(np.asarray(info["rate_min_bps"]).reshape(-1)[0]),
+        satisfied=info["satisfied"][sl],
+        propulsion_power_w=info["propulsion_power_w"][sl],
+        energy_j=info["energy_j"][sl],
+        tx_power_w=info["tx_power_w"][sl],
+        reward=record.rewards[sl],
+        los={k.removeprefix("los_"): np.asarray(v)[sl] for k, v in info.items()
+             if k.startswith("los_")},
+    )
+
+
+def _ris_corners_m(params: WorldParams) -> np.ndarray:
+    s = params.scenario.ris
+    w = RIS_DISPLAY_WIDTH_M
+    h = w * s.num_elements_v / s.num_elements_h
+    c, ah, av = params.ris_position_m, params.ris_axis_h, params.ris_axis_v
+    return np.array([c - ah * w / 2 - av * h / 2, c + ah * w / 2 - av * h / 2,
+                     c + ah * w / 2 + av * h / 2, c - ah * w / 2 + av * h / 2])
+
+
+def scene_of(params: WorldParams, record: StepRecord, timestamp_ns: int,
+             include_static: bool) -> dict[str, Any]:
+    """Foxglove SceneUpdate of env 0: UAV, users, UAV-user links and (static) the
+    buildings and RIS. A link is green when LoS (``los_uav_user`` in the record's info),
+    or, when the record carries no LoS flags, when that user meets R_min."""
+    info = record.info
+    uav = np.asarray(info["uav_position_m"][0], dtype=np.float64)
+    users = np.asarray(info["user_positions_m"][0], dtype=np.float64)
+    users3 = np.concatenate([users, np.zeros((users.shape[0], 1))], axis=1)
+    flags = info.get("los_uav_user", info["satisfied"])[0]
+    links = [(uav, users3[k], bool(flags[k])) for k in range(users3.shape[0])]
+    if params.buildings is not None:
+        boxes = np.stack([params.buildings.lo_m, params.buildings.hi_m], axis=1)
+    else:
+        boxes = np.zeros((0, 2, 3))
+    return scene_update(boxes, _ris_corners_m(params), uav, users3, links,
+                        timestamp_ns=timestamp_ns, include_static=include_static)
+
+
+class EpisodeLogger:
+    """``EpisodeSink`` writing one MCAP file per episode (see the module docstring).
+
+    Args:
+        data_dir: the data folder (``UAVRIS_DATA_DIR``); files go to
+            ``runs/{run_id}/episodes/``.
+        run_id: stored in every message (use the same id to compare two runs).
+        scenario: the run's ScenarioConfig (or packaged name).
+        seed, algorithm, num_envs, episodes_total: metadata of the run.
+        log_envs: how many leading rows of the batch to log (>= 1).
+        overwrite: replace existing finished episode files (a resumed run replays them).
+        flush_every: messages between MCAP chunk flushes (crash loses at most that many).
+    """
+
+    def __init__(self, data_dir: Path | str, run_id: str, scenario: ScenarioConfig | str, *,
+                 seed: int, algorithm: str, num_envs: int, episodes_total: int,
+                 log_envs: int = DEFAULT_LOG_ENVS, overwrite: bool = False,
+                 flush_every: int = 200, extra_metadata: Mapping[str, str] | None = None):
+        if isinstance(log_envs, bool) or int(log_envs) != log_envs or log_envs < 1:
+            raise ValueError(f"log_envs must be an integer >= 1, got {log_envs!r}")
+        self.data_dir = Path(data_dir)
+        self.run_id = run_id
+        self.scenario = load_scenario(scenario)
+        self.params = WorldParams.from_scenario(self.scenario)
+        self.slot_ns = slot_ns(self.scenario)
+        self.log_envs = int(min(log_envs, num_envs))
+        self.overwrite = bool(overwrite)
+        self.flush_every = flush_every
+        self._meta = {
+            "run_id": run_id,
+            "scenario_name": self.scenario.name,
+            "scenario_hash": self.scenario.stable_hash(),
+            "scenario": json.dumps(self.scenario.model_dump(mode="json"), sort_keys=True),
+            "seed": str(int(seed)),
+            "algorithm": str(algorithm),
+            "num_envs": str(int(num_envs)),
+            "logged_envs": str(self.log_envs),
+            "episodes_total": str(int(episodes_total)),
+            "slot_s": repr(float(self.scenario.episode.slot_s)),
+            "log_time": "step * slot_s from the episode start (ns)",
+            **dict(extra_metadata or {}),
+        }
+        self._writer: EpisodeWriter | None = None
+        self._episode: int | None = None
+        self._reward_sum: np.ndarray | None = None
+        self._energy_sum: np.ndarray | None = None
+        self._last_tel: tuple[int, int, Telemetry] | None = None
+        self.finished: list[Path] = []
+
+    def telemetry(self, record: StepRecord) -> Telemetry:
+        """Telemetry of the logged rows of ``record`` (built once per record)."""
+        cached = self._last_tel
+        if cached is not None and cached[0] == record.episode and cached[1] == record.step:
+            return cached[2]
+        msg = telemetry_message(self.run_id, record, self.log_envs)
+        self._last_tel = (int(record.episode), int(record.step), msg)
+        return msg
+
+    def on_step(self, record: StepRecord, actions: np.ndarray | None) -> None:
+        t = int(record.step) * self.slot_ns
+        if record.step == 0:
+            self.abort()  # an unfinished previous episode stays a .part
+            self._episode = int(record.episode)
+            meta = {**self._meta, "episode": str(self._episode)}
+            self._writer = EpisodeWriter(episode_path(self.data_dir, self.run_id, self._episode),
+                                         meta, overwrite=self.overwrite,
+                                         flush_every=self.flush_every)
+            self._reward_sum = np.zeros(record.num_envs)
+            self._energy_sum = np.zeros(record.num_envs)
+        writer = self._writer
+        if writer is None or record.episode != self._episode:
+            raise RuntimeError(f"record (episode {record.episode}, step {record.step}) "
+                               f"arrived before the step-0 record of its episode")
+        if actions is not None:
+            writer.write_action(action_message(self.run_id, record.episode, record.step - 1,
+                                               actions, self.log_envs), t - self.slot_ns)
+            self._reward_sum += record.rewards
+            self._energy_sum += np.asarray(record.info.get("energy_j", 0.0), dtype=np.float64)
+        writer.write_state(state_message(self.run_id, record, self.log_envs), t)
+        writer.write_telemetry(self.telemetry(record), t)
+        writer.write_scene(scene_of(self.params, record, t, include_static=record.step == 0), t)
+
+    def on_episode_end(self, episode: int) -> None:
+        writer = self._writer
+        if writer is None or episode != self._episode:
+            return
+        writer.add_metadata("result", {
+            "reward_mean": repr(float(np.mean(self._reward_sum))),
+            "energy_j_mean": repr(float(np.mean(self._energy_sum))),
+        })
+        self.finished.append(writer.close())
+        self._writer = None
+
+    def abort(self) -> None:
+        """Finish the open episode file but keep its ``.part`` name (episode incomplete)."""
+        if self._writer is not None:
+            self._writer.abort()
+            self._writer = None
+
+    close = abort
