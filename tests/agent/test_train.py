@@ -44,7 +44,8 @@ def test_run_files(tmp_path):
         [CONFIG_NAME, METRICS_NAME, CHECKPOINT_NAME, CURVE_NAME])
     cfg = json.loads((out / CONFIG_NAME).read_text())
     assert cfg["algo"] == "ddqn" and cfg["seed"] == 1 and cfg["num_envs"] == 4
-    assert cfg["scenario"]["name"] == "small" and cfg["scenario_hash"] == res.config["scenario_hash"]
+    assert cfg["scenario"]["name"] == "small"
+    assert cfg["scenario_hash"] == res.config["scenario_hash"]
     assert cfg["agent_config"]["lr_schedule"] == "decaying"
     assert cfg["agent_config"]["learning_starts"] == 32
     for pkg in ("torch", "numpy", "gymnasium", "python"):
@@ -60,13 +61,21 @@ def test_run_files(tmp_path):
     assert not (out / (CHECKPOINT_NAME + ".tmp")).exists()
 
 
-@pytest.mark.parametrize("algo, options", [("ddqn", FAST), ("qlearning", None)])
-def test_resume_gives_the_same_metrics(tmp_path, algo, options):
+# No RIS and OMA: the world state holds empty arrays (no phases, no NOMA clusters).
+NO_RIS_OMA = {"ris.mode": "none", "access.multiple_access": "oma"}
+
+
+@pytest.mark.parametrize(
+    "algo, options, overrides",
+    [("ddqn", FAST, None), ("qlearning", None, None), ("dqn", FAST, NO_RIS_OMA)],
+)
+def test_resume_gives_the_same_metrics(tmp_path, algo, options, overrides):
     """4 episodes in one go == 2 episodes + resume to 4 (all columns but wall_s)."""
     once = tmp_path / "once"
     twice = tmp_path / "twice"
-    train("small", algo, 4, 2, once, num_envs=4, options=options, progress=False)
-    train("small", algo, 2, 2, twice, num_envs=4, options=options, progress=False)
+    kw = {"num_envs": 4, "options": options, "overrides": overrides, "progress": False}
+    train("small", algo, 4, 2, once, **kw)
+    train("small", algo, 2, 2, twice, **kw)
     train(None, None, 4, None, twice, resume=True, progress=False)
     a, b = read_metrics(once / METRICS_NAME), read_metrics(twice / METRICS_NAME)
     assert len(a) == len(b) == 4

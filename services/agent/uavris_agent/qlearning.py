@@ -95,7 +95,9 @@ class QLearningConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self):
-        if self.lr_floor is not None and self.lr_floor > self.lr0:
+        floor = self.lr_floor
+        # the floor only bounds the decaying schedule; a fixed rate may be below it
+        if self.lr_schedule == "decaying" and floor is not None and floor > self.lr0:
             raise ValueError(f"lr_floor={self.lr_floor} must be <= lr0={self.lr0}")
         return self
 

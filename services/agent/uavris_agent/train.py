@@ -26,7 +26,6 @@ import json
 import math
 import os
 import platform
-import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path

@@ -21,7 +21,9 @@ from pathlib import Path
 from uavris_common.episode_log import EpisodeLogError, EpisodeSummary, read_episode
 from uavris_common.settings import MAX_EPISODE, episode_path, list_episodes
 
-STEP_TOPICS = ("/telemetry", "/action")  # first one present counts the env steps
+# Result metadata the simulator's EpisodeLogger writes when an episode ends.
+REWARD_KEYS = ("reward_mean", "reward")
+ENERGY_KEYS = ("energy_j_mean", "energy_j")
 
 
 @dataclass(frozen=True)
@@ -40,10 +42,11 @@ class EpisodeFile:
             value = _number(result["steps"])
             if value is not None:
                 return int(value)
-        for topic in STEP_TOPICS:
-            if self.summary.message_counts.get(topic):
-                return self.summary.message_counts[topic]
-        return 0
+        counts = self.summary.message_counts
+        # One action answers each env step; telemetry also holds the reset record (step 0).
+        if counts.get("/action"):
+            return counts["/action"]
+        return max(0, counts.get("/telemetry", 0) - 1)
 
     def result_value(self, *names: str) -> float | None:
         if self.summary is None:

@@ -7,7 +7,7 @@ ids follow the shared id rule of ``uavris_common.topics``.
 from __future__ import annotations
 
 from datetime import datetime, timezone
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue, model_validator
 from uavris_common.config import ScenarioConfig
@@ -107,6 +107,21 @@ class RunCreate(_Request):
     num_envs: int = Field(16, ge=1, le=MAX_NUM_ENVS, description="Batch of worlds B.")
     options: dict[str, JsonValue] = Field(
         default_factory=dict, description="Agent options (DQNConfig / QLearningConfig fields).")
+    telemetry_every: int | None = Field(
+        None, ge=0, le=1_000_000, description="Steps between Telemetry samples (0 = none; "
+        "node default 1).")
+    log_envs: int | None = Field(None, ge=1, le=MAX_NUM_ENVS,
+                                 description="Rows of the batch logged to MCAP (default 4).")
+    log_episodes: bool | None = Field(None, description="Write MCAP episode files "
+                                      "(default true).")
+    checkpoint_every: int | None = Field(None, ge=1, le=MAX_EPISODES,
+                                         description="Episodes between checkpoints (default 10).")
+
+    KNOBS: ClassVar[tuple[str, ...]] = ("telemetry_every", "log_envs", "log_episodes",
+                                        "checkpoint_every")
+
+    def knobs(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.KNOBS if getattr(self, k) is not None}
 
 
 class Progress(_Response):
@@ -123,6 +138,7 @@ class Run(_Response):
     seed: int
     num_envs: int
     options: dict[str, JsonValue]
+    knobs: dict[str, JsonValue] = Field(description="Node-side settings given at creation.")
     status: RunStatus
     progress: Progress
     metrics: dict[str, float] = Field(description="Latest metrics reported by the nodes.")
@@ -139,6 +155,7 @@ class Run(_Response):
         done = min(r.episode, r.episodes)
         return cls(id=r.id, scenario=r.scenario_name, algorithm=r.algorithm,
                    episodes=r.episodes, seed=r.seed, num_envs=r.num_envs, options=r.options,
+                   knobs=r.knobs,
                    status=r.status, progress=Progress(episode=done, episodes=r.episodes,
                                                       fraction=done / r.episodes),
                    metrics=r.metrics, reason=r.reason, sim_node=r.sim_node,
@@ -200,12 +217,3 @@ class EpisodeSummaryOut(_Response):
     reward: float | None = None
 
 
-# --- live events -----------------------------------------------------------------------
-
-
-class StopResult(Run):
-    pass
-
-
-def describe(config: ScenarioConfig) -> dict[str, Any]:
-    return {"description": config.description, "hash": config.stable_hash()}

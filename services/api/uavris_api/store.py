@@ -53,12 +53,16 @@ CREATE TABLE IF NOT EXISTS runs (
     seed            INTEGER NOT NULL,
     num_envs        INTEGER NOT NULL,
     options         TEXT NOT NULL,
+    knobs           TEXT NOT NULL DEFAULT '{}',
     status          TEXT NOT NULL,
     episode         INTEGER NOT NULL DEFAULT 0,
     metrics         TEXT NOT NULL DEFAULT '{}',
     reason          TEXT,
     sim_node        TEXT,
     agent_node      TEXT,
+    assignment_id   TEXT,
+    sim_state       TEXT,
+    agent_state     TEXT,
     created_at      REAL NOT NULL,
     started_at      REAL,
     finished_at     REAL,
@@ -75,8 +79,8 @@ CREATE TABLE IF NOT EXISTS episode_metrics (
 """
 
 _RUN_COLUMNS = ("id", "scenario_name", "scenario_config", "algorithm", "episodes", "seed",
-                "num_envs", "options", "status", "episode", "metrics", "reason", "sim_node",
-                "agent_node", "created_at", "started_at", "finished_at", "updated_at")
+                "num_envs", "options", "knobs", "status", "episode", "metrics", "reason", "sim_node",
+                "agent_node", "assignment_id", "sim_state", "agent_state", "created_at", "started_at", "finished_at", "updated_at")
 
 
 class StoreError(Exception):
@@ -109,12 +113,16 @@ class RunRecord:
     seed: int
     num_envs: int
     options: dict[str, Any]
+    knobs: dict[str, Any]  # node-side settings of the run (telemetry_every, log_envs, ...)
     status: str
     episode: int
     metrics: dict[str, float]
     reason: str | None
     sim_node: str | None
     agent_node: str | None
+    assignment_id: str | None
+    sim_state: str | None  # last state the sim node reported for this run
+    agent_state: str | None
     created_at: float
     started_at: float | None
     finished_at: float | None
@@ -135,7 +143,11 @@ class EpisodeMetrics:
 
 @dataclass
 class RunUpdate:
-    """Fields to change on a run; ``None`` leaves a field as it is."""
+    """Fields to change on a run; ``None`` leaves a field as it is.
+
+    ``episode`` only ever grows (progress from two nodes, in any order); ``metrics`` is
+    merged key by key into the stored latest metrics.
+    """
 
     status: str | None = None
     episode: int | None = None
@@ -143,6 +155,9 @@ class RunUpdate:
     reason: str | None = None
     sim_node: str | None = None
     agent_node: str | None = None
+    assignment_id: str | None = None
+    sim_state: str | None = None
+    agent_state: str | None = None
     started_at: float | None = None
 
 
@@ -248,17 +263,18 @@ class Store:
 
     def create_run(self, *, run_id: str, scenario_name: str, scenario_config: Mapping[str, Any],
                    algorithm: str, episodes: int, seed: int, num_envs: int,
-                   options: Mapping[str, Any]) -> RunRecord:
+                   options: Mapping[str, Any],
+                   knobs: Mapping[str, Any] | None = None) -> RunRecord:
         now = time.time()
         with self._tx() as c:
             if c.execute("SELECT 1 FROM runs WHERE id = ?", (run_id,)).fetchone():
                 raise Conflict(f"run {run_id!r} already exists")
             c.execute(
                 "INSERT INTO runs (id, scenario_name, scenario_config, algorithm, episodes, seed, "
-                "num_envs, options, status, created_at, updated_at) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'queued', ?, ?)",
+                "num_envs, options, knobs, status, created_at, updated_at) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, 'queued', ?, ?)",
                 (run_id, scenario_name, _dumps(dict(scenario_config)), algorithm, episodes, seed,
-                 num_envs, _dumps(dict(options)), now, now))
+                 num_envs, _dumps(dict(options)), _dumps(dict(knobs or {})), now, now))
         run = self.get_run(run_id)
         assert run is not None
         return run
@@ -292,55 +308,56 @@ class Store:
         Returns the new record, or None when the run is missing or in another status
         (terminal runs never change: a late Status cannot revive a stopped run).
         """
-        sets: list[str] = []
-        args: list[Any] = []
+        if update.status is not None and update.status not in RUN_STATUSES:
+            raise ValueError(f"status must be one of {RUN_STATUSES}, got {update.status!r}")
         now = time.time()
-        if update.status is not None:
-            if update.status not in RUN_STATUSES:
-                raise ValueError(f"status must be one of {RUN_STATUSES}, got {update.status!r}")
-            sets.append("status = ?")
-            args.append(update.status)
-            if update.status in TERMINAL:
-                sets.append("finished_at = ?")
-                args.append(now)
-        for name in ("episode", "reason", "sim_node", "agent_node", "started_at"):
-            value = getattr(update, name)
-            if value is not None:
-                sets.append(f"{name} = ?")
-                args.append(value)
-        if update.metrics is not None:
-            sets.append("metrics = ?")
-            args.append(_dumps(dict(update.metrics)))
-        sets.append("updated_at = ?")
-        args.append(now)
-        marks = ",".join("?" * len(only_from))
         with self._tx() as c:
-            cur = c.execute(f"UPDATE runs SET {', '.join(sets)} WHERE id = ? "
-                            f"AND status IN ({marks})", (*args, run_id, *sorted(only_from)))
-            if cur.rowcount == 0:
+            row = c.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
+            if row is None or row["status"] not in only_from:
                 return None
+            sets: dict[str, Any] = {"updated_at": now}
+            if update.status is not None and update.status != row["status"]:
+                sets["status"] = update.status
+                if update.status in TERMINAL:
+                    sets["finished_at"] = now
+            if update.episode is not None and update.episode > row["episode"]:
+                sets["episode"] = update.episode
+            if update.metrics:
+                merged = {**json.loads(row["metrics"]), **dict(update.metrics)}
+                sets["metrics"] = _dumps(merged)
+            for name in ("reason", "sim_node", "agent_node", "assignment_id", "sim_state",
+                         "agent_state", "started_at"):
+                value = getattr(update, name)
+                if value is not None:
+                    sets[name] = value
+            assign = ", ".join(f"{k} = ?" for k in sets)
+            c.execute(f"UPDATE runs SET {assign} WHERE id = ?", (*sets.values(), run_id))
             row = c.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
         return self._run(row)
 
     @staticmethod
     def _run(row: sqlite3.Row) -> RunRecord:
         data = {k: row[k] for k in _RUN_COLUMNS}
-        for k in ("scenario_config", "options", "metrics"):
+        for k in ("scenario_config", "options", "knobs", "metrics"):
             data[k] = json.loads(data[k])
         return RunRecord(**data)
 
     # -- per-episode metrics -----------------------------------------------------------
 
     def record_episode(self, run_id: str, episode: int, metrics: Mapping[str, float]) -> bool:
-        """Insert or replace the metrics row of one finished episode; False if no such run."""
+        """Merge ``metrics`` into the row of one finished episode (created if missing);
+        False if there is no such run. Sim and agent each add their own columns."""
         now = time.time()
         with self._tx() as c:
             if not c.execute("SELECT 1 FROM runs WHERE id = ?", (run_id,)).fetchone():
                 return False
+            row = c.execute("SELECT metrics FROM episode_metrics WHERE run_id = ? AND "
+                            "episode = ?", (run_id, episode)).fetchone()
+            merged = {**(json.loads(row["metrics"]) if row else {}), **dict(metrics)}
             c.execute("INSERT INTO episode_metrics (run_id, episode, metrics, recorded_at) "
                       "VALUES (?, ?, ?, ?) ON CONFLICT (run_id, episode) DO UPDATE SET "
                       "metrics = excluded.metrics, recorded_at = excluded.recorded_at",
-                      (run_id, episode, _dumps(dict(metrics)), now))
+                      (run_id, episode, _dumps(merged), now))
         return True
 
     def episode_metrics(self, run_id: str) -> list[EpisodeMetrics]:

@@ -1,0 +1,368 @@
+"""Agent node: the only agent module that touches transport.
+
+A long-running process (``uavris agent``) that takes runs through the control protocol
+(``uavris_common.control``, docs/protocol.md). For each run it is a responder:
+
+* it learns its sizes from the EnvSpec the simulator publishes, builds
+  ``learner.AgentRun`` and acknowledges with a ``running`` Status (the handshake);
+* on each State (episode e, step k) it calls ``AgentRun.on_record`` and publishes the
+  Action (binary, BLOCK) echoing e and k; the last State of an episode is answered
+  with the no-op actions as an acknowledgement;
+* a State it already answered (a re-request) gets the cached Action again: no second
+  learning step; older States are counted (``stale_states``) and dropped, undecodable
+  ones counted (``malformed_states``);
+* at every episode end it appends the metrics row to ``metrics.csv`` and publishes a
+  Status with it; every ``checkpoint_every`` episodes and at the end it writes
+  ``checkpoint.pt`` (the in-process trainer's format, ``sim`` left None, so
+  ``uavris eval`` reads it); ``config.json`` describes the run.
+
+Loss of the simulator's liveliness token fails the run at once.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from uavris_common import topics
+from uavris_common.control import (
+    HANDSHAKE_TIMEOUT_S,
+    RunEnded,
+    RunNode,
+    RunRequest,
+    RunWorker,
+    serve_node,
+    write_json_atomic,
+)
+from uavris_common.messages import (
+    Action,
+    EnvSpec,
+    MessageError,
+    decode_json,
+    decode_state,
+    encode_action,
+)
+from uavris_common.settings import run_dir
+
+from .learner import ALGOS, METRIC_COLUMNS, AgentRun
+
+log = logging.getLogger(__name__)
+
+__all__ = ["AgentNode", "AgentRunWorker", "main", "CHECKPOINT_NAME", "METRICS_NAME",
+           "CONFIG_NAME", "load_agent_checkpoint"]
+
+# Same names and format as uavris_agent.train, so both kinds of run folders read alike.
+CONFIG_NAME = "config.json"
+METRICS_NAME = "metrics.csv"
+CHECKPOINT_NAME = "checkpoint.pt"
+CHECKPOINT_FORMAT = "uavris-train-checkpoint"
+CHECKPOINT_VERSION = 1
+_VERSION_PACKAGES = ("uavris-twin", "numpy", "torch", "gymnasium", "pydantic", "eclipse-zenoh")
+
+
+# --- run files (the trainer's formats) -------------------------------------------------
+
+
+def _format_value(v: Any) -> str:
+    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+        return str(int(v))
+    return repr(float(v))  # shortest exact round trip; nan stays 'nan'
+
+
+def _metrics_line(row: dict[str, float]) -> str:
+    return ",".join(_format_value(row[c]) for c in METRIC_COLUMNS)
+
+
+def write_metrics(path: Path, rows: list[dict[str, float]]) -> None:
+    text = "\n".join([",".join(METRIC_COLUMNS)] + [_metrics_line(r) for r in rows]) + "\n"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def append_metrics(path: Path, row: dict[str, float]) -> None:
+    with open(path, "a") as f:
+        f.write(_metrics_line(row) + "\n")
+        f.flush()
+
+
+def _pack(obj: Any) -> Any:
+    """numpy -> plain values that ``torch.load(weights_only=True)`` reads (as train.py)."""
+    if isinstance(obj, np.ndarray):
+        arr = np.ascontiguousarray(obj)
+        return {"__ndarray__": True, "dtype": arr.dtype.str, "shape": list(arr.shape),
+                "data": arr.tobytes()}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: _pack(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_pack(v) for v in obj)
+    return obj
+
+
+def _unpack(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        if obj.get("__ndarray__") is True:
+            arr = np.frombuffer(obj["data"], dtype=np.dtype(obj["dtype"]))
+            return arr.reshape(obj["shape"]).copy()
+        return {k: _unpack(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_unpack(v) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_unpack(v) for v in obj)
+    return obj
+
+
+def save_agent_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        torch.save(_pack(payload), f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_agent_checkpoint(path: Path) -> dict[str, Any]:
+    raw = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT \
+            or raw.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{path} is not a version-{CHECKPOINT_VERSION} uavris checkpoint")
+    return _unpack(raw)
+
+
+def _versions() -> dict[str, str]:
+    import importlib.metadata
+
+    out = {"python": platform.python_version()}
+    for dist in _VERSION_PACKAGES:
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+@dataclass
+class _Record:
+    """What ``AgentRun.on_record`` reads, from a decoded State."""
+
+    episode: int
+    step: int
+    observations: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+# --- one run ---------------------------------------------------------------------------
+
+
+class AgentRunWorker(RunWorker):
+    """The agent side of one run (see the module docstring)."""
+
+    peer_kind = "sim"
+
+    def __init__(self, node: AgentNode, run_id: str, assignment_id: str, request: RunRequest,
+                 peer_id: str):
+        super().__init__(node, run_id, assignment_id, request, peer_id)
+        if request.algorithm not in ALGOS:
+            raise ValueError(f"unknown algorithm {request.algorithm!r}; allowed: "
+                             f"{', '.join(ALGOS)}")
+        self.folder = run_dir(node.data_dir, run_id)
+        self.ckpt: dict[str, Any] | None = None
+        ckpt_path = self.folder / CHECKPOINT_NAME
+        if request.resume:
+            if ckpt_path.is_file():
+                try:
+                    self.ckpt = load_agent_checkpoint(ckpt_path)
+                except Exception as exc:  # noqa: BLE001 - torch raises many kinds
+                    raise ValueError(f"checkpoint {ckpt_path} is not readable: {exc}") from None
+        elif (self.folder / METRICS_NAME).exists() or ckpt_path.exists():
+            raise ValueError(f"run folder {self.folder} already holds a run; resume it or "
+                             f"choose another run id")
+        done = int(self.ckpt["episodes_done"]) if self.ckpt is not None else 0
+        if done >= request.episodes:
+            raise ValueError(f"run {run_id} is complete ({done} of {request.episodes} "
+                             f"episodes): nothing to resume")
+        self.start_episode = done
+        self.episode = done
+        self.reply_payload = {"start_episode": done}
+        self.counters = {"malformed_states": 0, "stale_states": 0, "duplicate_states": 0}
+        self.spec: EnvSpec | None = None
+        self.agent: AgentRun | None = None
+        self._cached: tuple[tuple[int, int], bytes] | None = None
+        self._action_key = topics.action(run_id)
+        self._noop: np.ndarray | None = None
+        self.subscribe(topics.spec(run_id), "spec")
+        self.subscribe(topics.state(run_id), "state")
+        self.watch_peer()
+
+    # -- files ------------------------------------------------------------------------
+    def _config(self) -> dict[str, Any]:
+        assert self.agent is not None and self.spec is not None
+        cfg = getattr(self.agent.policy, "config", None)
+        req = self.request
+        old: dict[str, Any] = {}
+        if req.resume and (self.folder / CONFIG_NAME).is_file():
+            try:
+                old = json.loads((self.folder / CONFIG_NAME).read_text())
+            except (OSError, ValueError):
+                old = {}
+        return {
+            "run_id": self.run_id, "transport": "zenoh", "agent_node": self.node.node_id,
+            "sim_node": self.peer_id, "algo": req.algorithm, "seed": req.seed,
+            "num_envs": req.num_envs, "episodes": req.episodes,
+            "checkpoint_every": req.checkpoint_every, "options": req.options,
+            "overrides": req.overrides, "scenario_name": self.spec.scenario_name,
+            "scenario_hash": self.spec.scenario_hash, "scenario": req.scenario,
+            "agent_config": cfg.model_dump(mode="json") if cfg is not None else {},
+            "spec": self._spec_dict(), "versions": _versions(),
+            "created_utc": old.get("created_utc",
+                                   datetime.now(timezone.utc).isoformat(timespec="seconds")),
+            "resumed_at_episodes": list(old.get("resumed_at_episodes", []))
+            + ([self.start_episode] if req.resume else []),
+        }
+
+    def _spec_dict(self) -> dict[str, Any]:
+        assert self.spec is not None
+        return self.spec.model_dump(mode="json", exclude={"schema_version", "kind", "run_id"})
+
+    def _checkpoint(self) -> None:
+        assert self.agent is not None and self.spec is not None
+        req = self.request
+        save_agent_checkpoint(self.folder / CHECKPOINT_NAME, {
+            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+            "algo": req.algorithm, "seed": req.seed, "num_envs": req.num_envs,
+            "options": dict(req.options), "overrides": dict(req.overrides),
+            "auto_overrides": {}, "scenario": req.scenario,
+            "scenario_hash": self.spec.scenario_hash,
+            "episodes_done": len(self.agent.metrics), "episodes_target": req.episodes,
+            "metrics_rows": len(self.agent.metrics), "agent": self.agent.state_dict(),
+            "sim": None,  # the simulator keeps its own state (runs/<id>/sim/)
+        })
+
+    # -- handshake --------------------------------------------------------------------
+    def _await_spec(self) -> EnvSpec:
+        deadline = time.monotonic() + HANDSHAKE_TIMEOUT_S
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise RunEnded("failed", f"no EnvSpec from sim node {self.peer_id} within "
+                                         f"{HANDSHAKE_TIMEOUT_S:g} s")
+            item = self.next_item(min(left, 0.5))
+            if item is None or item[0] != "spec":
+                continue  # a State before the spec cannot be answered yet
+            try:
+                spec = decode_json(item[1], EnvSpec)
+            except MessageError as exc:
+                log.warning("run %s: bad EnvSpec ignored: %s", self.run_id, exc)
+                continue
+            if spec.run_id == self.run_id:
+                return spec
+
+    def _build(self, spec: EnvSpec) -> None:
+        self.spec = spec
+        try:
+            self.agent = AgentRun(self._spec_dict(), self.request.algorithm,
+                                  dict(self.request.options), self.request.seed)
+            if self.ckpt is not None:
+                self.agent.load_state_dict(self.ckpt["agent"])
+        except (ValueError, KeyError, RuntimeError) as exc:
+            raise RunEnded("failed", f"agent cannot take this run: {exc}") from None
+        if self.ckpt is not None and len(self.agent.metrics) != self.start_episode:
+            raise RunEnded("failed", f"checkpoint holds {len(self.agent.metrics)} metrics rows "
+                                     f"for {self.start_episode} episodes")
+        self._noop = np.tile(np.asarray(spec.noop_action, dtype=np.int64), (spec.num_envs, 1))
+        self.folder.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.folder / CONFIG_NAME, self._config())
+        write_metrics(self.folder / METRICS_NAME, self.agent.metrics)
+
+    # -- the loop ---------------------------------------------------------------------
+    def _send(self, episode: int, step: int, actions: np.ndarray) -> None:
+        payload = encode_action(Action(run_id=self.run_id, episode=episode, step=step,
+                                       actions=actions))
+        self._cached = ((episode, step), payload)
+        self.bus.publish(self._action_key, payload, reliable_block=True)
+
+    def _on_state(self, payload: bytes) -> bool:
+        """Answer one State; True when the run's last episode has ended."""
+        assert self.agent is not None and self.spec is not None
+        try:
+            state = decode_state(payload)
+            state.check_against(self.spec)
+        except MessageError as exc:
+            self.count("malformed_states")
+            if self.counters["malformed_states"] <= 5:
+                log.warning("run %s: malformed state ignored: %s", self.run_id, exc)
+            return False
+        key = (state.episode, state.step)
+        if self._cached is not None:
+            if key == self._cached[0]:  # a re-request: same answer, no second learning step
+                self.count("duplicate_states")
+                self.bus.publish(self._action_key, self._cached[1], reliable_block=True)
+                return False
+            if key < self._cached[0]:
+                self.count("stale_states")
+                return False
+        self.episode, self.step = key
+        rec = _Record(state.episode, state.step, state.observations, state.rewards,
+                      state.terminated, state.truncated, state.info_arrays)
+        try:
+            actions = self.agent.on_record(rec)
+        except ValueError as exc:
+            raise RunEnded("failed", f"agent refused State (episode {state.episode}, step "
+                                     f"{state.step}): {exc}") from None
+        if actions is not None:
+            self._send(state.episode, state.step, actions)
+            return False
+        # The episode's last record: acknowledge first (the sim may go on), then files.
+        self._send(state.episode, state.step, self._noop)
+        row = self.agent.last_metrics
+        append_metrics(self.folder / METRICS_NAME, row)
+        done = len(self.agent.metrics)
+        last = done >= self.request.episodes
+        if last or done % self.request.checkpoint_every == 0:
+            self._checkpoint()
+        self.metrics = {**row, "episodes_done": float(done)}
+        self.publish_status()
+        return last
+
+    def run(self) -> None:
+        self.publish_status()
+        spec = self._await_spec()
+        self._build(spec)
+        self.state = "running"
+        self.publish_status()  # the handshake ack
+        while True:
+            item = self.next_item(0.5)
+            if item is None:
+                continue
+            tag, payload = item
+            if tag == "spec":  # the sim did not see our ack yet: repeat it
+                self.publish_status()
+            elif tag == "state" and self._on_state(payload):
+                self.episode = self.request.episodes - 1
+                return
+
+
+class AgentNode(RunNode):
+    kind = "agent"
+
+    def create_worker(self, run_id: str, assignment_id: str, request: RunRequest,
+                      payload: dict[str, Any]) -> AgentRunWorker:
+        return AgentRunWorker(self, run_id, assignment_id, request, payload["peer"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    return serve_node(AgentNode, argv)

@@ -1,0 +1,203 @@
+"""Hand queued runs to idle sim/agent pairs and keep running runs honest.
+
+One asyncio task wakes on demand (a run was created, a node appeared or finished a run)
+or every ``interval_s``, and does a *pass* in a worker thread (RunController calls block
+on Zenoh queries):
+
+1. each queued run, oldest first, goes to ``RunController.start_run``; ``NoIdleNodes``
+   leaves it (and the ones behind it) queued, a refusal fails it with the node's reason;
+2. reconciliation of running runs, for what no Status said: a run whose node is not
+   live (e.g. it died while the gateway was down) fails once ``startup_grace_s`` has
+   passed; a run a node lists as finished in its ping reply gets that final state.
+
+Only this task calls ``start_run``, so two passes never race for the same run.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from typing import Any
+
+import anyio
+from uavris_common.control import (
+    FINAL_STATES,
+    ControlError,
+    NoIdleNodes,
+    RunController,
+    RunRequest,
+    RunStartError,
+)
+from uavris_common.messages import Status
+
+from .store import RunRecord, RunUpdate, Store
+from .tracker import RunTracker
+
+log = logging.getLogger(__name__)
+
+
+def run_request(run: RunRecord) -> RunRequest:
+    return RunRequest(run_id=run.id, scenario=run.scenario_config, algorithm=run.algorithm,
+                      episodes=run.episodes, seed=run.seed, num_envs=run.num_envs,
+                      options=run.options, **run.knobs)
+
+
+class Dispatcher:
+    def __init__(self, store: Store, controller: RunController, tracker: RunTracker, *,
+                 interval_s: float = 1.0, reconcile_every_s: float = 3.0,
+                 startup_grace_s: float = 3.0):
+        self.store = store
+        self.controller = controller
+        self.tracker = tracker
+        self.interval_s = interval_s
+        self.reconcile_every_s = reconcile_every_s
+        self.startup_grace_s = startup_grace_s
+        self._started = time.monotonic()
+        self._last_reconcile = 0.0
+        self._wake = asyncio.Event()
+        self._loop = asyncio.get_running_loop()
+        self._task: asyncio.Task | None = None
+        self._pass_done = asyncio.Condition()
+        self._passes = 0
+        self._in_pass = False
+        self.last_error: str | None = None
+
+    # -- control -----------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._task = asyncio.create_task(self._main(), name="run-dispatcher")
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+            self._task = None
+
+    def wake(self) -> None:
+        """Ask for a pass soon (any thread)."""
+        try:
+            self._loop.call_soon_threadsafe(self._wake.set)
+        except RuntimeError:
+            pass  # loop closed
+
+    async def kick(self, timeout_s: float) -> None:
+        """Ask for a pass and wait (up to ``timeout_s``) until one that started after this
+        call has finished."""
+        async with self._pass_done:
+            target = self._passes + (2 if self._in_pass else 1)
+            self._wake.set()
+            try:
+                await asyncio.wait_for(
+                    self._pass_done.wait_for(lambda: self._passes >= target), timeout_s)
+            except TimeoutError:
+                pass
+
+    async def _main(self) -> None:
+        while True:
+            try:
+                await asyncio.wait_for(self._wake.wait(), self.interval_s)
+            except TimeoutError:
+                pass
+            self._wake.clear()
+            self._in_pass = True
+            try:
+                await anyio.to_thread.run_sync(self._pass, abandon_on_cancel=True)
+                self.last_error = None
+            except Exception as exc:  # noqa: BLE001 - keep dispatching
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                log.exception("dispatch pass failed")
+            finally:
+                self._in_pass = False
+            async with self._pass_done:
+                self._passes += 1
+                self._pass_done.notify_all()
+
+    # -- one pass (worker thread) --------------------------------------------------------
+
+    def _pass(self) -> None:
+        for run in self.store.runs_with_status("queued"):
+            if not self._start(run):
+                break
+        now = time.monotonic()
+        if now - self._last_reconcile >= self.reconcile_every_s:
+            self._last_reconcile = now
+            self._reconcile()
+
+    def _start(self, run: RunRecord) -> bool:
+        """Try to start one queued run; False when no nodes are free (stop the pass)."""
+        try:
+            a = self.controller.start_run(run_request(run))
+        except NoIdleNodes as exc:
+            log.debug("run %s stays queued: %s", run.id, exc)
+            return False
+        except RunStartError as exc:
+            self._set(run.id, RunUpdate(status="failed", reason=str(exc)))
+            return True
+        except (ControlError, ValueError) as exc:
+            self._set(run.id, RunUpdate(status="failed", reason=f"cannot start: {exc}"))
+            return True
+        upd = RunUpdate(status="running", sim_node=a.sim_node, agent_node=a.agent_node,
+                        assignment_id=a.assignment_id, started_at=time.time(),
+                        episode=a.start_episode or None)
+        done: list[RunRecord | None] = []
+
+        def apply() -> None:
+            rec = self.store.update_run(run.id, upd)
+            done.append(rec)
+            if rec is not None and self.tracker.on_change is not None:
+                self.tracker.on_change(rec)
+        # Through the tracker thread: keeps this update in order with the Status messages
+        # the nodes are already sending about this run.
+        self.tracker.submit(apply)
+        self.tracker.drain()
+        if not done or done[0] is None:  # stopped (or failed) while we were starting it
+            self.controller.stop_run(run.id, "run was stopped before it started")
+        return True
+
+    def _set(self, run_id: str, upd: RunUpdate) -> None:
+        def apply() -> None:
+            rec = self.store.update_run(run_id, upd)
+            if rec is not None and self.tracker.on_change is not None:
+                self.tracker.on_change(rec)
+        self.tracker.submit(apply)
+
+    def _reconcile(self) -> None:
+        running = self.store.runs_with_status("running")
+        if not running:
+            return
+        grace_over = time.monotonic() - self._started >= self.startup_grace_s
+        replies: dict[tuple[str, str], Any] = {}
+        try:
+            for r in self.controller.nodes():
+                replies[(r.node_kind, r.node_id)] = r
+        except Exception:  # noqa: BLE001 - reconciliation is best effort
+            log.debug("ping failed during reconciliation", exc_info=True)
+            return
+        for run in running:
+            for kind, node_id in (("sim", run.sim_node), ("agent", run.agent_node)):
+                if node_id is None:
+                    continue
+                reply = replies.get((kind, node_id))
+                if reply is None:
+                    if grace_over and not self.tracker.is_alive(kind, node_id):
+                        self.tracker.submit(lambda k=kind, n=node_id, rid=run.id: self._lost(
+                            rid, k, n))
+                    continue
+                state = reply.runs.get(run.id)
+                if state in FINAL_STATES and state != getattr(run, f"{kind}_state"):
+                    self.tracker.on_status(Status(
+                        run_id=run.id, node_id=node_id, node_kind=kind, state=state,
+                        reason=f"reported in ping reply (final Status missed)"
+                        if state != "completed" else None,
+                        metrics={"episodes_done": float(run.episodes)}
+                        if state == "completed" else {}))
+
+    def _lost(self, run_id: str, kind: str, node_id: str) -> None:
+        rec = self.store.update_run(run_id, RunUpdate(
+            status="failed", reason=f"{kind} node {node_id} is not live"))
+        if rec is not None and self.tracker.on_change is not None:
+            self.tracker.on_change(rec)

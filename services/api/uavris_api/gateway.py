@@ -1,0 +1,184 @@
+"""Everything the routes share, opened by the app's lifespan and closed after it.
+
+* ``store`` (SQLite in the data dir), ``catalog`` (scenarios), ``episodes`` (MCAP files);
+* ``bus``: a Zenoh session that CONNECTS (peer or client mode, no listen endpoint, so
+  several gateway workers never fight over a port); or an injected bus (tests), or none;
+* ``controller`` (``uavris_common.control.RunController``), ``tracker`` (Status ->
+  store) and ``dispatcher`` (queued runs -> idle nodes), when there is a bus;
+* ``hub``: live events for the SSE clients. Telemetry and Status are relayed raw from
+  per-run subscriptions that exist only while a client of that run is connected.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import anyio
+from uavris_common import topics
+from uavris_common.bus import Bus, Handle
+from uavris_common.control import RunController, open_bus
+from uavris_common.messages import Status
+from uavris_common.settings import Settings
+
+from .catalog import Catalog
+from .episodes import EpisodeIndex
+from .live import LiveHub
+from .store import RunRecord, Store
+from .tracker import RunTracker
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ApiOptions:
+    """Gateway knobs that are not deployment settings (defaults suit production)."""
+
+    max_body_bytes: int = 256 * 1024  # a full scenario config is ~3 KiB
+    sse_queue_size: int = 256  # events buffered per live client before dropping the oldest
+    sse_max_clients: int = 200
+    sse_poll_s: float = 1.0  # a live client re-checks its run this often when idle
+    dispatch_interval_s: float = 1.0
+    reconcile_every_s: float = 3.0
+    startup_grace_s: float = 3.0  # before a run whose node is not live is failed
+    submit_wait_s: float = 3.0  # POST /runs waits this long for the first dispatch
+    zenoh_open_retry_s: float = 10.0
+
+
+def gateway_settings(settings: Settings) -> Settings:
+    """The gateway's Zenoh session connects and never listens on a fixed port: a router
+    setting becomes client mode and listen endpoints are dropped."""
+    mode = "client" if settings.zenoh_mode == "router" else settings.zenoh_mode
+    return settings.model_copy(update={"zenoh_mode": mode, "zenoh_listen": []})
+
+
+class Gateway:
+    def __init__(self, settings: Settings, options: ApiOptions | None = None, *,
+                 bus: Bus | None = None, zenoh: bool = True):
+        self.settings = settings
+        self.options = options or ApiOptions()
+        self.token: bytes | None = (settings.api_token.get_secret_value().encode()
+                                    if settings.api_token is not None
+                                    and settings.api_token.get_secret_value() else None)
+        self.store = Store.in_data_dir(settings.data_dir)
+        self.catalog = Catalog(self.store)
+        self.episodes = EpisodeIndex(settings.data_dir)
+        self._injected_bus = bus
+        self._use_zenoh = zenoh
+        self.bus: Bus | None = None
+        self._owns_bus = False
+        self.controller: RunController | None = None
+        self.tracker: RunTracker | None = None
+        self.dispatcher: Any = None
+        self.hub: LiveHub | None = None
+        self._relays: dict[str, list[Handle]] = {}
+        self._handles: list[Handle] = []
+
+    # -- lifecycle ---------------------------------------------------------------------
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        self.hub = LiveHub(loop, queue_size=self.options.sse_queue_size,
+                           max_clients=self.options.sse_max_clients)
+        if self._injected_bus is not None:
+            self.bus = self._injected_bus
+        elif self._use_zenoh:
+            cfg = gateway_settings(self.settings)
+            self.bus = await anyio.to_thread.run_sync(
+                lambda: open_bus(cfg, retry_s=self.options.zenoh_open_retry_s))
+            self._owns_bus = True
+        if self.bus is None:
+            return
+        from .dispatch import Dispatcher
+
+        self.tracker = RunTracker(self.store, on_change=self._run_changed)
+        self.controller = RunController(self.bus)
+        self._handles.append(self.controller.watch(self._on_message))
+        self._handles.append(self.controller.watch_nodes(self.tracker.on_node))
+        # watch_nodes has no history: seed with the nodes the controller already knows.
+        for kind, node_id in self.controller.live_nodes():
+            self.tracker.on_node(kind, node_id, True)
+        self.dispatcher = Dispatcher(self.store, self.controller, self.tracker,
+                                     interval_s=self.options.dispatch_interval_s,
+                                     reconcile_every_s=self.options.reconcile_every_s,
+                                     startup_grace_s=self.options.startup_grace_s)
+        self.tracker.add_idle_listener(self.dispatcher.wake)
+        self.dispatcher.start()
+
+    async def close(self) -> None:
+        if self.hub is not None:
+            self.hub.shutdown()
+        for handles in self._relays.values():
+            for h in handles:
+                _close_quietly(h)
+        self._relays.clear()
+        if self.dispatcher is not None:
+            await self.dispatcher.close()
+        for h in self._handles:
+            _close_quietly(h)
+        if self.controller is not None:
+            await anyio.to_thread.run_sync(self.controller.close)
+        if self.tracker is not None:
+            await anyio.to_thread.run_sync(self.tracker.close)
+        if self._owns_bus and self.bus is not None:
+            await anyio.to_thread.run_sync(self.bus.close)
+        self.bus = None
+        self.store.close()
+
+    @property
+    def run_control(self) -> bool:
+        return self.controller is not None
+
+    # -- events ------------------------------------------------------------------------
+
+    def _on_message(self, msg: Any) -> None:
+        """RunController watcher (its dispatcher thread): Status goes to the tracker."""
+        if isinstance(msg, Status) and self.tracker is not None:
+            self.tracker.on_status(msg)
+
+    def _run_changed(self, run: RunRecord) -> None:
+        """A stored run changed (tracker thread): tell its live clients."""
+        if self.hub is not None and self.hub.has_clients(run.id):
+            from .schemas import Run
+
+            self.hub.publish_threadsafe(run.id, "run", Run.from_record(run).model_dump_json())
+
+    # -- live relays (loop thread) -----------------------------------------------------
+
+    def open_live(self, run_id: str):
+        """A client queue for ``run_id``; the first client of a run subscribes its raw
+        telemetry and status."""
+        assert self.hub is not None
+        q = self.hub.open(run_id)
+        if self.bus is not None and run_id not in self._relays:
+            hub = self.hub
+            handles = []
+            try:
+                for channel, key in (("telemetry", topics.telemetry(run_id)),
+                                     ("status", topics.status(run_id))):
+                    handles.append(self.bus.subscribe(
+                        key, lambda _k, p, c=channel: hub.publish_threadsafe(
+                            run_id, c, p.decode("utf-8", "replace"))))
+            except Exception:
+                for h in handles:
+                    _close_quietly(h)
+                self.hub.close(q)
+                raise
+            self._relays[run_id] = handles
+        return q
+
+    def close_live(self, q) -> None:
+        assert self.hub is not None
+        self.hub.close(q)
+        if self.hub.client_count(q.run_id) == 0:
+            for h in self._relays.pop(q.run_id, []):
+                _close_quietly(h)
+
+
+def _close_quietly(h: Handle) -> None:
+    try:
+        h.close()
+    except Exception:  # noqa: BLE001 - shutting down; the bus may be gone already
+        pass

@@ -1,0 +1,59 @@
+"""The FastAPI application: ``create_app(settings)``.
+
+The lifespan opens the :class:`~uavris_api.gateway.Gateway` (store, Zenoh session, run
+control) and keeps it on ``app.state.gateway``; it is closed when the server stops.
+Tests pass ``bus=InMemoryBus(...)`` (nodes in the same process) or ``zenoh=False`` (no
+run control at all: runs stay queued).
+"""
+
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+from uavris_common.bus import Bus
+from uavris_common.settings import Settings
+
+from . import __version__
+from .catalog import ConfigInvalid
+from .gateway import ApiOptions, Gateway
+from .routes import episodes, events, health, runs, scenarios
+
+DESCRIPTION = """\
+REST gateway of the uavris digital twin: scenario configuration, run control (runs are
+handed to idle simulator/agent node pairs over Eclipse Zenoh), per-episode metrics, MCAP
+episode logs and live telemetry (server-sent events).
+
+When the gateway runs with `UAVRIS_API_TOKEN` set, every mutating endpoint needs
+`Authorization: Bearer <token>`; reads stay open.
+"""
+
+
+def create_app(settings: Settings | None = None, *, options: ApiOptions | None = None,
+               bus: Bus | None = None, zenoh: bool = True) -> FastAPI:
+    """Build the app. ``bus``: use this bus instead of opening a Zenoh session (not closed
+    by the app); ``zenoh=False``: no bus at all."""
+    settings = settings if settings is not None else Settings()
+    options = options or ApiOptions()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        gw = Gateway(settings, options, bus=bus, zenoh=zenoh)
+        await gw.start()
+        app.state.gateway = gw
+        try:
+            yield
+        finally:
+            await gw.close()
+
+    app = FastAPI(title="uavris-twin gateway", version=__version__, description=DESCRIPTION,
+                  lifespan=lifespan, max_body_size=options.max_body_bytes)
+
+    @app.exception_handler(ConfigInvalid)
+    async def _config_invalid(_request: Request, exc: ConfigInvalid) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": exc.errors})
+
+    for module in (health, scenarios, runs, episodes, events):
+        app.include_router(module.router)
+    return app

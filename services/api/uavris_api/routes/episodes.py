@@ -1,0 +1,82 @@
+"""Episodes of a run: the finished MCAP files, and their decoded summaries."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from fastapi.responses import FileResponse
+from uavris_common.episode_log import MEDIA_TYPE
+
+from ..deps import EpisodeIndexPath, GatewayDep, RunDep
+from ..episodes import ENERGY_KEYS, REWARD_KEYS, EpisodeFile
+from ..errors import INVALID, NOT_FOUND, ErrorResponse, http_error, responses
+from ..schemas import EpisodeInfo, EpisodeList, EpisodeSummaryOut
+
+router = APIRouter(prefix="/runs/{run_id}/episodes", tags=["episodes"])
+
+
+def _metric(gw, run_id: str, ep: EpisodeFile, file_keys: tuple[str, ...],
+            row_keys: tuple[str, ...], rows: dict[int, dict[str, float]]) -> float | None:
+    value = ep.result_value(*file_keys)
+    if value is None:
+        row = rows.get(ep.index, {})
+        value = next((float(row[k]) for k in row_keys if k in row), None)
+    return value
+
+
+def _rows(gw, run_id: str) -> dict[int, dict[str, float]]:
+    return {r.episode: r.metrics for r in gw.store.episode_metrics(run_id)}
+
+
+@router.get("", response_model=EpisodeList, summary="Finished episode files of a run",
+            responses=responses(NOT_FOUND, INVALID))
+def list_run_episodes(run: RunDep, gw: GatewayDep) -> EpisodeList:
+    files = gw.episodes.list(run.id)
+    rows = _rows(gw, run.id) if files else {}
+    return EpisodeList(run_id=run.id, episodes=[
+        EpisodeInfo(index=ep.index, steps=ep.steps, bytes=ep.bytes,
+                    energy_j=_metric(gw, run.id, ep, ENERGY_KEYS, ("energy_j",), rows),
+                    reward=_metric(gw, run.id, ep, REWARD_KEYS, ("reward", "episode_reward"),
+                                   rows))
+        for ep in files])
+
+
+_MCAP = {
+    200: {"description": "The MCAP file (Range requests answered with 206).",
+          "content": {MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}}},
+    206: {"description": "Part of the MCAP file (Range request).",
+          "content": {MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}}},
+    416: {"description": "Range not satisfiable.",
+          "content": {"text/plain": {"schema": {"type": "string"}}}},
+}
+
+
+@router.get("/{index}", response_class=FileResponse, summary="Download one episode (MCAP)",
+            responses=responses(_MCAP, NOT_FOUND, INVALID))
+def download_episode(run: RunDep, index: EpisodeIndexPath, gw: GatewayDep) -> FileResponse:
+    path = gw.episodes.path(run.id, index)
+    if path is None:
+        raise http_error(404, f"run {run.id} has no finished episode {index}")
+    return FileResponse(path, media_type=MEDIA_TYPE,
+                        filename=f"{run.id}-episode-{index:06d}.mcap",
+                        content_disposition_type="attachment")
+
+
+@router.get("/{index}/summary", response_model=EpisodeSummaryOut,
+            summary="Decoded summary of one episode file",
+            responses=responses(NOT_FOUND, INVALID,
+                                {409: {"model": ErrorResponse,
+                                       "description": "The file is not a readable MCAP file."}}))
+def episode_summary(run: RunDep, index: EpisodeIndexPath, gw: GatewayDep) -> EpisodeSummaryOut:
+    ep = gw.episodes.get(run.id, index)
+    if ep is None:
+        raise http_error(404, f"run {run.id} has no finished episode {index}")
+    s = ep.summary
+    if s is None:
+        raise http_error(409, f"episode {index} of run {run.id} is not a readable MCAP file")
+    rows = _rows(gw, run.id)
+    return EpisodeSummaryOut(
+        run_id=run.id, index=index, bytes=ep.bytes, steps=ep.steps,
+        message_count=s.message_count, message_counts=s.message_counts, schemas=s.schemas,
+        start_time_ns=s.start_time_ns, end_time_ns=s.end_time_ns, metadata=s.metadata,
+        energy_j=_metric(gw, run.id, ep, ENERGY_KEYS, ("energy_j",), rows),
+        reward=_metric(gw, run.id, ep, REWARD_KEYS, ("reward", "episode_reward"), rows))

@@ -1,0 +1,88 @@
+"""GET /runs/{run_id}/events: server-sent events of one run.
+
+Events (``event:`` name, ``data:`` JSON):
+
+* ``run`` - the gateway's view of the run (the ``Run`` body of GET /runs/{id}); sent
+  first and whenever it changes;
+* ``status`` - a node's Status message, relayed as published on Zenoh;
+* ``telemetry`` - a Telemetry message (physics of the logged envs after a step), relayed;
+* ``dropped`` - ``{"dropped": n}``: this client fell behind and lost its n oldest events;
+* ``end`` - the run is completed, failed or stopped (the ``Run`` body); the stream ends.
+
+Each client has a bounded queue (``ApiOptions.sse_queue_size``): a slow reader loses
+its oldest events, it never slows the run or the other clients.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import AsyncIterator
+from typing import Annotated
+
+import anyio
+from fastapi import APIRouter, Depends, Request
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+
+from ..deps import GatewayDep, RunDep
+from ..errors import INVALID, NOT_FOUND, UNAVAILABLE, http_error, responses
+from ..live import ClientQueue, TooManyClients
+from ..schemas import Run
+from ..store import TERMINAL
+
+router = APIRouter(tags=["live"])
+
+
+async def live_queue(run: RunDep, gw: GatewayDep) -> AsyncIterator[ClientQueue]:
+    """The client's queue, opened before the response starts (so 503 is still possible)
+    and closed when the request is over, however it ends."""
+    try:
+        q = gw.open_live(run.id)
+    except TooManyClients as exc:
+        raise http_error(503, str(exc)) from None
+    try:
+        yield q
+    finally:
+        gw.close_live(q)
+
+
+@router.get("/runs/{run_id}/events", response_class=EventSourceResponse,
+            summary="Live status and telemetry of a run (server-sent events)",
+            responses=responses(NOT_FOUND, INVALID, UNAVAILABLE))
+async def run_events(run: RunDep, gw: GatewayDep, request: Request,
+                     q: Annotated[ClientQueue, Depends(live_queue)]
+                     ) -> AsyncIterator[ServerSentEvent]:
+    reported_drops = 0
+    try:
+        # Subscribed first, then the snapshot: nothing that changes after it is missed.
+        current = await anyio.to_thread.run_sync(gw.store.get_run, run.id)
+        if current is None:
+            return
+        yield ServerSentEvent(event="run", raw_data=Run.from_record(current).model_dump_json())
+        if current.terminal:
+            yield ServerSentEvent(event="end",
+                                  raw_data=Run.from_record(current).model_dump_json())
+            return
+        while not q.closed:
+            batch = await q.get_batch(gw.options.sse_poll_s)
+            if q.dropped > reported_drops:
+                yield ServerSentEvent(event="dropped",
+                                      raw_data=json.dumps({"dropped": q.dropped}))
+                reported_drops = q.dropped
+            ended = None
+            for event, data in batch:
+                yield ServerSentEvent(event=event, raw_data=data)
+                if event == "run" and json.loads(data).get("status") in TERMINAL:
+                    ended = data
+            if ended is None and not batch:
+                # Quiet: re-check the store (the run may have changed with no event for
+                # this client, e.g. through another gateway worker).
+                current = await anyio.to_thread.run_sync(gw.store.get_run, run.id)
+                if current is not None and current.terminal:
+                    ended = Run.from_record(current).model_dump_json()
+            if ended is not None:
+                yield ServerSentEvent(event="end", raw_data=ended)
+                return
+            if await request.is_disconnected():
+                return
+    finally:
+        gw.close_live(q)

@@ -1,0 +1,155 @@
+"""Runs: create (queue and hand to nodes), list, inspect, stop, per-episode metrics."""
+
+from __future__ import annotations
+
+import csv
+import io
+from typing import Annotated
+
+import anyio
+from fastapi import APIRouter, Depends, Header, Query, Response, status
+from uavris_common.config import ScenarioConfig
+from uavris_common.control import new_run_id
+
+from ..auth import require_token
+from ..catalog import ConfigInvalid, UnknownScenario
+from ..deps import GatewayDep, RunDep
+from ..errors import (
+    CONFLICT,
+    INVALID,
+    NOT_FOUND,
+    TOO_LARGE,
+    UNAUTHORIZED,
+    UNAVAILABLE,
+    http_error,
+    responses,
+)
+from ..schemas import (
+    MetricRow,
+    MetricTable,
+    Run,
+    RunCreate,
+    RunDetail,
+    RunList,
+    RunStatus,
+    _utc,
+)
+from ..store import TERMINAL, RunRecord, RunUpdate
+
+router = APIRouter(prefix="/runs", tags=["runs"])
+
+
+def detail(run: RunRecord) -> RunDetail:
+    return RunDetail(**Run.from_record(run).model_dump(),
+                     scenario_config=ScenarioConfig.model_validate(run.scenario_config))
+
+
+@router.post("", response_model=RunDetail, status_code=status.HTTP_201_CREATED,
+             summary="Start a run (queued until an idle sim/agent pair takes it)",
+             dependencies=[Depends(require_token)],
+             responses=responses(UNAUTHORIZED, TOO_LARGE, INVALID))
+async def create_run(body: RunCreate, gw: GatewayDep, response: Response) -> RunDetail:
+    try:
+        resolved = await anyio.to_thread.run_sync(gw.catalog.resolve, body.scenario)
+    except UnknownScenario as exc:
+        raise ConfigInvalid([{"loc": ["body", "scenario"], "msg": str(exc),
+                              "type": "unknown_scenario"}]) from None
+    run = await anyio.to_thread.run_sync(lambda: gw.store.create_run(
+        run_id=new_run_id(), scenario_name=resolved.name,
+        scenario_config=resolved.config.model_dump(mode="json"), algorithm=body.algorithm,
+        episodes=body.episodes, seed=body.seed, num_envs=body.num_envs,
+        options=body.options, knobs=body.knobs()))
+    if gw.dispatcher is not None:
+        # Give the dispatcher a moment, so an idle pair answers "running" right away.
+        await gw.dispatcher.kick(gw.options.submit_wait_s)
+        if gw.tracker is not None:
+            await anyio.to_thread.run_sync(gw.tracker.drain)
+        run = gw.store.get_run(run.id) or run
+    response.headers["Location"] = f"/runs/{run.id}"
+    return detail(run)
+
+
+@router.get("", response_model=RunList, summary="List runs, newest first")
+def list_runs(gw: GatewayDep,
+              status_: Annotated[RunStatus | None, Query(alias="status")] = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+              offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0) -> RunList:
+    runs = gw.store.list_runs(status=status_, limit=limit, offset=offset)
+    return RunList(runs=[Run.from_record(r) for r in runs], limit=limit, offset=offset)
+
+
+@router.get("/{run_id}", response_model=RunDetail, summary="Status, progress and metrics",
+            responses=responses(NOT_FOUND, INVALID))
+def get_run(run: RunDep) -> RunDetail:
+    return detail(run)
+
+
+@router.post("/{run_id}/stop", response_model=RunDetail, summary="Stop a queued or running run",
+             dependencies=[Depends(require_token)],
+             responses=responses(UNAUTHORIZED, NOT_FOUND, CONFLICT, INVALID, UNAVAILABLE))
+async def stop_run(run: RunDep, gw: GatewayDep) -> RunDetail:
+    if run.status in TERMINAL:
+        raise http_error(409, f"run {run.id} is already {run.status}")
+    reason = "stopped by request"
+    if run.status == "running":
+        if gw.controller is None:
+            raise http_error(503, "run control is not available (no Zenoh session)")
+        await anyio.to_thread.run_sync(gw.controller.stop_run, run.id, reason)
+    upd = await anyio.to_thread.run_sync(
+        lambda: gw.store.update_run(run.id, RunUpdate(status="stopped", reason=reason)))
+    if upd is None:  # finished while we were stopping it
+        upd = gw.store.get_run(run.id)
+        assert upd is not None
+        if upd.status != "stopped":
+            raise http_error(409, f"run {run.id} is already {upd.status}")
+    elif gw.tracker is not None:
+        gw.tracker.submit(lambda: gw._run_changed(upd))
+    return detail(upd)
+
+
+_METRICS_CONTENT = {
+    "application/json": {},
+    "text/csv": {"schema": {"type": "string"},
+                 "example": "episode,reward,energy_j\n0,-1.5,1234.5\n"},
+}
+
+
+def _wants_csv(accept: str | None) -> bool:
+    if not accept:
+        return False
+    best_csv = best_json = -1.0
+    for part in accept.split(","):
+        media, *params = (p.strip() for p in part.split(";"))
+        q = 1.0
+        for p in params:
+            if p.startswith("q="):
+                try:
+                    q = float(p[2:])
+                except ValueError:
+                    q = 0.0
+        if media == "text/csv":
+            best_csv = max(best_csv, q)
+        elif media in ("application/json", "application/*", "*/*"):
+            best_json = max(best_json, q)
+    return best_csv > 0 and best_csv >= best_json
+
+
+@router.get("/{run_id}/metrics", response_model=MetricTable,
+            summary="Per-episode metrics (JSON, or CSV with Accept: text/csv)",
+            responses=responses({200: {"content": _METRICS_CONTENT}}, NOT_FOUND, INVALID))
+def run_metrics(run: RunDep, gw: GatewayDep,
+                accept: Annotated[str | None, Header(include_in_schema=False)] = None):
+    rows = gw.store.episode_metrics(run.id)
+    if _wants_csv(accept):
+        columns = sorted({k for r in rows for k in r.metrics} - {"episode"})
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(["episode", *columns])
+        for r in rows:
+            writer.writerow([r.episode, *(repr(float(r.metrics[c])) if c in r.metrics else ""
+                                          for c in columns)])
+        return Response(buf.getvalue(), media_type="text/csv",
+                        headers={"Content-Disposition": f'inline; filename="{run.id}.csv"'})
+    return MetricTable(run_id=run.id, rows=[
+        MetricRow(episode=r.episode, metrics={k: float(v) for k, v in r.metrics.items()},
+                  recorded_at=_utc(r.recorded_at)) for r in rows])
