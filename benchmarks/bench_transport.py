@@ -8,7 +8,9 @@ Figures:
   processes, algorithm ``random`` (no learning), no MCAP files, telemetry on, scenario
   ``small``: env-steps/s at B = 1, 64, 1024 (the sim's ``run_env_steps_per_s``:
   resets and end-of-episode acks included, handshake excluded);
+- the same loop without Telemetry samples (``telemetry_every=0``);
 - the same loop in-process (``SimRun`` + ``AgentRun`` joined by ``train.drive``);
+- each figure is the best of 2 interleaved repeats (``--quick``: 1, fewer episodes);
 - ratios: at B = 1 the transport overhead per step (1/zenoh - 1/in-process) over the
   raw RTT through the router (target <= 1.5), at B = 1024 zenoh / in-process
   (target >= 0.8).
@@ -125,82 +127,99 @@ def ping_pong(mode: str, via_router: bool) -> dict[str, float]:
 # --- lockstep loop ---------------------------------------------------------------------
 
 
-def _request(num_envs: int, episodes: int, run_id: str):
+def _request(num_envs: int, episodes: int, run_id: str, telemetry: bool):
     from uavris_common.config import load_scenario
     from uavris_common.control import RunRequest
 
     return RunRequest(run_id=run_id, scenario=load_scenario("small").model_dump(mode="json"),
                       algorithm="random", episodes=episodes, seed=0, num_envs=num_envs,
-                      log_episodes=False, telemetry_every=1, checkpoint_every=10_000)
+                      log_episodes=False, telemetry_every=1 if telemetry else 0,
+                      checkpoint_every=10_000)
 
 
-def loop_over_zenoh(configs: list[tuple[int, int]]) -> dict[int, float]:
-    from uavris_common.bus import ZenohBus
-    from uavris_common.control import RunController
-    from uavris_common.launcher import Child, stop_children, wait_port
-    from uavris_common.settings import Settings
-
-    ep = free_endpoint()
-    host, port = ep.split("/")[1].rsplit(":", 1)
-    tmp = Path(tempfile.mkdtemp(prefix="uavris-bench-"))
-    env = {**os.environ, "UAVRIS_DATA_DIR": str(tmp), "UAVRIS_ZENOH_MODE": "client",
-           "UAVRIS_ZENOH_CONNECT": ep, "UAVRIS_ZENOH_LISTEN": "", "UAVRIS_LOG_LEVEL": "WARNING"}
-    py = [sys.executable, "-m", "uavris_common.cli"]
-    children = [Child("router", [*py, "router", "--listen", ep], env, tmp / "router.log")]
-    out: dict[int, float] = {}
-    try:
-        wait_port(host, int(port), children[0], 15)
-        children.append(Child("sim", [*py, "sim", "--node-id", "bench-sim"], env,
-                              tmp / "sim.log"))
-        children.append(Child("agent", [*py, "agent", "--node-id", "bench-agent"], env,
-                              tmp / "agent.log"))
-        with ZenohBus(Settings(zenoh_mode="client", zenoh_connect=[ep])) as bus, \
-                RunController(bus) as ctl:
-            ctl.wait_for_nodes(1, 1, 60)
-            for b, episodes in configs:
-                run_id = f"bench-b{b}"
-                ctl.start_run(_request(b, episodes, run_id))
-                outcome = ctl.wait_run(run_id, 300)
-                if outcome.state != "completed":
-                    raise RuntimeError(f"B={b}: {outcome.state}: {outcome.reason}")
-                out[b] = float(outcome.statuses["sim"].metrics["run_env_steps_per_s"])
-    finally:
-        stop_children(children, 5)
-    return out
-
-
-def loop_in_process(configs: list[tuple[int, int]]) -> dict[int, float]:
+def in_process(b: int, episodes: int) -> float:
     from uavris_agent.learner import AgentRun
     from uavris_agent.train import drive
     from uavris_sim.runner import SimRun
 
-    out = {}
-    for b, episodes in configs:
-        sim = SimRun("small", b, 0, episodes)
-        agent = AgentRun(sim.spec(), "random", {}, 0)
-        t0 = time.perf_counter()
-        drive(sim, agent, sim.start())
-        dt = time.perf_counter() - t0
-        out[b] = b * episodes * sim.spec()["episode_length"] / dt
-    return out
+    sim = SimRun("small", b, 0, episodes)
+    agent = AgentRun(sim.spec(), "random", {}, 0)
+    t0 = time.perf_counter()
+    drive(sim, agent, sim.start())
+    return b * episodes * sim.spec()["episode_length"] / (time.perf_counter() - t0)
+
+
+class Twin:
+    """Router, ``uavris sim`` and ``uavris agent`` as separate processes."""
+
+    def __init__(self):
+        from uavris_common.bus import ZenohBus
+        from uavris_common.control import RunController
+        from uavris_common.launcher import Child, wait_port
+        from uavris_common.settings import Settings
+
+        ep = free_endpoint()
+        host, port = ep.split("/")[1].rsplit(":", 1)
+        self.tmp = Path(tempfile.mkdtemp(prefix="uavris-bench-"))
+        env = {**os.environ, "UAVRIS_DATA_DIR": str(self.tmp), "UAVRIS_ZENOH_MODE": "client",
+               "UAVRIS_ZENOH_CONNECT": ep, "UAVRIS_ZENOH_LISTEN": "",
+               "UAVRIS_LOG_LEVEL": "WARNING"}
+        py = [sys.executable, "-m", "uavris_common.cli"]
+        self.children = [Child("router", [*py, "router", "--listen", ep], env,
+                               self.tmp / "router.log")]
+        wait_port(host, int(port), self.children[0], 15)
+        for kind in ("sim", "agent"):
+            self.children.append(Child(kind, [*py, kind, "--node-id", f"bench-{kind}"], env,
+                                       self.tmp / f"{kind}.log"))
+        self.bus = ZenohBus(Settings(zenoh_mode="client", zenoh_connect=[ep]))
+        self.ctl = RunController(self.bus)
+        self.ctl.wait_for_nodes(1, 1, 60)
+        self.runs = 0
+
+    def loop(self, b: int, episodes: int, telemetry: bool) -> float:
+        self.runs += 1
+        run_id = f"bench-{self.runs}"
+        self.ctl.start_run(_request(b, episodes, run_id, telemetry))
+        outcome = self.ctl.wait_run(run_id, 300)
+        if outcome.state != "completed":
+            raise RuntimeError(f"B={b}: {outcome.state}: {outcome.reason}")
+        return float(outcome.statuses["sim"].metrics["run_env_steps_per_s"])
+
+    def close(self):
+        from uavris_common.launcher import stop_children
+
+        self.ctl.close()
+        self.bus.close()
+        stop_children(self.children, 5)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer episodes")
+    parser.add_argument("--quick", action="store_true", help="fewer episodes, one repeat")
     parser.add_argument("--pong", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.pong:
         pong_main(*args.pong)
         return
-    scale = 0.3 if args.quick else 1.0
-    configs = [(1, max(5, int(250 * scale))), (64, max(5, int(100 * scale))),
-               (1024, max(3, int(40 * scale)))]
+    scale, repeats = (0.3, 1) if args.quick else (1.0, 2)
+    configs = [(1, max(5, int(100 * scale))), (64, max(5, int(40 * scale))),
+               (1024, max(3, int(15 * scale)))]
     t0 = time.perf_counter()
     rtt_router = ping_pong("client", via_router=True)
     rtt_peer = ping_pong("peer", via_router=False)
-    inproc = loop_in_process(configs)
-    zenoh_sps = loop_over_zenoh(configs)
+    best: dict[str, dict[int, float]] = {"in_process": {}, "zenoh": {}, "zenoh_no_telemetry": {}}
+    twin = Twin()
+    try:
+        # Interleaved and repeated (best of): the machine is shared, its load drifts.
+        for _ in range(repeats):
+            for b, episodes in configs:
+                for name, run in (("in_process", lambda: in_process(b, episodes)),
+                                  ("zenoh", lambda: twin.loop(b, episodes, True)),
+                                  ("zenoh_no_telemetry", lambda: twin.loop(b, episodes, False))):
+                    best[name][b] = max(best[name].get(b, 0.0), run())
+    finally:
+        twin.close()
+    inproc, zenoh_sps = best["in_process"], best["zenoh"]
     overhead_us = (1 / zenoh_sps[1] - 1 / inproc[1]) * 1e6
     result = {
         "benchmark": "transport",
@@ -209,11 +228,10 @@ def main() -> None:
         "scenario": "small",
         "raw_pubsub_rtt_via_router": rtt_router,
         "raw_pubsub_rtt_peer_to_peer": rtt_peer,
-        "lockstep_env_steps_per_s": {
-            "zenoh": {str(b): round(v, 1) for b, v in zenoh_sps.items()},
-            "in_process": {str(b): round(v, 1) for b, v in inproc.items()},
-        },
+        "lockstep_env_steps_per_s": {name: {str(b): round(v, 1) for b, v in rates.items()}
+                                     for name, rates in best.items()},
         "episodes": {str(b): n for b, n in configs},
+        "repeats_best_of": repeats,
         "ratios": {
             "b1_step_us_zenoh": 1e6 / zenoh_sps[1],
             "b1_step_us_in_process": 1e6 / inproc[1],
@@ -222,6 +240,8 @@ def main() -> None:
             "b1_overhead_over_rtt_target": 1.5,
             "b64_zenoh_over_in_process": zenoh_sps[64] / inproc[64],
             "b1024_zenoh_over_in_process": zenoh_sps[1024] / inproc[1024],
+            "b1024_no_telemetry_over_in_process":
+                best["zenoh_no_telemetry"][1024] / inproc[1024],
             "b1024_target": 0.8,
         },
         "wall_s": time.perf_counter() - t0,

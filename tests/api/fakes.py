@@ -81,3 +81,37 @@ def wait_for(predicate, timeout: float = 10.0, what: str = "condition", every: f
             return last
         time.sleep(every)
     raise AssertionError(f"timed out after {timeout} s waiting for {what} (last: {last!r})")
+
+
+def write_episode(data_dir, run_id: str, index: int, steps: int, *,
+                  result: dict[str, str] | None = None, part: bool = False):
+    """An episode file like the simulator's: reset + ``steps`` steps of one env (B=1, K=2).
+
+    ``part=True`` leaves it unfinished (``.mcap.part``), as a running episode is.
+    """
+    import numpy as np
+    from uavris_common.episode_log import EpisodeWriter
+    from uavris_common.messages import Action, State, Telemetry
+    from uavris_common.settings import episode_path
+
+    w = EpisodeWriter(episode_path(data_dir, run_id, index), {"run_id": run_id,
+                                                               "episode": str(index)})
+    for k in range(steps + 1):
+        t = k * 1_000_000_000
+        if k:
+            w.write_action(Action(run_id=run_id, episode=index, step=k - 1,
+                                  actions=np.zeros((1, 3), np.int64)), t - 1_000_000_000)
+        w.write_state(State(run_id=run_id, episode=index, step=k,
+                            observations=np.zeros((1, 4), np.float32), rewards=np.zeros(1),
+                            terminated=np.zeros(1, bool), truncated=np.array([k == steps])), t)
+        w.write_telemetry(Telemetry(
+            run_id=run_id, episode=index, step=k, uav_position_m=[[0.0, 0.0, 100.0]],
+            user_positions_m=[[[1.0, 2.0], [3.0, 4.0]]], rates_bps=[[1e6, 2e6]],
+            rate_min_bps=1e6, satisfied=[[True, True]], propulsion_power_w=[150.0],
+            energy_j=[150.0], tx_power_w=[0.1], reward=[-1.0]), t)
+    if result is not None:
+        w.add_metadata("result", result)
+    if part:
+        w.abort()
+        return w.part
+    return w.close()

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from uavris_sim.physics.radiomap import (
     BuildingMap,
+    blocked_unchecked,
     generate_buildings_itu_p1410,
     segments_blocked,
 )
@@ -24,6 +25,13 @@ def blocked(start, end, bm=UNIT, **kw):
             for dt in DTYPES]
     assert outs[0].shape == outs[1].shape
     np.testing.assert_array_equal(outs[0], outs[1])
+    # every-pair and grid-culled evaluation must agree exactly, in both precisions
+    s, e = np.broadcast_arrays(np.array(start, float), np.array(end, float))
+    s, e = np.ascontiguousarray(s.reshape(-1, 3)), np.ascontiguousarray(e.reshape(-1, 3))
+    for dt in DTYPES:
+        for method in ("flat", "culled"):
+            got = blocked_unchecked(s, e, bm, kw.get("chunk", 32768), dt, method=method)
+            np.testing.assert_array_equal(got.reshape(outs[0].shape), outs[0], err_msg=method)
     return outs[0]
 
 

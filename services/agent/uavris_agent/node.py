@@ -47,6 +47,7 @@ from uavris_common.messages import (
     Action,
     EnvSpec,
     MessageError,
+    Status,
     decode_json,
     decode_state,
     encode_action,
@@ -206,6 +207,7 @@ class AgentRunWorker(RunWorker):
         self._noop: np.ndarray | None = None
         self.subscribe(topics.spec(run_id), "spec")
         self.subscribe(topics.state(run_id), "state")
+        self.subscribe(topics.status(run_id), "status")
         self.watch_peer()
 
     # -- files ------------------------------------------------------------------------
@@ -252,6 +254,17 @@ class AgentRunWorker(RunWorker):
             "sim": None,  # the simulator keeps its own state (runs/<id>/sim/)
         })
 
+    def _peer_status(self, payload: bytes) -> None:
+        """End the run like the sim did (stopped or failed on its side)."""
+        try:
+            msg = decode_json(payload, Status)
+        except MessageError:
+            return
+        if msg.node_kind == "sim" and msg.assignment_id == self.assignment_id \
+                and msg.state in ("failed", "stopped"):
+            raise RunEnded(msg.state, f"sim node {msg.node_id} {msg.state} the run: "
+                                      f"{msg.reason}")
+
     # -- handshake --------------------------------------------------------------------
     def _await_spec(self) -> EnvSpec:
         deadline = time.monotonic() + HANDSHAKE_TIMEOUT_S
@@ -261,6 +274,8 @@ class AgentRunWorker(RunWorker):
                 raise RunEnded("failed", f"no EnvSpec from sim node {self.peer_id} within "
                                          f"{HANDSHAKE_TIMEOUT_S:g} s")
             item = self.next_item(min(left, 0.5))
+            if item is not None and item[0] == "status":
+                self._peer_status(item[1])
             if item is None or item[0] != "spec":
                 continue  # a State before the spec cannot be answered yet
             try:
@@ -351,9 +366,26 @@ class AgentRunWorker(RunWorker):
             tag, payload = item
             if tag == "spec":  # the sim did not see our ack yet: repeat it
                 self.publish_status()
+            elif tag == "status":
+                self._peer_status(payload)
             elif tag == "state" and self._on_state(payload):
                 self.episode = self.request.episodes - 1
+                self.state = "completed"
+                self.publish_status()
+                self._linger()
                 return
+
+    def _linger(self) -> None:
+        """Answer re-requests of the last State for a while: the sim completes only when
+        it has the acknowledgement, and may ask again if it did not get it."""
+        deadline = time.monotonic() + min(2 * self.request.action_timeout_s + 1.0, 10.0)
+        try:
+            while (left := deadline - time.monotonic()) > 0:
+                item = self.next_item(left)
+                if item is not None and item[0] == "state":
+                    self._on_state(item[1])
+        except RunEnded:
+            pass  # stopped or the sim went away: the run is complete anyway
 
 
 class AgentNode(RunNode):

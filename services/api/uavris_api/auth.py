@@ -17,7 +17,7 @@ bearer = HTTPBearer(auto_error=False, description="Required on every mutating en
                     "the gateway runs with UAVRIS_API_TOKEN set.")
 
 
-def require_token(request: Request,
+async def require_token(request: Request,
                   credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
     expected: bytes | None = request.app.state.gateway.token
     if expected is None:

@@ -125,11 +125,7 @@ class Catalog:
         if config is not None:
             return validate_config({**config, "name": name}, ("body", "config"))
         assert base is not None
-        try:
-            base_cfg = self.resolve(base).config
-        except UnknownScenario as exc:
-            raise ConfigInvalid([{"loc": ["body", "base"], "msg": str(exc),
-                                  "type": "unknown_scenario"}]) from None
+        base_cfg = self.resolve(base).config  # UnknownScenario: the route answers 404
         try:
             nested = nest_overrides(overrides or {})
         except ScenarioError as exc:

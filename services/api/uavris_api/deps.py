@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import Depends, Path, Request
+from pydantic import BeforeValidator
 from uavris_common.settings import MAX_EPISODE
 from uavris_common.topics import ID_PATTERN, validate_id
 
@@ -13,7 +14,9 @@ from .gateway import Gateway
 from .store import RunRecord
 
 
-def gateway(request: Request) -> Gateway:
+# Dependencies are async on purpose: FastAPI runs a sync dependency in the threadpool,
+# one thread hop per dependency per request.
+async def gateway(request: Request) -> Gateway:
     return request.app.state.gateway
 
 
@@ -21,12 +24,29 @@ GatewayDep = Annotated[Gateway, Depends(gateway)]
 
 RunIdPath = Annotated[str, Path(pattern=f"^{ID_PATTERN}$", min_length=1, max_length=64,
                                 description="Run id (letters, digits, '_', '-').")]
-EpisodeIndexPath = Annotated[int, Path(ge=0, le=MAX_EPISODE, description="Episode number.")]
+def _digits_only(value: object) -> object:
+    # Path and query values arrive as text: lax int parsing would also take "1.0" or " 1";
+    # only plain decimal digits are an int here.
+    if isinstance(value, str) and not (value.isascii() and value.isdigit() and len(value) <= 9):
+        raise ValueError("must be written as decimal digits")
+    return value
+
+
+DigitsOnly = BeforeValidator(_digits_only)
+# Path()/Query() first: after a BeforeValidator their bounds would leave the OpenAPI
+# schema as raw "ge"/"le" keys instead of minimum/maximum.
+EpisodeIndexPath = Annotated[int, Path(ge=0, le=MAX_EPISODE, description="Episode number."),
+                             DigitsOnly]
 ScenarioNamePath = Annotated[str, Path(pattern=f"^{ID_PATTERN}$", min_length=1, max_length=64,
                                        description="Scenario name.")]
 
 
-def existing_run(run_id: RunIdPath, gw: GatewayDep) -> RunRecord:
+async def existing_run(run_id: RunIdPath, gw: GatewayDep) -> RunRecord:
+    """The stored run, or 404 (one indexed SQLite read: microseconds, fine on the loop)."""
+    return find_run(run_id, gw)
+
+
+def find_run(run_id: str, gw: Gateway) -> RunRecord:
     # The path pattern already holds; validate_id again so no other route shape can slip a
     # crafted id through to the filesystem.
     try:

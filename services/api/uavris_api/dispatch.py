@@ -135,6 +135,11 @@ class Dispatcher:
             log.debug("run %s stays queued: %s", run.id, exc)
             return False
         except RunStartError as exc:
+            if "already active" in str(exc):
+                # Another gateway worker (or `uavris run`) started it: its Status will
+                # move the stored run along; do not fail it.
+                log.info("run %s is already active on a node: %s", run.id, exc)
+                return True
             self._set(run.id, RunUpdate(status="failed", reason=str(exc)))
             return True
         except (ControlError, ValueError) as exc:
@@ -166,10 +171,11 @@ class Dispatcher:
         self.tracker.submit(apply)
 
     def _reconcile(self) -> None:
+        if time.monotonic() - self._started < self.startup_grace_s:
+            return  # liveliness and Status of the nodes are still arriving
         running = self.store.runs_with_status("running")
         if not running:
             return
-        grace_over = time.monotonic() - self._started >= self.startup_grace_s
         replies: dict[tuple[str, str], Any] = {}
         try:
             for r in self.controller.nodes():
@@ -178,21 +184,21 @@ class Dispatcher:
             log.debug("ping failed during reconciliation", exc_info=True)
             return
         for run in running:
-            for kind, node_id in (("sim", run.sim_node), ("agent", run.agent_node)):
-                if node_id is None:
-                    continue
+            assigned = [(k, n) for k, n in (("sim", run.sim_node), ("agent", run.agent_node))
+                        if n is not None]
+            # A node that is gone explains the most; report that first.
+            for kind, node_id in assigned:
+                if (kind, node_id) not in replies and not self.tracker.is_alive(kind, node_id):
+                    self.tracker.submit(lambda k=kind, n=node_id, rid=run.id: self._lost(
+                        rid, k, n))
+            for kind, node_id in assigned:
                 reply = replies.get((kind, node_id))
-                if reply is None:
-                    if grace_over and not self.tracker.is_alive(kind, node_id):
-                        self.tracker.submit(lambda k=kind, n=node_id, rid=run.id: self._lost(
-                            rid, k, n))
-                    continue
-                state = reply.runs.get(run.id)
+                state = reply.runs.get(run.id) if reply is not None else None
                 if state in FINAL_STATES and state != getattr(run, f"{kind}_state"):
                     self.tracker.on_status(Status(
                         run_id=run.id, node_id=node_id, node_kind=kind, state=state,
-                        reason=f"reported in ping reply (final Status missed)"
-                        if state != "completed" else None,
+                        reason=None if state == "completed" else
+                        f"the node lists the run as {state} (its final Status was missed)",
                         metrics={"episodes_done": float(run.episodes)}
                         if state == "completed" else {}))
 

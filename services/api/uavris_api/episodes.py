@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uavris_common.episode_log import EpisodeLogError, EpisodeSummary, read_episode
-from uavris_common.settings import MAX_EPISODE, episode_path, list_episodes
+from uavris_common.settings import MAX_EPISODE, episode_path, episodes_dir, list_episodes
 
 # Result metadata the simulator's EpisodeLogger writes when an episode ends.
 REWARD_KEYS = ("reward_mean", "reward")
@@ -74,6 +74,7 @@ class EpisodeIndex:
         self.data_dir = Path(data_dir)
         self._cache: OrderedDict[tuple[str, int, int], EpisodeSummary | None] = OrderedDict()
         self._cache_size = cache_size
+        self._lists: dict[str, tuple[int, list[EpisodeFile]]] = {}
         self._lock = threading.Lock()
 
     def path(self, run_id: str, index: int) -> Path | None:
@@ -111,9 +112,27 @@ class EpisodeIndex:
                                                                   st.st_size))
 
     def list(self, run_id: str) -> list[EpisodeFile]:
+        """All finished episodes, oldest first.
+
+        Cached per run until the folder's mtime changes: the simulator only ever adds a
+        finished file by renaming ``.part`` to ``.mcap``, which touches the folder.
+        """
+        folder = episodes_dir(self.data_dir, run_id)
+        try:
+            stamp = folder.stat().st_mtime_ns
+        except OSError:
+            return []
+        with self._lock:
+            cached = self._lists.get(run_id)
+            if cached is not None and cached[0] == stamp:
+                return cached[1]
         out = []
         for index in list_episodes(self.data_dir, run_id):
             ep = self.get(run_id, index)
             if ep is not None:
                 out.append(ep)
+        with self._lock:
+            self._lists[run_id] = (stamp, out)
+            while len(self._lists) > 64:
+                self._lists.pop(next(iter(self._lists)))
         return out

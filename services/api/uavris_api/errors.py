@@ -37,13 +37,12 @@ def _err(description: str) -> dict[str, Any]:
     return {"model": ErrorResponse, "description": description}
 
 
+BAD_BODY = {400: _err("The body could not be parsed (not UTF-8 JSON).")}
 UNAUTHORIZED = {401: _err("Missing or wrong bearer token (only when UAVRIS_API_TOKEN is set).")}
 NOT_FOUND = {404: _err("No such resource.")}
 CONFLICT = {409: _err("Conflicts with the current state (e.g. built-in scenario, "
                       "name taken, run already finished).")}
-TOO_LARGE = {413: {"description": "Request body over the size limit.",
-                   "content": {"application/json": {"schema": ErrorResponse.model_json_schema()},
-                               "text/plain": {"schema": {"type": "string"}}}}}
+TOO_LARGE = {413: _err("Request body over the size limit.")}
 INVALID = {422: {"model": ValidationErrorResponse,
                  "description": "Invalid request; each entry names the field and the rule."}}
 UNAVAILABLE = {503: _err("The gateway is not connected to Zenoh or is overloaded.")}
@@ -53,6 +52,24 @@ def responses(*parts: dict[int, Any]) -> dict[int | str, dict[str, Any]]:
     out: dict[int | str, dict[str, Any]] = {}
     for part in parts:
         out.update(part)
+    return out
+
+
+def as_json(declared: dict[int | str, dict[str, Any]]) -> dict[int | str, dict[str, Any]]:
+    """The same error responses with their content pinned to ``application/json``.
+
+    FastAPI files a response ``model`` under the route's media type, which for the SSE
+    route is ``text/event-stream``; errors are JSON everywhere. The ``$ref`` targets are in
+    the schema because the other routes use the same models.
+    """
+    out: dict[int | str, dict[str, Any]] = {}
+    for code, spec in declared.items():
+        spec = dict(spec)
+        model = spec.pop("model", None)
+        if model is not None:
+            spec["content"] = {"application/json": {
+                "schema": {"$ref": f"#/components/schemas/{model.__name__}"}}}
+        out[code] = spec
     return out
 
 

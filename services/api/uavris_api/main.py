@@ -11,13 +11,17 @@ from __future__ import annotations
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 from uavris_common.bus import Bus
 from uavris_common.settings import Settings
 
 from . import __version__
 from .catalog import ConfigInvalid
 from .gateway import ApiOptions, Gateway
+from .limits import BodySizeLimit
 from .routes import episodes, events, health, runs, scenarios
 
 DESCRIPTION = """\
@@ -28,6 +32,17 @@ episode logs and live telemetry (server-sent events).
 When the gateway runs with `UAVRIS_API_TOKEN` set, every mutating endpoint needs
 `Authorization: Bearer <token>`; reads stay open.
 """
+
+
+def allowed_methods(app: FastAPI, scope) -> list[str]:
+    """Every method some route accepts on the request's path."""
+    methods: set[str] = set()
+    probe = {**scope, "method": "GET"}
+    for route in app.router.routes:
+        match, _ = route.matches(probe)
+        if match != Match.NONE and getattr(route, "methods", None):
+            methods |= set(route.methods)
+    return sorted(methods)
 
 
 def create_app(settings: Settings | None = None, *, options: ApiOptions | None = None,
@@ -48,12 +63,23 @@ def create_app(settings: Settings | None = None, *, options: ApiOptions | None =
             await gw.close()
 
     app = FastAPI(title="uavris-twin gateway", version=__version__, description=DESCRIPTION,
-                  lifespan=lifespan, max_body_size=options.max_body_bytes)
+                  lifespan=lifespan)
 
     @app.exception_handler(ConfigInvalid)
     async def _config_invalid(_request: Request, exc: ConfigInvalid) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": exc.errors})
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        if exc.status_code == 405:
+            # Starlette's Allow names the methods of the first route on this path only
+            # (GET /scenarios and POST /scenarios are two routes): list them all.
+            allowed = allowed_methods(app, request.scope)
+            return JSONResponse({"detail": "Method Not Allowed"}, status_code=405,
+                                headers={"Allow": ", ".join(allowed)})
+        return await http_exception_handler(request, exc)
+
     for module in (health, scenarios, runs, episodes, events):
         app.include_router(module.router)
+    app.add_middleware(BodySizeLimit, max_body_bytes=options.max_body_bytes)
     return app

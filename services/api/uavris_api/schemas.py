@@ -9,7 +9,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, JsonValue, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, JsonValue, model_validator
 from uavris_common.config import ScenarioConfig
 from uavris_common.topics import ID_PATTERN
 
@@ -17,6 +17,23 @@ from .store import RunRecord
 
 ScenarioName = Annotated[str, Field(pattern=f"^{ID_PATTERN}$", min_length=1, max_length=64,
                                     description="Scenario name (letters, digits, '_', '-').")]
+def _json_int(value: Any) -> Any:
+    """JSON Schema counts 3.0 as an integer, so it is one; ``true`` and ``"3"`` are not."""
+    if isinstance(value, bool):
+        raise ValueError("must be an integer, not a boolean")
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def json_int(ge: int, le: int) -> Any:
+    """An int in ``[ge, le]`` for a strict request: no bool, no string; 3.0 is fine.
+
+    The bounds come before the validator: after it, pydantic would write them into the
+    JSON schema as raw ``ge``/``le`` keys instead of ``minimum``/``maximum``.
+    """
+    return Annotated[int, Field(ge=ge, le=le), BeforeValidator(_json_int)]
+
 RunStatus = Literal["queued", "running", "completed", "failed", "stopped"]
 Algorithm = Literal["ddqn", "dqn", "qlearning", "random", "static", "greedy"]
 
@@ -58,15 +75,30 @@ class Health(_Response):
 # --- scenarios -------------------------------------------------------------------------
 
 
-class ScenarioSpec(_Request):
-    """Either a full ``config`` or a ``base`` scenario with ``overrides``."""
+def _one_of_config_or_base(schema: dict[str, Any]) -> None:
+    for name in ("config", "base", "overrides"):
+        schema["properties"][name].pop("default", None)  # absent, never null
+    schema["oneOf"] = [
+        {"required": ["config"], "not": {"anyOf": [{"required": ["base"]},
+                                                   {"required": ["overrides"]}]}},
+        {"required": ["base"], "not": {"required": ["config"]}},
+    ]
 
-    config: dict[str, JsonValue] | None = Field(
-        None, description="A scenario config (see the ScenarioConfig schema); missing fields "
-        "take their defaults.")
-    base: ScenarioName | None = Field(None, description="Built-in or stored scenario to start "
-                                      "from, e.g. 'paper-default'.")
-    overrides: dict[str, JsonValue] | None = Field(
+
+class ScenarioSpec(_Request):
+    """Either a full ``config``, or a ``base`` scenario with optional ``overrides``."""
+
+    # Not nullable (default None means "absent"): the schema's oneOf then says exactly
+    # what the validator accepts.
+    model_config = ConfigDict(extra="forbid", strict=True,
+                              json_schema_extra=_one_of_config_or_base)
+
+    config: dict[str, JsonValue] = Field(
+        None, description="A scenario config (the schema of ScenarioDetail.config); missing "
+        "fields take their defaults.")
+    base: ScenarioName = Field(None, description="Built-in or stored scenario to start "
+                               "from, e.g. 'paper-default'.")
+    overrides: dict[str, JsonValue] = Field(
         None, description="Changes to ``base``: dotted keys ('ris.mode': 'none') or nested "
         "objects ({'ris': {'mode': 'none'}}).")
 
@@ -102,20 +134,18 @@ class ScenarioDetail(ScenarioSummary):
 class RunCreate(_Request):
     scenario: ScenarioName = Field(description="Built-in or stored scenario name.")
     algorithm: Algorithm = "ddqn"
-    episodes: int = Field(ge=1, le=MAX_EPISODES)
-    seed: int = Field(0, ge=0, le=MAX_SEED)
-    num_envs: int = Field(16, ge=1, le=MAX_NUM_ENVS, description="Batch of worlds B.")
+    episodes: json_int(1, MAX_EPISODES)
+    seed: json_int(0, MAX_SEED) = 0
+    num_envs: json_int(1, MAX_NUM_ENVS) = Field(16, description="Batch of worlds B.")
     options: dict[str, JsonValue] = Field(
         default_factory=dict, description="Agent options (DQNConfig / QLearningConfig fields).")
-    telemetry_every: int | None = Field(
-        None, ge=0, le=1_000_000, description="Steps between Telemetry samples (0 = none; "
+    telemetry_every: json_int(0, 1_000_000) | None = Field(
+        None, description="Steps between Telemetry samples (0 = none; "
         "node default 1).")
-    log_envs: int | None = Field(None, ge=1, le=MAX_NUM_ENVS,
-                                 description="Rows of the batch logged to MCAP (default 4).")
+    log_envs: json_int(1, MAX_NUM_ENVS) | None = Field(None, description="Rows of the batch logged to MCAP (default 4).")
     log_episodes: bool | None = Field(None, description="Write MCAP episode files "
                                       "(default true).")
-    checkpoint_every: int | None = Field(None, ge=1, le=MAX_EPISODES,
-                                         description="Episodes between checkpoints (default 10).")
+    checkpoint_every: json_int(1, MAX_EPISODES) | None = Field(None, description="Episodes between checkpoints (default 10).")
 
     KNOBS: ClassVar[tuple[str, ...]] = ("telemetry_every", "log_envs", "log_episodes",
                                         "checkpoint_every")
@@ -199,6 +229,9 @@ class EpisodeInfo(_Response):
 
 class EpisodeList(_Response):
     run_id: str
+    total: int = Field(ge=0, description="Finished episodes of the run.")
+    offset: int = Field(ge=0)
+    limit: int = Field(ge=1)
     episodes: list[EpisodeInfo]
 
 

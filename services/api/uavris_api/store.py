@@ -306,7 +306,8 @@ class Store:
         """Apply ``update`` if the run's status is in ``only_from`` (default: not terminal).
 
         Returns the new record, or None when the run is missing or in another status
-        (terminal runs never change: a late Status cannot revive a stopped run).
+        (terminal runs never change: a late Status cannot revive a stopped run). When
+        nothing would change, nothing is written and ``updated_at`` stays as it was.
         """
         if update.status is not None and update.status not in RUN_STATUSES:
             raise ValueError(f"status must be one of {RUN_STATUSES}, got {update.status!r}")
@@ -315,7 +316,7 @@ class Store:
             row = c.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
             if row is None or row["status"] not in only_from:
                 return None
-            sets: dict[str, Any] = {"updated_at": now}
+            sets: dict[str, Any] = {}
             if update.status is not None and update.status != row["status"]:
                 sets["status"] = update.status
                 if update.status in TERMINAL:
@@ -323,13 +324,20 @@ class Store:
             if update.episode is not None and update.episode > row["episode"]:
                 sets["episode"] = update.episode
             if update.metrics:
-                merged = {**json.loads(row["metrics"]), **dict(update.metrics)}
-                sets["metrics"] = _dumps(merged)
+                old = json.loads(row["metrics"])
+                merged = {**old, **dict(update.metrics)}
+                if merged != old:
+                    sets["metrics"] = _dumps(merged)
             for name in ("reason", "sim_node", "agent_node", "assignment_id", "sim_state",
                          "agent_state", "started_at"):
                 value = getattr(update, name)
-                if value is not None:
+                if value is not None and value != row[name]:
                     sets[name] = value
+            if not sets:
+                # Nothing new (a repeated heartbeat Status): no write, no fsync, and
+                # updated_at stays, which tells the caller nothing changed.
+                return self._run(row)
+            sets["updated_at"] = now
             assign = ", ".join(f"{k} = ?" for k in sets)
             c.execute(f"UPDATE runs SET {assign} WHERE id = ?", (*sets.values(), run_id))
             row = c.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
@@ -360,9 +368,12 @@ class Store:
                       (run_id, episode, _dumps(merged), now))
         return True
 
-    def episode_metrics(self, run_id: str) -> list[EpisodeMetrics]:
-        rows = self._read("SELECT * FROM episode_metrics WHERE run_id = ? ORDER BY episode",
-                          (run_id,))
+    def episode_metrics(self, run_id: str, first: int = 0,
+                        last: int | None = None) -> list[EpisodeMetrics]:
+        """Rows of episodes ``first..last`` (inclusive; all when ``last`` is None)."""
+        rows = self._read("SELECT * FROM episode_metrics WHERE run_id = ? AND episode >= ? "
+                          "AND episode <= ? ORDER BY episode",
+                          (run_id, first, last if last is not None else 2**62))
         return [EpisodeMetrics(r["run_id"], r["episode"], json.loads(r["metrics"]),
                                r["recorded_at"]) for r in rows]
 

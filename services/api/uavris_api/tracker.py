@@ -162,7 +162,9 @@ class RunTracker:
             upd.status = "running"
             if run.started_at is None:
                 upd.started_at = time.time()
-        self._changed(self.store.update_run(run.id, upd))
+        after = self.store.update_run(run.id, upd)
+        if after is not None and after.updated_at != run.updated_at:
+            self._changed(after)
 
     def _apply_node(self, kind: str, node_id: str, alive: bool) -> None:
         if alive:

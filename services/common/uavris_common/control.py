@@ -101,10 +101,6 @@ def _new_assignment_id() -> str:
     return f"a{secrets.token_hex(6)}"
 
 
-def _now_utc() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
-
-
 class RunRequest(BaseModel):
     """Everything a run needs; the ``request`` entry of a start_run Control payload.
 
@@ -758,7 +754,7 @@ class RunNode:
         with self._lock:
             workers = list(self.runs.values())
         for w in workers:
-            if w.active:
+            if w.thread.is_alive():  # active, or finished but still answering re-requests
                 w.stop(reason)
         deadline = time.monotonic() + timeout_s
         for w in workers:
@@ -852,7 +848,9 @@ class RunNode:
                 worker = self.create_worker(run_id, assignment_id, request, msg.payload)
             except (ValueError, OSError) as exc:
                 return self._reply("start_run", False, run_id, str(exc))
-            self.runs.pop(run_id, None)
+            if existing is not None:  # a finished attempt of this run: let it go
+                existing.stop("replaced by a new start_run")
+                self.runs.pop(run_id, None)
             self.runs[run_id] = worker
             finished = [r for r, w in self.runs.items() if not w.active]
             for r in finished[:-_FINISHED_KEPT] if len(finished) > _FINISHED_KEPT else []:

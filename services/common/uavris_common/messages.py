@@ -548,7 +548,7 @@ def _encode_binary(msg: _Message) -> bytes:
     header += b" " * _pad(_PREFIX + len(header))
     out = [BINARY_MAGIC, _LEN.pack(len(header)), header]
     for arr in parts:
-        out.append(memoryview(arr).cast("B"))
+        out.append(memoryview(arr).cast("B") if arr.size else b"")  # cast refuses 0-size
         pad = _pad(arr.nbytes)
         if pad:
             out.append(b"\0" * pad)

@@ -37,6 +37,8 @@ __all__ = ["DEFAULT_LOG_ENVS", "EpisodeLogger", "state_message", "action_message
            "telemetry_message", "scene_of", "slot_ns"]
 
 DEFAULT_LOG_ENVS = 4
+# Four messages per step: a crash loses at most the last ~10 steps of the episode.
+DEFAULT_FLUSH_EVERY = 40
 RIS_DISPLAY_WIDTH_M = 8.0  # the real panel is centimetres wide: drawn enlarged, not to scale
 
 
@@ -125,13 +127,14 @@ class EpisodeLogger:
         seed, algorithm, num_envs, episodes_total: metadata of the run.
         log_envs: how many leading rows of the batch to log (>= 1).
         overwrite: replace existing finished episode files (a resumed run replays them).
-        flush_every: messages between MCAP chunk flushes (crash loses at most that many).
+        flush_every: messages between MCAP chunk flushes (a crash loses at most that many).
     """
 
     def __init__(self, data_dir: Path | str, run_id: str, scenario: ScenarioConfig | str, *,
                  seed: int, algorithm: str, num_envs: int, episodes_total: int,
                  log_envs: int = DEFAULT_LOG_ENVS, overwrite: bool = False,
-                 flush_every: int = 200, extra_metadata: Mapping[str, str] | None = None):
+                 flush_every: int = DEFAULT_FLUSH_EVERY,
+                 extra_metadata: Mapping[str, str] | None = None):
         if isinstance(log_envs, bool) or int(log_envs) != log_envs or log_envs < 1:
             raise ValueError(f"log_envs must be an integer >= 1, got {log_envs!r}")
         self.data_dir = Path(data_dir)

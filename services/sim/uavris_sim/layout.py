@@ -66,9 +66,13 @@ class ActionLayout:
         power_slice = slice(start, len(nvec))
         return cls(tuple(nvec), tuple(names), tuple(noop), slice(0, 1), phase_slice, power_slice)
 
+    def __post_init__(self):
+        # nvec as uint64: one unsigned compare also catches negative actions
+        object.__setattr__(self, "_nvec_u64", np.asarray(self.nvec, dtype=np.uint64))
+
     def validate(self, actions: np.ndarray, batch_size: int) -> np.ndarray:
         """(B, branches) integer actions, or a ValueError naming the bad branch."""
-        a = np.asarray(actions)
+        a = actions if type(actions) is np.ndarray else np.asarray(actions)
         if a.ndim == 1 and batch_size == 1:
             a = a[None, :]
         if a.shape != (batch_size, self.num_branches):
@@ -76,19 +80,19 @@ class ActionLayout:
                 f"action must have shape ({batch_size}, {self.num_branches}) "
                 f"(branches {', '.join(self.names[:3])}...), got {a.shape}"
             )
-        if not np.issubdtype(a.dtype, np.integer):
-            if not np.all(np.mod(a, 1) == 0):
-                raise ValueError("action entries must be integers")
+        if a.dtype != np.int64:
+            if a.dtype.kind not in "iu":
+                if not np.all(np.mod(a, 1) == 0):
+                    raise ValueError("action entries must be integers")
             a = a.astype(np.int64)
-        nvec = np.asarray(self.nvec)
-        bad = (a < 0) | (a >= nvec[None, :])
-        if bad.any():
-            row, col = np.argwhere(bad)[0]
+        if (a.view(np.uint64) >= self._nvec_u64).any():
+            nvec = np.asarray(self.nvec)
+            row, col = np.argwhere((a < 0) | (a >= nvec[None, :]))[0]
             raise ValueError(
                 f"action[{row}] branch {self.names[col]!r} = {a[row, col]} is outside "
                 f"[0, {nvec[col] - 1}]"
             )
-        return a.astype(np.int64, copy=False)
+        return a
 
 
 @dataclass(frozen=True)

@@ -196,8 +196,8 @@ class SimRunWorker(RunWorker):
         if msg.node_kind != "agent" or msg.assignment_id != self.assignment_id:
             return None
         if msg.state in ("failed", "stopped"):
-            raise RunEnded("failed", f"agent node {msg.node_id} {msg.state} the run: "
-                                     f"{msg.reason}")
+            raise RunEnded(msg.state, f"agent node {msg.node_id} {msg.state} the run: "
+                                      f"{msg.reason}")
         return msg
 
     def _handshake(self) -> None:
@@ -226,10 +226,12 @@ class SimRunWorker(RunWorker):
                 self.count("stale_actions")  # nothing was asked yet
 
     def _publish_record(self, rec: StepRecord) -> bytes:
-        state = State(run_id=self.run_id, episode=rec.episode, step=rec.step,
-                      observations=rec.observations, rewards=rec.rewards,
-                      terminated=rec.terminated, truncated=rec.truncated,
-                      info_arrays=rec.info)
+        # Our own SimRun's arrays (dtypes fixed by the runner): no second validation on
+        # the hot path; the agent's decoder checks everything anyway.
+        state = State.model_construct(run_id=self.run_id, episode=rec.episode, step=rec.step,
+                                      observations=rec.observations, rewards=rec.rewards,
+                                      terminated=rec.terminated, truncated=rec.truncated,
+                                      info_arrays=rec.info)
         payload = encode_state(state)
         self.bus.publish(self._state_key, payload, reliable_block=True)
         every = self.request.telemetry_every

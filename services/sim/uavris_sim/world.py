@@ -18,14 +18,14 @@ Order of one slot (paper Sec. II, Algorithm 1):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from uavris_common.config import ScenarioConfig
 
 from .layout import MOVE_DIRECTIONS, ActionLayout, ObservationLayout
-from .physics import arrays, channel, energy, mobility, noma, oma, pathloss, radiomap, ris
-from .physics.rng import BatchRng
+from .physics import energy, links, mobility, noma, oma, radiomap, ris
+from .physics.rng import BatchRng, polar_from_words, uniform_from_words
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 
@@ -73,6 +73,12 @@ class WorldParams:
     energy_variant: str
     hover_energy_j: float
     trace: mobility.TraceMobility | None
+    # Derived constants of the hot path (built in __post_init__, not compared).
+    plan: "_StepPlan" = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self):
+        if self.plan is None:
+            object.__setattr__(self, "plan", _StepPlan.build(self))
 
     @property
     def has_ris(self) -> bool:
@@ -156,6 +162,83 @@ class WorldParams:
         )
 
 
+
+def _layout(draws):
+    """Columns of a fused draw: normals, then CN(0, 1) words, then uniforms.
+
+    draws: (name, kind, size) in counter order, kind "normal" | "cn" | "uniform".
+    Returns (sizes, columns, {name: slice}, n_normal, n_polar).
+    """
+    order = [d for kind in ("normal", "cn", "uniform") for d in draws if d[1] == kind]
+    start, col = {}, 0
+    for name, _, size in order:
+        start[name] = col
+        col += size
+    n_normal = sum(size for _, kind, size in draws if kind == "normal")
+    n_polar = n_normal + sum(size for _, kind, size in draws if kind == "cn")
+    return (tuple(size for _, _, size in draws), tuple(start[name] for name, _, _ in draws),
+            {name: slice(start[name], start[name] + size) for name, _, size in draws},
+            n_normal, n_polar)
+
+
+@dataclass(frozen=True, eq=False)
+class _StepPlan:
+    """Per-scenario constants and draw layouts of reset/step (built once)."""
+
+    links: links.LinkPlan
+    channel_draws: tuple  # _layout(...) of draw_channels
+    step_draws: tuple  # _layout(...) of step_world
+    move_m: np.ndarray  # (5, 2) MOVE_DIRECTIONS * move step
+    phi: np.ndarray | None  # (levels,) complex64 reflection coefficient per phase index
+    obs_slices: dict  # ObservationLayout.slices()
+
+    @classmethod
+    def build(cls, p: "WorldParams") -> "_StepPlan":
+        s = p.scenario
+        ch = s.channel
+        has_ris = s.ris.mode != "none"
+        los_model = "radiomap" if p.buildings is not None else (
+            "3gpp" if ch.mode == "3gpp" else "open")
+        k_ur = np.inf if ch.uav_ris_rician_k_db is None else _db_to_lin(ch.uav_ris_rician_k_db)
+        lp = links.LinkPlan.build(
+            num_users=p.num_users, num_antennas=p.num_antennas, num_h=s.ris.num_elements_h,
+            num_v=s.ris.num_elements_v, has_ris=has_ris, uav_height_m=p.altitude_m,
+            user_height_m=s.users.height_m, ris_position_m=p.ris_position_m,
+            wavelength_m=p.wavelength_m, ris_axis_h=p.ris_axis_h, ris_axis_v=p.ris_axis_v,
+            ris_normal=p.ris_normal, direct_model=ch.direct_link_model,
+            carrier_ghz=ch.carrier_ghz, c0_db=ch.ris_c0_db,
+            uav_user_exponent=ch.uav_user_exponent, uav_ris_exponent=ch.uav_ris_exponent,
+            ris_user_exponent=ch.ris_user_exponent, shadow_fading=ch.shadow_fading,
+            direct_k_lin=float(_db_to_lin(ch.direct_los_rician_k_db)),
+            ris_user_k_lin=float(_db_to_lin(ch.ris_user_rician_k_db)),
+            uav_ris_k_lin=float(k_ur), blocked_ris_loss_db=ch.blocked_ris_link_loss_db,
+            los_model=los_model, buildings=p.buildings,
+        )
+        k = p.num_users
+        channel = []
+        if los_model == "3gpp":
+            channel.append(("los", "uniform", k))
+        if lp.shadow_std_db is not None:
+            channel.append(("shadow", "normal", k))
+        channel += [(f"scatter{i}", "cn", n) for i, n in enumerate(lp.scatter_sizes)]
+        step = []
+        if s.ris.mode == "random":
+            step.append(("phases", "uniform", p.num_elements))
+        if p.trace is None:
+            step.append(("walk", "normal", k))
+        step += channel
+        phi = None
+        if has_ris:
+            levels = s.ris.phase_levels
+            idx = np.arange(levels)[None, :]
+            phi = ris.reflection_coefficients(ris.phase_from_index(idx, levels), s.ris.amplitude)[0]
+        return cls(
+            links=lp, channel_draws=_layout(channel), step_draws=_layout(step),
+            move_m=MOVE_DIRECTIONS * p.move_step_m, phi=phi,
+            obs_slices=p.observations.slices(),
+        )
+
+
 @dataclass(frozen=True)
 class WorldState:
     """State of B worlds. All arrays have the batch as first dimension."""
@@ -198,14 +281,18 @@ class SlotOutcome:
 
 
 def observe(state: WorldState, params: WorldParams) -> np.ndarray:
-    span = params.area_max_m - params.area_min_m
-    parts = []
+    """(B, D) float32 in [0, 1]: phases / levels, UAV and users over the area, powers / P_max."""
+    lay = params.plan.obs_slices
+    b = state.uav_xy_m.shape[0]
+    lo = params.area_min_m
+    span = params.area_max_m - lo
+    out = np.empty((b, params.observations.dim), dtype=np.float32)
     if params.observations.num_phases:
-        parts.append(state.phase_index / params.scenario.ris.phase_levels)
-    parts.append((state.uav_xy_m - params.area_min_m) / span)
-    parts.append(((state.user_xy_m - params.area_min_m) / span).reshape(state.batch_size, -1))
-    parts.append(state.power_w / params.max_tx_power_w)
-    return np.clip(np.concatenate(parts, axis=1), 0.0, 1.0).astype(np.float32)
+        out[:, lay["phase"]] = state.phase_index / params.scenario.ris.phase_levels
+    out[:, lay["uav_xy"]] = (state.uav_xy_m - lo) / span
+    out[:, lay["user_xy"]] = ((state.user_xy_m - lo) / span).reshape(b, -1)
+    out[:, lay["power"]] = state.power_w / params.max_tx_power_w
+    return np.clip(out, 0.0, 1.0, out=out)
 
 
 # -- channels ------------------------------------------------------------------
@@ -219,101 +306,42 @@ class Channels:
     los_uav_user: np.ndarray  # (B, K)
     los_uav_ris: np.ndarray  # (B,)
     los_ris_user: np.ndarray  # (B, K)
+    # H_uav_ris = ris_response (x) uav_factor when the UAV-RIS link is pure LoS (rank 1)
+    ris_response: np.ndarray | None = None  # (B, N)
+    uav_factor: np.ndarray | None = None  # (B, M)
 
 
-def _propagation_phase(distance_m: np.ndarray, wavelength_m: float) -> np.ndarray:
-    return np.exp(-2j * np.pi * np.mod(distance_m / wavelength_m, 1.0)).astype(np.complex64)
+def _polar(words: np.ndarray, n_normal: int, n_polar: int):
+    """(normals (B, n_normal) float64, scatter (magnitude, cos, sin)) of a fused draw."""
+    magnitude, phase = polar_from_words(words[:, :n_polar])
+    cos = np.cos(phase)
+    normals = magnitude[:, :n_normal] * cos[:, :n_normal]
+    normals = _SQRT2 * normals.astype(np.float64)
+    scatter = (magnitude[:, n_normal:], cos[:, n_normal:], np.sin(phase[:, n_normal:]))
+    return normals, scatter
+
+
+def _channels(uav_xy_m, user_xy_m, params: WorldParams, words, layout) -> Channels:
+    """Channels from the words of a fused draw laid out by ``layout`` (see _layout)."""
+    _, _, cols, n_normal, n_polar = layout
+    normals, scatter = _polar(words, n_normal, n_polar)
+    shadow = normals[:, cols["shadow"]] if "shadow" in cols else None
+    los_u = uniform_from_words(words[:, cols["los"]]) if "los" in cols else None
+    return Channels(*links.draw_links(params.plan.links, uav_xy_m, user_xy_m, scatter,
+                                      shadow, los_u))
 
 
 def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng) -> Channels:
-    """Eqs. (1)-(4) for the direct link, C0 d^-alpha RIS links (Table II)."""
-    s = params.scenario
-    b, k = user_xy_m.shape[:2]
-    h = params.altitude_m
-    uav3 = np.concatenate([uav_xy_m, np.full((b, 1), h)], axis=1)  # (B,3)
-    users3 = np.concatenate([user_xy_m, np.full((b, k, 1), s.users.height_m)], axis=2)  # (B,K,3)
-    rel = users3 - uav3[:, None, :]
-    d3d = np.linalg.norm(rel, axis=2)
-    d2d = np.linalg.norm(rel[..., :2], axis=2)
+    """Eqs. (1)-(4) for the direct link, C0 d^-alpha RIS links (Table II).
 
-    # LoS of the UAV-user links: radio map geometry or TR 36.777 eq. (2) draw.
-    if params.buildings is not None:
-        los_uu = ~radiomap.segments_blocked(
-            np.broadcast_to(uav3[:, None, :], users3.shape), users3, params.buildings
-        )
-    elif s.channel.mode == "3gpp":
-        los_uu = rng.uniform((b, k)) < pathloss.los_probability_umi_av(d2d, h)
-    else:  # radio map without buildings: open field
-        los_uu = np.ones((b, k), dtype=bool)
-
-    if s.channel.direct_link_model == "umi_av":
-        pl_db = pathloss.pathloss_umi_av_db(d3d, h, s.channel.carrier_ghz, los_uu)
-        if s.channel.shadow_fading:
-            pl_db = pl_db + pathloss.shadow_fading_std_db(h, los_uu) * rng.normal((b, k))
-    else:
-        pl_db = pathloss.pathloss_exponent_db(d3d, s.channel.ris_c0_db, s.channel.uav_user_exponent)
-    # ULA along x at the UAV; a row h^H carries the conjugate response.
-    cos_x = rel[..., 0] / d3d
-    los_row = np.conj(arrays.ula_response(cos_x, params.num_antennas)) * _propagation_phase(
-        d3d, params.wavelength_m
-    )[..., None]
-    k_direct = np.where(los_uu, _db_to_lin(s.channel.direct_los_rician_k_db), 0.0)
-    h_direct = channel.link_channel(pl_db, los_row, k_direct, rng)
-
-    if not params.has_ris:
-        empty = np.zeros((b, k), dtype=bool)
-        return Channels(h_direct, None, None, los_uu, np.zeros(b, dtype=bool), empty)
-
-    ris3 = params.ris_position_m
-    # UAV-RIS link: LoS geometry (both ends elevated), blockage adds a loss.
-    rel_ur = ris3[None, :] - uav3  # UAV -> RIS
-    d_ur = np.linalg.norm(rel_ur, axis=1)
-    if params.buildings is not None:
-        los_ur = ~radiomap.segments_blocked(uav3, np.broadcast_to(ris3, uav3.shape), params.buildings)
-    else:
-        los_ur = np.ones(b, dtype=bool)
-    pl_ur_db = pathloss.pathloss_exponent_db(
-        d_ur, s.channel.ris_c0_db, s.channel.uav_ris_exponent
-    ) + np.where(los_ur, 0.0, s.channel.blocked_ris_link_loss_db)
-    to_uav = -rel_ur / d_ur[:, None]  # RIS -> UAV unit vector
-    a_ris_uav = arrays.upa_response(
-        to_uav @ params.ris_axis_h,
-        to_uav @ params.ris_axis_v,
-        s.ris.num_elements_h,
-        s.ris.num_elements_v,
-    )
-    a_uav_ris = arrays.ula_response(rel_ur[:, 0] / d_ur, params.num_antennas)
-    H_los = channel.cascade_los_matrix(a_ris_uav, a_uav_ris) * _propagation_phase(
-        d_ur, params.wavelength_m
-    )[:, None, None]
-    k_ur = np.inf if s.channel.uav_ris_rician_k_db is None else _db_to_lin(s.channel.uav_ris_rician_k_db)
-    H_uav_ris = channel.link_channel(pl_ur_db[:, None, None], H_los, k_ur, rng)
-
-    # RIS-user links: only users in front of the facade see the panel.
-    rel_ru = users3 - ris3[None, None, :]
-    d_ru = np.linalg.norm(rel_ru, axis=2)
-    in_front = (rel_ru @ params.ris_normal) > 0
-    if params.buildings is not None:
-        los_ru = ~radiomap.segments_blocked(
-            np.broadcast_to(ris3, users3.shape), users3, params.buildings
-        )
-    else:
-        los_ru = np.ones((b, k), dtype=bool)
-    pl_ru_db = pathloss.pathloss_exponent_db(
-        d_ru, s.channel.ris_c0_db, s.channel.ris_user_exponent
-    ) + np.where(los_ru, 0.0, s.channel.blocked_ris_link_loss_db)
-    unit_ru = rel_ru / d_ru[..., None]
-    a_ris_user = arrays.upa_response(
-        unit_ru @ params.ris_axis_h,
-        unit_ru @ params.ris_axis_v,
-        s.ris.num_elements_h,
-        s.ris.num_elements_v,
-    )
-    ru_row = np.conj(a_ris_user) * _propagation_phase(d_ru, params.wavelength_m)[..., None]
-    k_ru = np.where(los_ru, _db_to_lin(s.channel.ris_user_rician_k_db), 0.0)
-    h_ris_user = channel.link_channel(pl_ru_db, ru_row, k_ru, rng)
-    h_ris_user = h_ris_user * in_front[..., None]
-    return Channels(h_direct, h_ris_user, H_uav_ris, los_uu, los_ur, los_ru & in_front)
+    Draws, in this order: the 3GPP LoS uniforms (3gpp mode), the shadowing
+    normals (UMi-AV with shadow fading), the CN(0, 1) scatter of the direct, the
+    UAV-RIS (finite K only) and the RIS-user links. See :mod:`.physics.links`.
+    """
+    layout = params.plan.channel_draws
+    words = rng.words(layout[0], layout[1])
+    return _channels(np.asarray(uav_xy_m, dtype=np.float64),
+                     np.asarray(user_xy_m, dtype=np.float64), params, words, layout)
 
 
 # -- rates -----------------------------------------------------------------------
@@ -336,10 +364,18 @@ def _aligned_phase_index(ch: Channels, target_user: np.ndarray, params: WorldPar
 
 
 def combined(ch: Channels, phase_index: np.ndarray, params: WorldParams) -> np.ndarray:
+    """Combined rows h_k^H = h_direct + (h_ris_user * phi) @ H_uav_ris (eqs. (7)-(8)).
+
+    With a pure-LoS UAV-RIS link H_uav_ris = a b^T is rank one, and the product is
+    ((h_ris_user * phi) . a) b^T: a dot product per user instead of a matrix product.
+    """
     if not params.has_ris:
         return ch.h_direct
-    theta = ris.phase_from_index(phase_index, params.scenario.ris.phase_levels)
-    phi = ris.reflection_coefficients(theta, params.scenario.ris.amplitude)
+    phi = params.plan.phi[phase_index]
+    if ch.ris_response is not None:
+        weights = phi * ch.ris_response  # (B, N)
+        s = (ch.h_ris_user * weights[:, None, :]).sum(axis=2)  # (B, K)
+        return ch.h_direct + s[:, :, None] * ch.uav_factor[:, None, :]
     return ris.combined_channel(ch.h_direct, ch.h_ris_user, ch.H_uav_ris, phi)
 
 
@@ -352,19 +388,24 @@ class RateOutcome:
 
 
 def compute_rates(Hh, state: WorldState, params: WorldParams) -> RateOutcome:
+    return _rates(Hh, state.power_w, state.clusters, state.fixed_strong, params)
+
+
+def _rates(Hh, power_w, clusters, fixed_strong, params: WorldParams) -> RateOutcome:
     if params.is_noma:
+        # The world's inputs are valid by construction: the unchecked kernel.
         fixed = params.scenario.access.decoding_order == "fixed"
-        out = noma.noma_rates_bps(
+        out = noma.noma_rates_unchecked(
             Hh,
-            state.power_w,
-            state.clusters,
+            power_w,
+            clusters,
             params.noise_w,
             params.bandwidth_hz,
             params.rate_min_bps,
-            strong_index=state.fixed_strong if fixed else None,
+            strong_index=fixed_strong if fixed else None,
         )
         return RateOutcome(out.rate_bps, out.sinr, out.strong_index, out.sic_ok)
-    out = oma.oma_rates_bps(Hh, state.power_w, params.noise_w, params.bandwidth_hz)
+    out = oma.oma_rates_bps(Hh, power_w, params.noise_w, params.bandwidth_hz)
     return RateOutcome(out.rate_bps, out.sinr, None, None)
 
 
@@ -372,17 +413,18 @@ def compute_rates(Hh, state: WorldState, params: WorldParams) -> RateOutcome:
 
 
 def slot_energy(speed_mps, prev_speed_mps, params: WorldParams):
-    """(propulsion power W, slot energy J) per row, eq. (5) / Zeng eq. (12)."""
-    power = energy.rotary_wing_power_w(speed_mps, params.propulsion, params.energy_variant)
-    e = energy.slot_energy_j(
-        speed_mps,
-        params.slot_s,
-        params.propulsion,
-        params.energy_variant,
-        previous_speed_mps=prev_speed_mps,
-        include_acceleration=params.scenario.uav.propulsion.include_acceleration_energy,
-    )
-    return np.asarray(power, dtype=np.float64), np.asarray(e, dtype=np.float64)
+    """(propulsion power W, slot energy J) per row, eq. (5) / Zeng eq. (12).
+
+    Same numbers as energy.rotary_wing_power_w and energy.slot_energy_j, with
+    the power computed once (the speeds come from the world, already valid).
+    """
+    power = energy.power_unchecked(np.asarray(speed_mps, dtype=np.float64), params.propulsion,
+                                   params.energy_variant)
+    e = power * float(params.slot_s)
+    if params.scenario.uav.propulsion.include_acceleration_energy:
+        v, v_prev = speed_mps, prev_speed_mps
+        e = e + 0.5 * params.propulsion.mass_kg * np.abs(v * v - v_prev * v_prev)
+    return power, e
 
 
 def reward_of(energy_j, prev_energy_j, satisfied, rate_bps, params: WorldParams):
@@ -390,11 +432,11 @@ def reward_of(energy_j, prev_energy_j, satisfied, rate_bps, params: WorldParams)
     cfg = params.scenario.reward
     k = params.num_users
     n_sat = satisfied.sum(axis=1).astype(np.float64)
-    all_sat = n_sat == k
     c = cfg.penalty_c
     if cfg.variant == "paper":
         # Eq. (25) lists E(t+1) > E(t) and E(t+1) = E(t); a decrease is read as
         # "did not increase" (the = branch). Relative tolerance for float equality.
+        all_sat = n_sat == k
         increased = energy_j > prev_energy_j * (1 + 1e-9) + 1e-12
         deficit = n_sat - k
         r = np.where(
@@ -417,41 +459,44 @@ def reward_of(energy_j, prev_energy_j, satisfied, rate_bps, params: WorldParams)
         r = ee_norm + sat_term
         terms = {"energy_efficiency_bits_per_j": ee, "satisfaction_term": sat_term}
     terms["num_satisfied"] = n_sat
-    return r.astype(np.float64), terms
+    return r.astype(np.float64, copy=False), terms
 
 
 # -- transitions ---------------------------------------------------------------------
 
+_SQRT2 = np.sqrt(2.0)
 
-def _evaluate(
-    state: WorldState, params: WorldParams, rng: BatchRng, moved_speed_mps, prev_speed_mps
-) -> tuple[WorldState, dict]:
-    """Draw channels, set non-agent phases, compute rates, energy; no reward yet."""
-    ch = draw_channels(state.uav_xy_m, state.user_xy_m, params, rng)
+
+def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fixed_strong,
+              target_user, params: WorldParams, moved_speed_mps, prev_speed_mps):
+    """Non-agent phases, rates, energy and the info of a slot; no reward yet.
+
+    Returns (phase_index, target_user, info).
+    """
     mode = params.scenario.ris.mode
-    phase_index = state.phase_index
     if mode == "aligned":
-        phase_index = _aligned_phase_index(ch, state.target_user, params)
+        phase_index = _aligned_phase_index(ch, target_user, params)
     Hh = combined(ch, phase_index, params)
-    rates = compute_rates(Hh, replace(state, phase_index=phase_index), params)
-    power_w, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params)
-    satisfied = rates.rate_bps >= params.rate_min_bps
+    rates = _rates(Hh, power_w, clusters, fixed_strong, params)
+    power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params)
+    rate = rates.rate_bps
+    satisfied = rate >= params.rate_min_bps
     # The aligned reference serves the user with the least rate margin next.
-    target = np.argmin(rates.rate_bps / params.rate_min_bps, axis=1)
-    state = replace(state, phase_index=phase_index, target_user=target)
-    b = state.batch_size
+    target = np.argmin(rate / params.rate_min_bps, axis=1)
+    b = uav_xy.shape[0]
+    uav3 = np.empty((b, 3))
+    uav3[:, :2] = uav_xy
+    uav3[:, 2] = params.altitude_m
     info = {
-        "propulsion_power_w": power_w,
+        "propulsion_power_w": power,
         "energy_j": energy_j,
-        "rates_bps": rates.rate_bps,
-        "sum_rate_bps": rates.rate_bps.sum(axis=1),
+        "rates_bps": rate,
+        "sum_rate_bps": rate.sum(axis=1),
         "rate_min_bps": np.full(b, params.rate_min_bps),
         "satisfied": satisfied,
-        "uav_position_m": np.concatenate(
-            [state.uav_xy_m, np.full((b, 1), params.altitude_m)], axis=1
-        ),
-        "user_positions_m": state.user_xy_m.copy(),
-        "tx_power_w": state.power_w.sum(axis=1),
+        "uav_position_m": uav3,
+        "user_positions_m": user_xy.copy(),
+        "tx_power_w": power_w.sum(axis=1),
         "los_uav_user": ch.los_uav_user,
         "los_uav_ris": ch.los_uav_ris,
         "los_ris_user": ch.los_ris_user,
@@ -459,7 +504,7 @@ def _evaluate(
     if params.is_noma:
         info["decoding_order"] = rates.strong_index
         info["sic_ok"] = rates.sic_ok
-    return state, info
+    return phase_index, target, info
 
 
 def _initial_power(b: int, clusters: np.ndarray, params: WorldParams) -> np.ndarray:
@@ -509,6 +554,24 @@ def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOut
     else:
         phase_index = np.zeros((b, 0), dtype=np.int64)
     l_count = max(params.num_clusters, 0)
+    clusters = np.zeros((b, l_count, 2), dtype=np.int64)
+    if params.is_noma:
+        # Pair by the combined channel gain at reset: strongest with weakest.
+        ch = draw_channels(uav_xy, user_xy, params, rng)
+        gain = np.sum(np.abs(combined(ch, phase_index, params)) ** 2, axis=2)
+        clusters = noma.pair_strong_weak(gain).astype(np.int64)
+    fixed_strong = np.zeros((b, l_count), dtype=np.int64)
+    power_w = _initial_power(b, clusters, params)
+    zero = np.zeros(b)
+    ch = draw_channels(uav_xy, user_xy, params, rng)
+    target0 = np.zeros(b, dtype=np.int64)
+    phase_index, target, info = _evaluate(ch, uav_xy, user_xy, phase_index, power_w, clusters,
+                                          fixed_strong, target0, params, zero, zero)
+    reward, terms = reward_of(
+        info["energy_j"], np.full(b, params.hover_energy_j), info["satisfied"],
+        info["rates_bps"], params
+    )
+    info["reward_terms"] = terms
     state = WorldState(
         uav_xy_m=uav_xy,
         uav_speed_mps=np.zeros(b),
@@ -516,27 +579,13 @@ def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOut
         user_heading_rad=heading,
         user_speed_mps=speed,
         phase_index=phase_index,
-        power_w=np.zeros((b, k)),
-        prev_energy_j=np.full(b, params.hover_energy_j),
+        power_w=power_w,
+        prev_energy_j=info["energy_j"],
         slot=np.zeros(b, dtype=np.int64),
-        clusters=np.zeros((b, l_count, 2), dtype=np.int64),
-        fixed_strong=np.zeros((b, l_count), dtype=np.int64),
-        target_user=np.zeros(b, dtype=np.int64),
+        clusters=clusters,
+        fixed_strong=fixed_strong,
+        target_user=target,
     )
-    if params.is_noma:
-        # Pair by the combined channel gain at reset: strongest with weakest.
-        ch = draw_channels(uav_xy, user_xy, params, rng)
-        gain = np.sum(np.abs(combined(ch, phase_index, params)) ** 2, axis=2)
-        clusters = noma.pair_strong_weak(gain)
-        state = replace(state, clusters=clusters.astype(np.int64))
-    state = replace(state, power_w=_initial_power(b, state.clusters, params))
-    zero = np.zeros(b)
-    state, info = _evaluate(state, params, rng, zero, zero)
-    reward, terms = reward_of(
-        info["energy_j"], state.prev_energy_j, info["satisfied"], info["rates_bps"], params
-    )
-    info["reward_terms"] = terms
-    state = replace(state, prev_energy_j=info["energy_j"])
     return state, SlotOutcome(observe(state, params), np.zeros(b), np.zeros(b, dtype=bool), info)
 
 
@@ -548,13 +597,13 @@ def _apply_power_deltas(power_w, delta, params: WorldParams):
     """
     levels = params.scenario.access.power_levels
     units = np.rint(power_w / params.power_step_w).astype(np.int64)
-    new = np.clip(units + delta, 0, levels)
-    increased = (new > units).astype(np.int64)
-    excess = np.maximum(new.sum(axis=1) - levels, 0)
-    # cumulative count of increases from the last user backwards
-    undo_order = np.cumsum(increased[:, ::-1], axis=1)[:, ::-1]
-    undo = (increased == 1) & (undo_order <= excess[:, None])
-    new = new - undo
+    new = np.minimum(np.maximum(units + delta, 0), levels)
+    increased = new > units
+    excess = new.sum(axis=1) - levels
+    if excess.max() > 0:
+        # cumulative count of increases from the last user backwards
+        undo_order = np.cumsum(increased[:, ::-1], axis=1)[:, ::-1]
+        new = new - (increased & (undo_order <= excess[:, None]))
     return new * params.power_step_w
 
 
@@ -562,65 +611,77 @@ def step_world(
     state: WorldState, actions: np.ndarray, params: WorldParams, rng: BatchRng
 ) -> tuple[WorldState, SlotOutcome]:
     s = params.scenario
-    b = state.batch_size
+    plan = params.plan
+    b = state.uav_xy_m.shape[0]
     a = params.actions.validate(actions, b)
     lay = params.actions
 
     # 1. UAV move (eq. 21d keeps it in the area); the speed is what was flown.
     if s.uav.mobility == "mobile":
-        direction = MOVE_DIRECTIONS[a[:, 0]]
-        target = state.uav_xy_m + direction * params.move_step_m
-        new_uav = np.clip(target, params.area_min_m, params.area_max_m)
+        target = state.uav_xy_m + plan.move_m[a[:, 0]]
+        new_uav = np.minimum(np.maximum(target, params.area_min_m), params.area_max_m)
+        moved = new_uav - state.uav_xy_m
+        speed = np.sqrt((moved * moved).sum(axis=1)) / params.slot_s
     else:
-        new_uav = state.uav_xy_m
-    speed = np.linalg.norm(new_uav - state.uav_xy_m, axis=1) / params.slot_s
+        new_uav = state.uav_xy_m.copy()
+        speed = np.zeros(b)
+
+    # Every random number of the slot in one hash pass (same streams as separate draws).
+    sizes, columns, cols, n_normal, n_polar = plan.step_draws
+    words = rng.words(sizes, columns)
 
     # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
     phase_index = state.phase_index
     if s.ris.mode == "controlled":
-        delta = a[:, lay.phase_slice] - 1
-        phase_index = np.mod(phase_index + delta, s.ris.phase_levels)
+        phase_index = np.mod(phase_index + (a[:, lay.phase_slice] - 1), s.ris.phase_levels)
     elif s.ris.mode == "random":
-        phase_index = np.floor(
-            rng.uniform((b, params.num_elements)) * s.ris.phase_levels
-        ).astype(np.int64)
+        u = uniform_from_words(words[:, cols["phases"]])
+        phase_index = np.floor(u * s.ris.phase_levels).astype(np.int64)
 
     power_w = state.power_w
     if s.access.power_allocation == "agent":
         power_w = _apply_power_deltas(power_w, a[:, lay.power_slice] - 1, params)
 
     # 2. Users move.
-    t_next = (state.slot + 1) * params.slot_s
+    slot = state.slot + 1
     if params.trace is not None:
+        t_next = slot * params.slot_s
         user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])), state.user_xy_m.shape).copy()
         heading = state.user_heading_rad
+        ch = _channels(new_uav, user_xy, params, words, plan.step_draws)
     else:
-        user_xy, heading = mobility.random_walk_step(
-            state.user_xy_m,
-            state.user_heading_rad,
-            state.user_speed_mps,
-            params.slot_s,
-            s.users.turn_std_rad,
-            params.area_min_m,
-            params.area_max_m,
-            rng,
+        normals, scatter = _polar(words, n_normal, n_polar)
+        user_xy, heading = mobility.walk_unchecked(
+            state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
+            s.users.turn_std_rad, params.area_min_m, params.area_max_m, normals[:, cols["walk"]],
         )
-    moved = replace(
-        state,
-        uav_xy_m=new_uav,
-        uav_speed_mps=speed,
-        user_xy_m=user_xy,
-        user_heading_rad=heading,
-        phase_index=phase_index,
-        power_w=power_w,
-        slot=state.slot + 1,
+        # 3. Channels at the new positions.
+        shadow = normals[:, cols["shadow"]] if "shadow" in cols else None
+        los_u = uniform_from_words(words[:, cols["los"]]) if "los" in cols else None
+        ch = Channels(*links.draw_links(plan.links, new_uav, user_xy, scatter, shadow, los_u))
+
+    # 4-5. Rates, energy, reward.
+    phase_index, target, info = _evaluate(
+        ch, new_uav, user_xy, phase_index, power_w, state.clusters, state.fixed_strong,
+        state.target_user, params, speed, state.uav_speed_mps,
     )
-    # 3-5. Channels, rates, energy, reward.
-    moved, info = _evaluate(moved, params, rng, speed, state.uav_speed_mps)
     reward, terms = reward_of(
         info["energy_j"], state.prev_energy_j, info["satisfied"], info["rates_bps"], params
     )
     info["reward_terms"] = terms
-    moved = replace(moved, prev_energy_j=info["energy_j"])
-    truncated = moved.slot >= s.episode.length_slots
-    return moved, SlotOutcome(observe(moved, params), reward, truncated, info)
+    new_state = WorldState(
+        uav_xy_m=new_uav,
+        uav_speed_mps=speed,
+        user_xy_m=user_xy,
+        user_heading_rad=heading,
+        user_speed_mps=state.user_speed_mps,
+        phase_index=phase_index,
+        power_w=power_w,
+        prev_energy_j=info["energy_j"],
+        slot=slot,
+        clusters=state.clusters,
+        fixed_strong=state.fixed_strong,
+        target_user=target,
+    )
+    truncated = slot >= s.episode.length_slots
+    return new_state, SlotOutcome(observe(new_state, params), reward, truncated, info)

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response
 from fastapi.responses import FileResponse
 from uavris_common.episode_log import MEDIA_TYPE
+from uavris_common.settings import MAX_EPISODE
 
-from ..deps import EpisodeIndexPath, GatewayDep, RunDep
+from ..deps import DigitsOnly, EpisodeIndexPath, GatewayDep, RunDep
 from ..episodes import ENERGY_KEYS, REWARD_KEYS, EpisodeFile
 from ..errors import INVALID, NOT_FOUND, ErrorResponse, http_error, responses
 from ..schemas import EpisodeInfo, EpisodeList, EpisodeSummaryOut
@@ -14,8 +17,9 @@ from ..schemas import EpisodeInfo, EpisodeList, EpisodeSummaryOut
 router = APIRouter(prefix="/runs/{run_id}/episodes", tags=["episodes"])
 
 
-def _metric(gw, run_id: str, ep: EpisodeFile, file_keys: tuple[str, ...],
-            row_keys: tuple[str, ...], rows: dict[int, dict[str, float]]) -> float | None:
+def _metric(ep: EpisodeFile, file_keys: tuple[str, ...], row_keys: tuple[str, ...],
+            rows: dict[int, dict[str, float]]) -> float | None:
+    """From the file's result record, else from the stored metrics row of the episode."""
     value = ep.result_value(*file_keys)
     if value is None:
         row = rows.get(ep.index, {})
@@ -23,21 +27,23 @@ def _metric(gw, run_id: str, ep: EpisodeFile, file_keys: tuple[str, ...],
     return value
 
 
-def _rows(gw, run_id: str) -> dict[int, dict[str, float]]:
-    return {r.episode: r.metrics for r in gw.store.episode_metrics(run_id)}
-
-
 @router.get("", response_model=EpisodeList, summary="Finished episode files of a run",
             responses=responses(NOT_FOUND, INVALID))
-def list_run_episodes(run: RunDep, gw: GatewayDep) -> EpisodeList:
+def list_run_episodes(run: RunDep, gw: GatewayDep,
+                      offset: Annotated[int, Query(ge=0, le=MAX_EPISODE), DigitsOnly] = 0,
+                      limit: Annotated[int, Query(ge=1, le=10_000), DigitsOnly] = 1000
+                      ) -> Response:
     files = gw.episodes.list(run.id)
-    rows = _rows(gw, run.id) if files else {}
-    return EpisodeList(run_id=run.id, episodes=[
+    page = files[offset:offset + limit]
+    rows = {r.episode: r.metrics
+            for r in gw.store.episode_metrics(run.id, page[0].index, page[-1].index)} \
+        if page else {}
+    body = EpisodeList(run_id=run.id, total=len(files), offset=offset, limit=limit, episodes=[
         EpisodeInfo(index=ep.index, steps=ep.steps, bytes=ep.bytes,
-                    energy_j=_metric(gw, run.id, ep, ENERGY_KEYS, ("energy_j",), rows),
-                    reward=_metric(gw, run.id, ep, REWARD_KEYS, ("reward", "episode_reward"),
-                                   rows))
-        for ep in files])
+                    energy_j=_metric(ep, ENERGY_KEYS, ("energy_j",), rows),
+                    reward=_metric(ep, REWARD_KEYS, ("reward", "episode_reward"), rows))
+        for ep in page])
+    return Response(body.model_dump_json(), media_type="application/json")
 
 
 _MCAP = {
@@ -73,10 +79,10 @@ def episode_summary(run: RunDep, index: EpisodeIndexPath, gw: GatewayDep) -> Epi
     s = ep.summary
     if s is None:
         raise http_error(409, f"episode {index} of run {run.id} is not a readable MCAP file")
-    rows = _rows(gw, run.id)
+    rows = {r.episode: r.metrics for r in gw.store.episode_metrics(run.id, index, index)}
     return EpisodeSummaryOut(
         run_id=run.id, index=index, bytes=ep.bytes, steps=ep.steps,
         message_count=s.message_count, message_counts=s.message_counts, schemas=s.schemas,
         start_time_ns=s.start_time_ns, end_time_ns=s.end_time_ns, metadata=s.metadata,
-        energy_j=_metric(gw, run.id, ep, ENERGY_KEYS, ("energy_j",), rows),
-        reward=_metric(gw, run.id, ep, REWARD_KEYS, ("reward", "episode_reward"), rows))
+        energy_j=_metric(ep, ENERGY_KEYS, ("energy_j",), rows),
+        reward=_metric(ep, REWARD_KEYS, ("reward", "episode_reward"), rows))

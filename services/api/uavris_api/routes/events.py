@@ -20,11 +20,11 @@ from collections.abc import AsyncIterator
 from typing import Annotated
 
 import anyio
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Depends
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from ..deps import GatewayDep, RunDep
-from ..errors import INVALID, NOT_FOUND, UNAVAILABLE, http_error, responses
+from ..errors import INVALID, NOT_FOUND, UNAVAILABLE, as_json, http_error, responses
 from ..live import ClientQueue, TooManyClients
 from ..schemas import Run
 from ..store import TERMINAL
@@ -47,8 +47,8 @@ async def live_queue(run: RunDep, gw: GatewayDep) -> AsyncIterator[ClientQueue]:
 
 @router.get("/runs/{run_id}/events", response_class=EventSourceResponse,
             summary="Live status and telemetry of a run (server-sent events)",
-            responses=responses(NOT_FOUND, INVALID, UNAVAILABLE))
-async def run_events(run: RunDep, gw: GatewayDep, request: Request,
+            responses=as_json(responses(NOT_FOUND, INVALID, UNAVAILABLE)))
+async def run_events(run: RunDep, gw: GatewayDep,
                      q: Annotated[ClientQueue, Depends(live_queue)]
                      ) -> AsyncIterator[ServerSentEvent]:
     reported_drops = 0
@@ -64,10 +64,10 @@ async def run_events(run: RunDep, gw: GatewayDep, request: Request,
             return
         while not q.closed:
             batch = await q.get_batch(gw.options.sse_poll_s)
-            if q.dropped > reported_drops:
-                yield ServerSentEvent(event="dropped",
-                                      raw_data=json.dumps({"dropped": q.dropped}))
-                reported_drops = q.dropped
+            dropped = q.dropped  # read once: more may be dropped while we yield
+            if dropped > reported_drops:
+                reported_drops = dropped
+                yield ServerSentEvent(event="dropped", raw_data=json.dumps({"dropped": dropped}))
             ended = None
             for event, data in batch:
                 yield ServerSentEvent(event=event, raw_data=data)
@@ -82,7 +82,7 @@ async def run_events(run: RunDep, gw: GatewayDep, request: Request,
             if ended is not None:
                 yield ServerSentEvent(event="end", raw_data=ended)
                 return
-            if await request.is_disconnected():
-                return
+            # A client that goes away cancels this generator (the response's disconnect
+            # listener); the finally below and the dependency release its queue.
     finally:
         gw.close_live(q)

@@ -13,8 +13,9 @@ from uavris_common.control import new_run_id
 
 from ..auth import require_token
 from ..catalog import ConfigInvalid, UnknownScenario
-from ..deps import GatewayDep, RunDep
+from ..deps import DigitsOnly, GatewayDep, RunDep, RunIdPath, find_run
 from ..errors import (
+    BAD_BODY,
     CONFLICT,
     INVALID,
     NOT_FOUND,
@@ -47,13 +48,15 @@ def detail(run: RunRecord) -> RunDetail:
 @router.post("", response_model=RunDetail, status_code=status.HTTP_201_CREATED,
              summary="Start a run (queued until an idle sim/agent pair takes it)",
              dependencies=[Depends(require_token)],
-             responses=responses(UNAUTHORIZED, TOO_LARGE, INVALID))
+             responses=responses(BAD_BODY, UNAUTHORIZED, NOT_FOUND, CONFLICT, TOO_LARGE,
+                                 INVALID))
 async def create_run(body: RunCreate, gw: GatewayDep, response: Response) -> RunDetail:
     try:
         resolved = await anyio.to_thread.run_sync(gw.catalog.resolve, body.scenario)
     except UnknownScenario as exc:
-        raise ConfigInvalid([{"loc": ["body", "scenario"], "msg": str(exc),
-                              "type": "unknown_scenario"}]) from None
+        raise http_error(404, f"scenario: {exc}") from None
+    except ConfigInvalid as exc:  # a stored scenario the current schema no longer accepts
+        raise http_error(409, f"scenario {body.scenario!r} is no longer valid: {exc}") from None
     run = await anyio.to_thread.run_sync(lambda: gw.store.create_run(
         run_id=new_run_id(), scenario_name=resolved.name,
         scenario_config=resolved.config.model_dump(mode="json"), algorithm=body.algorithm,
@@ -69,24 +72,35 @@ async def create_run(body: RunCreate, gw: GatewayDep, response: Response) -> Run
     return detail(run)
 
 
-@router.get("", response_model=RunList, summary="List runs, newest first")
+def json_response(model) -> Response:
+    """A body already built from the response model: FastAPI would validate and serialize
+    it a second time (these are the endpoints dashboards poll)."""
+    return Response(model.model_dump_json(), media_type="application/json")
+
+
+@router.get("", response_model=RunList, summary="List runs, newest first",
+            responses=responses(INVALID))
 def list_runs(gw: GatewayDep,
               status_: Annotated[RunStatus | None, Query(alias="status")] = None,
-              limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-              offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0) -> RunList:
+              limit: Annotated[int, Query(ge=1, le=1000), DigitsOnly] = 100,
+              offset: Annotated[int, Query(ge=0, le=1_000_000), DigitsOnly] = 0) -> Response:
     runs = gw.store.list_runs(status=status_, limit=limit, offset=offset)
-    return RunList(runs=[Run.from_record(r) for r in runs], limit=limit, offset=offset)
+    return json_response(RunList(runs=[Run.from_record(r) for r in runs], limit=limit,
+                                 offset=offset))
 
 
 @router.get("/{run_id}", response_model=RunDetail, summary="Status, progress and metrics",
             responses=responses(NOT_FOUND, INVALID))
-def get_run(run: RunDep) -> RunDetail:
-    return detail(run)
+async def get_run(run_id: RunIdPath, gw: GatewayDep) -> Response:
+    # Async and inline: one indexed SQLite read (microseconds) is cheaper than the
+    # threadpool hop a sync endpoint costs.
+    return json_response(detail(find_run(run_id, gw)))
 
 
 @router.post("/{run_id}/stop", response_model=RunDetail, summary="Stop a queued or running run",
              dependencies=[Depends(require_token)],
-             responses=responses(UNAUTHORIZED, NOT_FOUND, CONFLICT, INVALID, UNAVAILABLE))
+             responses=responses(UNAUTHORIZED, NOT_FOUND, CONFLICT, TOO_LARGE, INVALID,
+                                 UNAVAILABLE))
 async def stop_run(run: RunDep, gw: GatewayDep) -> RunDetail:
     if run.status in TERMINAL:
         raise http_error(409, f"run {run.id} is already {run.status}")

@@ -7,7 +7,7 @@ from fastapi import APIRouter, Depends, Response, status
 from ..auth import require_token
 from ..catalog import ConfigInvalid, Resolved, UnknownScenario, is_builtin
 from ..deps import GatewayDep, ScenarioNamePath
-from ..errors import CONFLICT, INVALID, NOT_FOUND, TOO_LARGE, UNAUTHORIZED, http_error, responses
+from ..errors import BAD_BODY, CONFLICT, INVALID, NOT_FOUND, TOO_LARGE, UNAUTHORIZED, http_error, responses
 from ..schemas import ScenarioCreate, ScenarioDetail, ScenarioSpec, ScenarioSummary, _utc
 from ..store import Conflict, NotFound
 
@@ -20,6 +20,14 @@ def _detail(r: Resolved) -> ScenarioDetail:
         hash=r.config.stable_hash(), config=r.config,
         created_at=_utc(r.stored.created_at) if r.stored else None,
         updated_at=_utc(r.stored.updated_at) if r.stored else None)
+
+
+def _build(gw, name: str, body: ScenarioSpec):
+    try:
+        return gw.catalog.build(name, config=body.config, base=body.base,
+                                overrides=body.overrides)
+    except UnknownScenario as exc:
+        raise http_error(404, f"base: {exc}") from None
 
 
 def _read_only(name: str) -> None:
@@ -53,11 +61,11 @@ def get_scenario(name: ScenarioNamePath, gw: GatewayDep) -> ScenarioDetail:
 @router.post("", response_model=ScenarioDetail, status_code=status.HTTP_201_CREATED,
              summary="Create a scenario from a config or from a base with overrides",
              dependencies=[Depends(require_token)],
-             responses=responses(UNAUTHORIZED, CONFLICT, TOO_LARGE, INVALID))
+             responses=responses(BAD_BODY, UNAUTHORIZED, NOT_FOUND, CONFLICT, TOO_LARGE,
+                                 INVALID))
 def create_scenario(body: ScenarioCreate, gw: GatewayDep, response: Response) -> ScenarioDetail:
     _read_only(body.name)
-    config = gw.catalog.build(body.name, config=body.config, base=body.base,
-                              overrides=body.overrides)
+    config = _build(gw, body.name, body)
     try:
         gw.store.create_scenario(body.name, config.model_dump(mode="json"))
     except Conflict as exc:
@@ -70,12 +78,12 @@ def create_scenario(body: ScenarioCreate, gw: GatewayDep, response: Response) ->
             summary="Create or replace a user-defined scenario",
             dependencies=[Depends(require_token)],
             responses=responses({201: {"model": ScenarioDetail, "description": "Created"}},
-                                UNAUTHORIZED, CONFLICT, TOO_LARGE, INVALID))
+                                BAD_BODY, UNAUTHORIZED, NOT_FOUND, CONFLICT, TOO_LARGE,
+                                INVALID))
 def put_scenario(name: ScenarioNamePath, body: ScenarioSpec, gw: GatewayDep,
                  response: Response) -> ScenarioDetail:
     _read_only(name)
-    config = gw.catalog.build(name, config=body.config, base=body.base,
-                              overrides=body.overrides)
+    config = _build(gw, name, body)
     _, created = gw.store.put_scenario(name, config.model_dump(mode="json"))
     if created:
         response.status_code = status.HTTP_201_CREATED
@@ -85,7 +93,7 @@ def put_scenario(name: ScenarioNamePath, body: ScenarioSpec, gw: GatewayDep,
 @router.delete("/{name}", status_code=status.HTTP_204_NO_CONTENT,
                summary="Delete a user-defined scenario (runs keep their own copy)",
                dependencies=[Depends(require_token)],
-               responses=responses(UNAUTHORIZED, NOT_FOUND, CONFLICT))
+               responses=responses(UNAUTHORIZED, NOT_FOUND, CONFLICT, TOO_LARGE, INVALID))
 def delete_scenario(name: ScenarioNamePath, gw: GatewayDep) -> Response:
     _read_only(name)
     try:

@@ -139,6 +139,11 @@ def _power(v: np.ndarray, p: RotaryWingParams, variant: str) -> np.ndarray:
     return profile + induced + parasite
 
 
+def power_unchecked(speed_mps: np.ndarray, params: RotaryWingParams, variant: str) -> np.ndarray:
+    """:func:`rotary_wing_power_w` on trusted float64 speeds and a known variant."""
+    return _power(speed_mps, params, variant)
+
+
 def rotary_wing_power_w(speed_mps, params: RotaryWingParams = ZENG_TABLE_I, variant="zeng"):
     """Propulsion power at constant level speed (Zeng eq. (12); seed eq. (5)).
 

@@ -26,11 +26,12 @@ def _reflect(x: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     handles any number of bounces in one step (steps longer than the area).
     """
     span = hi - lo
-    k = np.floor((x - lo) / span)
-    u = (x - lo) - k * span  # in [0, span]
-    odd = (k % 2.0) != 0.0
+    rel = x - lo
+    k = np.floor(rel / span)
+    u = rel - k * span  # in [0, span]
+    odd = np.floor(0.5 * k) * 2.0 != k  # k is integral; cheaper than k % 2
     folded = np.where(odd, hi - u, lo + u)
-    return np.clip(folded, lo, hi), odd
+    return np.minimum(np.maximum(folded, lo), hi), odd
 
 
 def random_walk_step(
@@ -82,13 +83,31 @@ def random_walk_step(
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(heading))):
         raise ValueError("position_m and heading_rad must be finite")
 
-    heading = heading + turn_std_rad * np.asarray(rng.normal(bk), dtype=np.float64)
-    step = speed * slot_s
-    cos_h, sin_h = np.cos(heading), np.sin(heading)
-    x, odd_x = _reflect(pos[..., 0] + step * cos_h, lo[0], hi[0])
-    y, odd_y = _reflect(pos[..., 1] + step * sin_h, lo[1], hi[1])
-    new_heading = np.arctan2(np.where(odd_y, -sin_h, sin_h), np.where(odd_x, -cos_h, cos_h))
-    return np.stack([x, y], axis=-1), new_heading
+    normal = np.asarray(rng.normal(bk), dtype=np.float64)
+    return walk_unchecked(pos, heading, speed, slot_s, turn_std_rad, lo, hi, normal)
+
+
+def walk_unchecked(position_m, heading_rad, speed_mps, slot_s, turn_std_rad, area_min_m,
+                   area_max_m, normal):
+    """:func:`random_walk_step` on trusted float64 arrays, with its N(0, 1) draw given.
+
+    normal: (B, K) float64. Both axes are folded in one pass (same numbers as one
+    call of :func:`_reflect` per axis).
+    """
+    heading = heading_rad + turn_std_rad * normal
+    step = speed_mps * slot_s
+    direction = np.empty(heading.shape + (2,))
+    np.cos(heading, out=direction[..., 0])
+    np.sin(heading, out=direction[..., 1])
+    x = position_m + step[..., None] * direction
+    rel = x - area_min_m
+    k = rel / (area_max_m - area_min_m)
+    if k.min() >= 0.0 and k.max() < 1.0:  # nobody reaches a wall: _reflect's k = 0 branch
+        position = np.minimum(np.maximum(area_min_m + rel, area_min_m), area_max_m)
+    else:
+        position, odd = _reflect(x, area_min_m, area_max_m)
+        np.negative(direction, out=direction, where=odd)  # specular bounce: flip that component
+    return position, np.arctan2(direction[..., 1], direction[..., 0])
 
 
 class TraceMobility:

@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .oma import _positive, _powers
-from .precoding import gram_matrix, zf_cross_gain, zf_from_gram
+from .precoding import gram_matrix, zf_cross_gain, zf_from_gram_inplace
 
 # 2^L orderings are evaluated at once; beyond this the tensor gets large.
 MAX_DYNAMIC_CLUSTERS = 10
@@ -73,41 +73,135 @@ def _check_clusters(clusters, B: int, K: int, L: int) -> np.ndarray:
     return c.astype(np.int64)
 
 
-def _evaluate(gram, p, noise, bw, clusters, sel):
-    """Rates for C decoding-order combinations.
+_TABLES: dict = {}
 
-    gram (B,K,K) = Hh Hh^H of all users; p, noise, bw (B,K); clusters (B,L,2);
-    sel (B,C,L) 0/1. Every combination's ZF needs only inner products of user
-    rows, so they are gathered from one all-user Gram matrix.
-    Returns rate, sinr (B,C,K) and sic_ok (B,C,L).
+
+class _Orders(NamedTuple):
+    """Constant tables of the 2^L decoding orders in cluster order (see _tables)."""
+
+    combos: np.ndarray  # (C, L) 0/1: which member of cluster l is the SIC user
+    strong: np.ndarray  # (C, L) cluster-order position of the strong user of cluster l
+    weak: np.ndarray  # (C, L)
+    mask: np.ndarray  # (C, K) bool, strong positions
+    cluster_of: np.ndarray  # (K,) cluster of each position
+    aa: np.ndarray  # (C, L, L) flat Gram index of (strong l, strong j)
+    ba: np.ndarray  # (C, L, L) flat Gram index of (weak l, strong j)
+
+
+def _tables(L: int) -> _Orders:
+    """Decoding-order tables for L clusters, cached.
+
+    Cluster order lists user clusters[l, 0] at position 2l and clusters[l, 1] at
+    2l + 1; combination c makes position 2l + bit_l(c) strong.
+    """
+    t = _TABLES.get(L)
+    if t is None:
+        combos = (np.arange(2**L)[:, None] >> np.arange(L)[None, :]) & 1
+        t = _TABLES[L] = _orders(combos, L)
+    return t
+
+
+def _orders(sel: np.ndarray, L: int) -> _Orders:
+    """Tables for given strong members sel (..., L) 0/1 (combos or a per-row order)."""
+    K = 2 * L
+    strong = 2 * np.arange(L) + sel
+    weak = 2 * np.arange(L) + 1 - sel
+    mask = np.zeros(sel.shape[:-1] + (K,), dtype=bool)
+    np.put_along_axis(mask, strong, True, axis=-1)
+    return _Orders(sel, strong, weak, mask, np.repeat(np.arange(L), 2),
+                   strong[..., :, None] * K + strong[..., None, :],
+                   weak[..., :, None] * K + strong[..., None, :])
+
+
+def _evaluate(gram, p, noise, bw, t: _Orders, per_row: bool):
+    """SINRs and rates of C decoding orders, all in cluster order.
+
+    gram (B, K, K) = Hh Hh^H and p (B, K) in cluster order; noise, bw: floats or
+    (B, K) in cluster order; t: order tables, (C, ...) shared by all rows or, with
+    per_row, (B, C, ...). Every order's ZF needs only inner products of user rows,
+    so they are gathered from the one all-user Gram matrix.
+    Returns rate, sinr (B, C, K) and sic_ok (B, C, L).
     """
     B, K = gram.shape[:2]
-    C, L = sel.shape[1], sel.shape[2]
-    rows = np.arange(B)[:, None, None]
-    rows4 = rows[..., None]
-    m0, m1 = clusters[:, None, :, 0], clusters[:, None, :, 1]  # (B,1,L)
-    a = np.where(sel == 0, m0, m1)  # (B,C,L) strong users
-    b = np.where(sel == 0, m1, m0)  # weak users
-    # q[l, j] = |h_b,l w_j|^2 with W = ZF on the strong rows; g = |h_a,l w_l|^2
-    gram_inv, g = zf_from_gram(gram[rows4, a[..., :, None], a[..., None, :]])
-    q = zf_cross_gain(gram_inv, g, gram[rows4, b[..., :, None], a[..., None, :]])
-    pa, pb = p[rows, a], p[rows, b]
-    na, nb = noise[rows, a], noise[rows, b]
-    P = pa + pb  # cluster powers P_l
-    diag = np.arange(L)
-    q_own = q[..., diag, diag].copy()  # |h_b,l w_l|^2
-    q[..., diag, diag] = 0.0  # keep only the other clusters' beams
-    inter = np.sum(q * P[..., None, :], axis=-1)  # sum_{j != l} P_j |h_b,l w_j|^2
-    gamma_b = pb * q_own / (pa * q_own + inter + nb)
-    gamma_ab = pb * g / (pa * g + na)
-    sic_ok = gamma_ab >= gamma_b
-    gamma_a = np.where(sic_ok, pa * g / na, pa * g / (pb * g + na))
+    L = K // 2
+    flat = gram.reshape(B, K * K)
 
-    sinr = np.empty((B, C, K))
-    idx = np.concatenate([a, b], axis=2)
-    np.put_along_axis(sinr, idx, np.concatenate([gamma_a, gamma_b], axis=2), axis=2)
-    rate = bw[:, None, :] * np.log2(1.0 + sinr)
+    def take(x, idx):  # x (B, n) at positions idx, shared by all rows or (B, ...) per row
+        if not per_row:
+            return x[:, idx]
+        return np.take_along_axis(x, idx.reshape(B, -1), axis=1).reshape(idx.shape)
+
+    g_aa = take(flat, t.aa)  # (B, C, L, L)
+    g_ba = take(flat, t.ba)
+    pa, pb = take(p, t.strong), take(p, t.weak)
+    scalar_noise = isinstance(noise, float)
+    na, nb = (noise, noise) if scalar_noise else (take(noise, t.strong), take(noise, t.weak))
+    # q[l, j] = |h_b,l w_j|^2 with W = ZF on the strong rows; g = |h_a,l w_l|^2
+    gram_inv, g = zf_from_gram_inplace(g_aa)  # g_aa is a fresh gather
+    q = zf_cross_gain(gram_inv, g, g_ba)
+    P = pa + pb  # cluster powers P_l
+    q_flat = q.reshape(q.shape[:-2] + (L * L,))
+    q_own = q_flat[..., :: L + 1]  # |h_b,l w_l|^2
+    if L == 2:  # the other cluster's beam: q[0, 1], q[1, 0]
+        inter = q_flat[..., 1:3] * P[..., ::-1]
+    else:
+        q_own = q_own.copy()
+        q_flat[..., :: L + 1] = 0.0  # keep only the other clusters' beams
+        inter = np.sum(q * P[..., None, :], axis=-1)  # sum_{j != l} P_j |h_b,l w_j|^2
+    sig_b = pa * q_own
+    sig_b += inter
+    sig_b += nb
+    gamma_b = pb * q_own
+    gamma_b /= sig_b
+    pa_g, pb_g = pa * g, pb * g
+    gamma_ab = pb_g / (pa_g + na)
+    sic_ok = gamma_ab >= gamma_b
+    pb_g += na
+    gamma_a = np.where(sic_ok, pa_g / na, pa_g / pb_g)
+    sinr = np.where(t.mask, gamma_a[..., t.cluster_of], gamma_b[..., t.cluster_of])
+    rate = np.log2(1.0 + sinr)
+    rate *= bw if isinstance(bw, float) else bw[:, None, :]
     return rate, sinr, sic_ok
+
+
+def noma_rates_unchecked(H, p, clusters, noise, bw, rmin, strong_index=None) -> NomaRates:
+    """:func:`noma_rates_bps` on trusted inputs (no checks).
+
+    H (B, K, M) complex, p (B, K) float64, clusters (B, L, 2) int (each user once),
+    noise, bw, rmin: Python floats or (B, K) float64, strong_index (B, L) 0/1 int or None.
+    """
+    B, K = H.shape[:2]
+    L = K // 2
+    rows = np.arange(B)[:, None]
+    perm = clusters.reshape(B, K)  # cluster order -> user
+    gram = gram_matrix(H[rows, perm])  # (B, K, K) in cluster order, shared by every order
+    pc = p[rows, perm]
+    if not isinstance(noise, float):
+        noise = np.broadcast_to(noise, (B, K))[rows, perm]
+    if not isinstance(bw, float):
+        bw = np.broadcast_to(bw, (B, K))[rows, perm]
+    if strong_index is not None:
+        order = strong_index.astype(np.int64)
+        rate, sinr, ok = _evaluate(gram, pc, noise, bw, _orders(order[:, None, :], L), True)
+        best_rate, best_sinr, best_ok = rate[:, 0], sinr[:, 0], ok[:, 0]
+    else:
+        t = _tables(L)
+        rate, sinr, ok = _evaluate(gram, pc, noise, bw, t, False)
+        if not isinstance(rmin, float):
+            rmin = np.broadcast_to(rmin, (B, K))[rows, perm][:, None, :]
+        # lexicographic (clusters with SIC ok, users at R_min), then the sum rate
+        key = ok.sum(axis=2) * (K + 1) + (rate >= rmin).sum(axis=2)  # (B, C)
+        keep = key == key.max(axis=1, keepdims=True)
+        best = np.argmax(np.where(keep, rate.sum(axis=2), -np.inf), axis=1)  # first max on ties
+        r = np.arange(B)
+        best_rate, best_sinr, best_ok = rate[r, best], sinr[r, best], ok[r, best]
+        order = t.combos[best]
+    # back from cluster order to user order
+    rate_bps = np.empty((B, K))
+    rate_bps[rows, perm] = best_rate
+    sinr_u = np.empty((B, K))
+    sinr_u[rows, perm] = best_sinr
+    return NomaRates(rate_bps, sinr_u, order, best_ok)
 
 
 def noma_rates_bps(
@@ -160,32 +254,13 @@ def noma_rates_bps(
     except ValueError:
         raise ValueError(f"rate_min_bps must broadcast to {shape}") from None
     cl = _check_clusters(clusters, B, K, L)
-    gram = gram_matrix(H)  # (B, K, K), shared by every decoding order
-
+    s = None
     if strong_index is not None:
         s = np.asarray(strong_index)
         if s.shape != (B, L) or not np.all((s == 0) | (s == 1)):
             raise ValueError(f"strong_index must be a 0/1 array of shape {(B, L)}")
-        sel = s.astype(np.int64)[:, None, :]
-        rate, sinr, ok = _evaluate(gram, p, noise, bw, cl, sel)
-        return NomaRates(rate[:, 0], sinr[:, 0], sel[:, 0].copy(), ok[:, 0])
-
-    if L > MAX_DYNAMIC_CLUSTERS:
+    elif L > MAX_DYNAMIC_CLUSTERS:
         raise ValueError(f"dynamic order supports L <= {MAX_DYNAMIC_CLUSTERS} clusters, got L={L}")
-    combos = (np.arange(2**L)[:, None] >> np.arange(L)[None, :]) & 1  # (C, L)
-    sel = np.broadcast_to(combos, (B,) + combos.shape)
-    rate, sinr, ok = _evaluate(gram, p, noise, bw, cl, sel)
-    n_sic = ok.sum(axis=2)  # (B, C)
-    n_rate = (rate >= rmin[:, None, :]).sum(axis=2)
-    sum_rate = rate.sum(axis=2)
-    keep = n_sic == n_sic.max(axis=1, keepdims=True)
-    n_rate = np.where(keep, n_rate, -1)
-    keep &= n_rate == n_rate.max(axis=1, keepdims=True)
-    best = np.argmax(np.where(keep, sum_rate, -np.inf), axis=1)  # first max on ties
-    rows = np.arange(B)
-    return NomaRates(
-        rate_bps=rate[rows, best],
-        sinr=sinr[rows, best],
-        strong_index=combos[best].astype(np.int64),
-        sic_ok=ok[rows, best],
-    )
+    scalar = lambda given, full: float(given) if np.ndim(given) == 0 else full  # noqa: E731
+    return noma_rates_unchecked(H, p, cl, scalar(noise_w, noise), scalar(bandwidth_hz, bw),
+                                scalar(rate_min_bps, rmin), s)

@@ -30,6 +30,7 @@ _TIKHONOV_REL = 1e-12
 _UNSERVABLE_REL = 1e-10
 # Absolute floor of the guard, for all-zero rows; its square must not underflow.
 _GUARD_FLOOR = 1e-150
+_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 
 
 def _check_rows(Hh) -> np.ndarray:
@@ -64,7 +65,9 @@ def gram_matrix(Hh) -> np.ndarray:
     Hh: (..., L, M) complex rows. Returns (..., L, L) complex128, Hermitian.
     """
     H = np.asarray(Hh).astype(np.complex128)
-    return _small_matmul(H, np.conj(np.swapaxes(H, -1, -2)))
+    # One small BLAS product per matrix: faster than whole-array multiply-adds here,
+    # and each matrix's result does not depend on how many are stacked.
+    return np.matmul(H, np.conj(np.swapaxes(H, -1, -2)))
 
 
 def _small_inv(G) -> np.ndarray:
@@ -75,12 +78,10 @@ def _small_inv(G) -> np.ndarray:
     if L == 2:
         a, b, c, d = G[..., 0, 0], G[..., 0, 1], G[..., 1, 0], G[..., 1, 1]
         inv_det = 1.0 / (a * d - b * c)
-        out = np.empty_like(G)
-        out[..., 0, 0] = d * inv_det
-        out[..., 0, 1] = -b * inv_det
-        out[..., 1, 0] = -c * inv_det
-        out[..., 1, 1] = a * inv_det
-        return out
+        # adjugate [[d, -b], [-c, a]]: the reversed, transposed matrix, signed
+        adj = np.swapaxes(G[..., ::-1, ::-1], -1, -2) * _ADJ_SIGN
+        adj *= inv_det[..., None, None]
+        return adj
     return np.linalg.inv(G)
 
 
@@ -91,14 +92,18 @@ def zf_from_gram(gram) -> tuple[np.ndarray, np.ndarray]:
     Returns (gram_inv (..., L, L) complex128, gain (..., L) float64), gain 0
     for unservable beams.
     """
-    G = np.array(gram, dtype=np.complex128)  # copy: the guard is added in place
+    return zf_from_gram_inplace(np.array(gram, dtype=np.complex128))  # copy: guard in place
+
+
+def zf_from_gram_inplace(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`zf_from_gram` on a C-contiguous complex128 temporary, which it overwrites."""
     L = G.shape[-1]
-    idx = np.arange(L)
-    norm2 = G[..., idx, idx].real.copy()  # ||h_l||^2, (..., L)
-    delta = _TIKHONOV_REL * np.mean(norm2, axis=-1) + _GUARD_FLOOR
-    G[..., idx, idx] += delta[..., None]
+    diag = G.reshape(G.shape[:-2] + (L * L,))[..., :: L + 1]  # a view of the diagonal
+    norm2 = diag.real.copy()  # ||h_l||^2, (..., L)
+    delta = _TIKHONOV_REL * (norm2.sum(axis=-1) / L) + _GUARD_FLOOR  # mean over l
+    diag += delta[..., None]
     gram_inv = _small_inv(G)
-    gain = 1.0 / gram_inv[..., idx, idx].real
+    gain = 1.0 / gram_inv.reshape(diag.shape[:-1] + (L * L,))[..., :: L + 1].real
     ok = (norm2 > 0.0) & (gain > _UNSERVABLE_REL * norm2)
     return gram_inv, np.where(ok, gain, 0.0)
 
@@ -113,12 +118,15 @@ def zf_cross_gain(gram_inv, gain, cross_gram) -> np.ndarray:
     Returns (..., P, L) float64; 0 on unservable beams.
     """
     c = _small_matmul(np.asarray(cross_gram, dtype=np.complex128), gram_inv)
-    return (c.real**2 + c.imag**2) * gain[..., None, :]
+    out = c.real * c.real
+    out += c.imag * c.imag
+    out *= gain[..., None, :]
+    return out
 
 
 def zf_gram_inverse(Hh) -> tuple[np.ndarray, np.ndarray]:
     """:func:`zf_from_gram` of ``Hh Hh^H``, after checking M >= L."""
-    return zf_from_gram(gram_matrix(_check_rows(Hh)))
+    return zf_from_gram_inplace(gram_matrix(_check_rows(Hh)))
 
 
 def zf_solve(Hh) -> tuple[np.ndarray, np.ndarray]:

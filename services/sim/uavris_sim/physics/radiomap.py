@@ -202,10 +202,8 @@ def generate_buildings_itu_p1410(
 
 # --- segment test ---------------------------------------------------------------------
 
-# Below this many buildings the flat test is as fast as the two-level one.
-_FLAT_MAX_BUILDINGS = 24
-# Target buildings per tile of the two-level test (measured best for ~100-2000).
-_BUILDINGS_PER_TILE = 12
+# Up to this many (segment, box) pairs every pair is tested (culling would cost more).
+_FLAT_MAX_PAIRS = 6000
 
 
 def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768, dtype=np.float32):
@@ -226,16 +224,15 @@ def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768,
     segment (start == end) is blocked iff the point is strictly inside a box.
 
     Method: per axis, the open slab ``lo < P_a(t) < hi`` is the t-interval
-    between ``(near - s)/d`` and ``(far - s)/d``, where near/far are the faces
-    met first/last given the sign of d; the segment is blocked iff
-    ``max(entries, 0) + tol < min(exits, 1)``. A zero direction component
-    gives an infinite inverse: +-inf when the start is off the slab's planes
-    (the slab then holds for all or no t), NaN when it lies on one, and NaN
-    compares False (not blocked), which is exactly the in-plane grazing case.
-    With more than 24 buildings the test is two-level: buildings are grouped
-    into ~12-building tiles on an x/y quantile grid, segments are first tested
-    against each tile's bounding box (grown by a margin, so no candidate is
-    lost), and only candidate (segment, tile) pairs are tested exactly.
+    between ``(lo - s)/d`` and ``(hi - s)/d`` (entry the smaller, exit the larger);
+    the segment is blocked iff ``max(entries, 0) + tol < min(exits, 1)``. A zero
+    direction component gives an infinite inverse: +-inf when the start is off the
+    slab's planes (the slab then holds for all or no t), NaN when it lies on one,
+    and NaN compares False (not blocked), which is exactly the in-plane grazing case.
+    Many segments are first culled on a uniform grid of cells (see :func:`_grid`):
+    only the buildings registered in the cells a segment's shadow on the ground
+    crosses, below the tallest roof, are tested, with the same arithmetic, so the
+    answer does not depend on the batch.
     """
     start = np.asarray(start_m, dtype=np.float64)
     end = np.asarray(end_m, dtype=np.float64)
@@ -247,21 +244,36 @@ def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768,
         raise ValueError("start_m and end_m must be finite")
     if int(chunk) < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk!r}")
-    chunk = int(chunk)
     dtype = np.dtype(dtype)
     if dtype not in _T_TOLERANCE:
         raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    return blocked_unchecked(start.reshape(-1, 3), end.reshape(-1, 3), buildings, int(chunk),
+                             dtype).reshape(out_shape)
+
+
+def blocked_unchecked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768,
+                      dtype=np.float32, method: str | None = None) -> np.ndarray:
+    """:func:`segments_blocked` on trusted (n, 3) float64 arrays (no checks, no broadcast).
+
+    method: None picks by size; ``"flat"`` (every pair) or ``"culled"`` (grid) force
+    one, for tests. Both evaluate the same float expression on every pair they keep
+    and the culling only drops pairs that cannot block, so they give the same answer.
+    Returns (n,) bool.
+    """
+    dtype = np.dtype(dtype)
     nb = buildings.num_buildings
-    s = start.reshape(-1, 3)
-    if nb == 0 or s.shape[0] == 0:
-        return np.zeros(out_shape, dtype=bool)
-    seg = _Segments(s, end.reshape(-1, 3), dtype)
+    n = start_m.shape[0]
+    if nb == 0 or n == 0:
+        return np.zeros(n, dtype=bool)
+    seg = _Segments(start_m, end_m, dtype)
     tol = dtype.type(_T_TOLERANCE[dtype])
-    if nb <= _FLAT_MAX_BUILDINGS:
-        hit = _octant_slab(seg, buildings.lo_m, buildings.hi_m, tol, chunk, pairs=False)
-    else:
-        hit = _two_level(seg, buildings, tol, chunk)
-    return hit.reshape(out_shape)
+    if method is None:
+        method = "flat" if n * nb <= _FLAT_MAX_PAIRS else "culled"
+    if method == "flat":
+        return _flat(seg, buildings, tol, chunk)
+    if method == "culled":
+        return _culled(seg, buildings, tol, chunk)
+    raise ValueError(f"method must be None, 'flat' or 'culled', got {method!r}")
 
 
 class _Segments:
@@ -270,206 +282,330 @@ class _Segments:
     def __init__(self, s: np.ndarray, e: np.ndarray, dtype: np.dtype):
         self.s64, self.e64, self.dtype = s, e, dtype
         d = e - s
-        d += 0.0  # -0.0 -> +0.0: a zero component then has inverse +inf and sign "+"
+        d += 0.0  # -0.0 -> +0.0: a zero component then has inverse +inf
+        self.d = d
         with np.errstate(divide="ignore"):
             self.inv = (1.0 / d).astype(dtype)
         self.s = s.astype(dtype)
-        self.flip = d < 0.0  # (n, 3): enter through hi, leave through lo
         self.n = s.shape[0]
+        # Per-axis extremes of d, s, e: [max d, max s, max e, -min d, -min s, -min e].
+        both = np.concatenate([d, s, e], axis=1)
+        if self.n <= 64:  # one reduction beats two for small batches
+            ext = np.concatenate([both, -both], axis=1).max(axis=0).tolist()
+        else:
+            ext = both.max(axis=0).tolist() + (-both.min(axis=0)).tolist()
+        self.ext = [ext[3 * i : 3 * i + 3] for i in range(6)]
 
 
-def _skip_faces(flip_a: np.ndarray, s_a, e_a, lo_a, hi_a):
-    """(skip_near, skip_far) for axis a over all given segments and boxes.
+def _map_extremes(buildings: BuildingMap):
+    """Per axis (max lo, min hi, max |face|) of the boxes, cached on the map."""
+    ext = buildings._cache.get("extremes")
+    if ext is None:
+        lo, hi = buildings.lo_m, buildings.hi_m
+        ext = [(float(lo[:, a].max()), float(hi[:, a].min()),
+                float(max(np.abs(lo[:, a]).max(), np.abs(hi[:, a]).max()))) for a in range(3)]
+        buildings._cache["extremes"] = ext
+    return ext
 
-    A face can be dropped when its time is <= 0 (entry) or >= 1 (exit) for
-    every pair, since the clamps to [0, 1] then decide. For ground boxes and
-    segment ends above the ground this drops the floor: 3-4 of ~20 passes.
-    Strict tests where d can be 0 keep the NaN (in-plane) cases.
+
+def _axis_plan(seg: _Segments, buildings: BuildingMap):
+    """Per axis (sense, skip_near, skip_far) for all these segments and boxes.
+
+    sense: +1 if every segment has d_a > 0 (entry face lo, exit face hi), -1 if every
+    d_a < 0 (entry hi, exit lo), 0 otherwise (per-pair min/max). A face is skipped
+    only when its computed time is provably <= 0 (entry) or >= 1 (exit) for every
+    pair, so that the clamps to [0, 1] decide exactly as if it were evaluated: the
+    entry test is exact by monotone rounding; the exit test keeps a margin of a few
+    ulps of the coordinates. For ground boxes under elevated segments this drops the
+    floor. The answer never depends on which faces were skipped.
     """
-    if flip_a.all():  # d < 0: near = hi, far = lo
-        return bool(hi_a.min() >= s_a.max()), bool(lo_a.max() <= e_a.min())
-    if not flip_a.any():  # d >= 0: near = lo, far = hi
-        return bool(lo_a.max() < s_a.min()), bool(hi_a.min() > e_a.max())
-    return False, False
+    eps16 = 16.0 * float(np.finfo(seg.dtype).eps)
+    plan = []
+    for a, (lo_max, hi_min, face_abs) in enumerate(_map_extremes(buildings)):
+        d_max, s_max, e_max = seg.ext[0][a], seg.ext[1][a], seg.ext[2][a]
+        d_min, s_min, e_min = -seg.ext[3][a], -seg.ext[4][a], -seg.ext[5][a]
+        if d_max < 0:
+            sense = -1
+        elif d_min > 0:
+            sense = 1
+        else:
+            plan.append((0, False, False))
+            continue
+        margin = eps16 * (max(d_max, -d_min) + face_abs + max(s_max, -s_min))
+        if sense < 0:  # near = hi, far = lo
+            plan.append((sense, hi_min >= s_max, e_min - lo_max > margin))
+        else:  # near = lo, far = hi
+            plan.append((sense, lo_max <= s_min, hi_min - e_max > margin))
+    return plan
 
 
-def _octant_slab(seg: _Segments, lo64, hi64, tol, chunk: int, pairs: bool):
-    """Flat slab test of every segment against every box.
-
-    lo64, hi64: (NB, 3) float64 box corners. tol: tolerance in t.
-    Returns (n,) bool (any box) or, with pairs, (n, NB) bool per pair.
-    Segments are grouped by the octant of their direction so the near and far
-    faces are fixed per group: no per-pair min/max of the two slab times.
-    Blocks are (boxes, segments): segments run along the contiguous axis, which
-    stays long even for few boxes (numpy is slow on short inner loops).
-    """
-    dtype = seg.dtype
-    nb = lo64.shape[0]
-    lo_c = lo64.astype(dtype)[:, :, None]  # (NB, 3, 1): per-box columns
-    hi_c = hi64.astype(dtype)[:, :, None]
-    s_rows = np.ascontiguousarray(seg.s.T)  # (3, n)
-    inv_rows = np.ascontiguousarray(seg.inv.T)
-    f = seg.flip.view(np.uint8)
-    octant = f[:, 0] | (f[:, 1] << 1) | (f[:, 2] << 2)  # uint8: radix argsort
-    order = np.argsort(octant, kind="stable")
-    bounds = np.concatenate([[0], np.cumsum(np.bincount(octant, minlength=8))])
-    out = np.zeros((seg.n, nb) if pairs else seg.n, dtype=bool)
-
-    nb_block = min(nb, chunk)
-    cols = max(1, chunk // nb_block)
-    buf_in, buf_out, buf_tmp = (np.empty((nb_block, cols), dtype) for _ in range(3))
-    buf_cmp = np.empty((nb_block, cols), bool)
-    # Full-size constants: maximum/minimum against a scalar is ~2x slower.
-    zeros, ones = np.zeros((nb_block, cols), dtype), np.ones((nb_block, cols), dtype)
-
-    with np.errstate(invalid="ignore"):  # 0 * inf -> NaN is intended
-        for g in range(8):
-            g0, g1 = int(bounds[g]), int(bounds[g + 1])
-            if g0 == g1:
-                continue
-            idx = order[g0:g1]
-            flip = [(g >> a) & 1 for a in range(3)]
-            g_s, g_inv = s_rows[:, idx], inv_rows[:, idx]
-            g_s64, g_e64 = seg.s64[idx], seg.e64[idx]
-            g_any = None if pairs else np.zeros(idx.size, dtype=bool)
-            for b0 in range(0, nb, nb_block):
-                b1 = min(nb, b0 + nb_block)
-                nbk = b1 - b0
-                near_terms, far_terms = [], []
-                for a in range(3):
-                    skip_near, skip_far = _skip_faces(
-                        np.full(1, bool(flip[a])), g_s64[:, a], g_e64[:, a],
-                        lo64[b0:b1, a], hi64[b0:b1, a],
-                    )
-                    near, far = (hi_c, lo_c) if flip[a] else (lo_c, hi_c)
-                    if not skip_near:
-                        near_terms.append((a, near[b0:b1, a]))
-                    if not skip_far:
-                        far_terms.append((a, far[b0:b1, a]))
-                for c0 in range(0, idx.size, cols):
-                    c1 = min(idx.size, c0 + cols)
-                    k = c1 - c0
-                    t_in, t_out = buf_in[:nbk, :k], buf_out[:nbk, :k]
-                    tmp, cmp = buf_tmp[:nbk, :k], buf_cmp[:nbk, :k]
-                    for terms, acc, reduce_ in (
-                        (near_terms, t_in, np.maximum),
-                        (far_terms, t_out, np.minimum),
-                    ):
-                        for j, (a, face) in enumerate(terms):
-                            target = acc if j == 0 else tmp
-                            np.subtract(face, g_s[a, c0:c1], out=target)
-                            target *= g_inv[a, c0:c1]
-                            if j:
-                                reduce_(acc, tmp, out=acc)
-                    if near_terms:
-                        np.maximum(t_in, zeros[:nbk, :k], out=t_in)
-                    else:
-                        t_in.fill(0.0)
-                    if far_terms:
-                        np.minimum(t_out, ones[:nbk, :k], out=t_out)
-                    else:
-                        t_out.fill(1.0)
-                    t_in += tol
-                    np.greater(t_out, t_in, out=cmp)
-                    if pairs:
-                        out[idx[c0:c1], b0:b1] = cmp.T
-                    else:
-                        g_any[c0:c1] |= np.logical_or.reduce(cmp, axis=0)
-            if not pairs:
-                out[idx] = g_any
-    return out
-
-
-def _tiles(buildings: BuildingMap, dtype: np.dtype):
-    """Tile tables of the two-level test, cached on the map per dtype.
-
-    Returns (box_lo, box_hi, near, far): the tiles' grown bounding boxes
-    (T, 3) float64, and per axis a (Tb, 2T) table whose column j (j + T) holds
-    the lo (hi) faces of tile j's buildings, padded with NaN (a NaN box never
-    blocks: every comparison with NaN is False).
-    """
-    key = ("tiles", dtype.str)
+def _box_faces(buildings: BuildingMap, dtype: np.dtype):
+    """(lo, hi) as (3, NB + 1) rows in dtype; column NB is a NaN box that never blocks."""
+    key = ("faces", dtype.str)
     cached = buildings._cache.get(key)
-    if cached is not None:
-        return cached
-    lo, hi = buildings.lo_m, buildings.hi_m
-    centre = 0.5 * (lo + hi)
-    per_axis = max(1, int(round(np.sqrt(lo.shape[0] / _BUILDINGS_PER_TILE))))
-    groups = []
-    for column in np.array_split(np.argsort(centre[:, 0], kind="stable"), per_axis):
-        by_y = column[np.argsort(centre[column, 1], kind="stable")]
-        groups += [g for g in np.array_split(by_y, per_axis) if g.size]
-    n_tiles, width = len(groups), max(g.size for g in groups)
-    t_lo = np.full((n_tiles, width, 3), np.nan)
-    t_hi = np.full((n_tiles, width, 3), np.nan)
-    box_lo, box_hi = np.empty((n_tiles, 3)), np.empty((n_tiles, 3))
-    for j, g in enumerate(groups):
-        t_lo[j, : g.size], t_hi[j, : g.size] = lo[g], hi[g]
-        box_lo[j], box_hi[j] = lo[g].min(axis=0), hi[g].max(axis=0)
-    # Grow the tile boxes well past float32 rounding so the coarse test keeps
-    # every segment that enters a building.
-    margin = 1e-3 + 1e-5 * float(np.abs(np.concatenate([lo, hi])).max())
-    near = [np.ascontiguousarray(np.concatenate([t_lo[:, :, a], t_hi[:, :, a]]).T, dtype=dtype)
-            for a in range(3)]
-    far = [np.ascontiguousarray(np.concatenate([t_hi[:, :, a], t_lo[:, :, a]]).T, dtype=dtype)
-           for a in range(3)]
-    cached = (box_lo - margin, box_hi + margin, near, far)
-    buildings._cache[key] = cached
+    if cached is None:
+        nan = np.full((1, 3), np.nan)
+        cached = (np.ascontiguousarray(np.vstack([buildings.lo_m, nan]).T, dtype=dtype),
+                  np.ascontiguousarray(np.vstack([buildings.hi_m, nan]).T, dtype=dtype))
+        buildings._cache[key] = cached
     return cached
 
 
-def _two_level(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarray:
-    box_lo, box_hi, near_tab, far_tab = _tiles(buildings, seg.dtype)
-    n_tiles = box_lo.shape[0]
-    # Coarse: which tiles' grown boxes does each segment enter (tolerance 0)?
-    cand = _octant_slab(seg, box_lo, box_hi, seg.dtype.type(0.0), chunk, pairs=True)
-    seg_idx, tile_idx = np.nonzero(cand)
+def _hits(s, inv, lo, hi, plan, tol, dtype) -> np.ndarray:
+    """The slab predicate on broadcast (segment, box) pairs.
+
+    s, inv: per axis a column (r, 1) of segment starts and inverse directions;
+    lo, hi: per axis box faces broadcasting against them (e.g. (NB,) or (r, W)).
+    Returns (r, W) bool. The same expression on the same numbers in every caller.
+    """
+    near_t, far_t = [], []
+    for a, (sense, skip_near, skip_far) in enumerate(plan):
+        s_a, inv_a = s[a], inv[a]
+        if sense == 0:
+            t1 = lo[a] - s_a
+            t1 *= inv_a
+            t2 = hi[a] - s_a
+            t2 *= inv_a
+            near_t.append(np.minimum(t1, t2))
+            far_t.append(np.maximum(t1, t2, out=t2))
+            continue
+        near, far = (lo[a], hi[a]) if sense > 0 else (hi[a], lo[a])
+        for face, skip, acc in ((near, skip_near, near_t), (far, skip_far, far_t)):
+            if not skip:
+                t = face - s_a
+                t *= inv_a
+                acc.append(t)
+    shape = None if near_t and far_t else np.broadcast_shapes(s[0].shape, lo[0].shape)
+    t_in = _fold(np.maximum, near_t, 0.0, shape, dtype)
+    t_out = _fold(np.minimum, far_t, 1.0, shape, dtype)
+    t_in += tol
+    return t_out > t_in
+
+
+def _fold(fn, terms, bound, shape, dtype):
+    """fn over the terms and the scalar bound, into the first term (in place)."""
+    if not terms:
+        return np.full(shape, bound, dtype)
+    acc = terms[0]
+    for t in terms[1:]:
+        fn(acc, t, out=acc)
+    return fn(acc, dtype.type(bound), out=acc)
+
+
+def _flat(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarray:
+    """Every segment against every box, (segments, boxes) blocks of at most ``chunk`` pairs.
+
+    Few whole-array operations: the small-batch path.
+    """
+    lo, hi = _box_faces(buildings, seg.dtype)
+    nb = buildings.num_buildings
+    plan = _axis_plan(seg, buildings)
+    nb_block = min(nb, chunk)
+    rows = max(1, chunk // nb_block)
     out = np.zeros(seg.n, dtype=bool)
-    if seg_idx.size == 0:
-        return out
-    dtype = seg.dtype
-    width = near_tab[0].shape[0]
-    lo64, hi64 = buildings.lo_m, buildings.hi_m
-    # Fine: (Tb, pairs) layout, so the per-pair values are rows and every
-    # operation runs along a long contiguous axis.
-    terms = []
-    for a in range(3):
-        skip_near, skip_far = _skip_faces(
-            seg.flip[:, a], seg.s64[:, a], seg.e64[:, a], lo64[:, a], hi64[:, a]
-        )
-        terms.append((a, not skip_near, not skip_far))
-    cols = max(1, chunk // width)
-    n_pairs = seg_idx.size
-    zeros = np.zeros((width, min(cols, n_pairs)), dtype)
-    ones = np.ones((width, min(cols, n_pairs)), dtype)
+    s_cols = seg.s.T[:, :, None]  # (3, n, 1)
+    inv_cols = seg.inv.T[:, :, None]
     with np.errstate(invalid="ignore"):
-        for p0 in range(0, n_pairs, cols):
-            p1 = min(n_pairs, p0 + cols)
-            ii, jj = seg_idx[p0:p1], tile_idx[p0:p1]
-            t_in = t_out = None
-            for a, use_near, use_far in terms:
-                col = jj + n_tiles * seg.flip[ii, a]  # picks lo or hi faces per pair
-                s_a, inv_a = seg.s[ii, a], seg.inv[ii, a]
-                if use_near:
-                    t = np.take(near_tab[a], col, axis=1)
-                    t -= s_a
-                    t *= inv_a
-                    t_in = t if t_in is None else np.maximum(t_in, t, out=t_in)
-                if use_far:
-                    t = np.take(far_tab[a], col, axis=1)
-                    t -= s_a
-                    t *= inv_a
-                    t_out = t if t_out is None else np.minimum(t_out, t, out=t_out)
-            k = p1 - p0
-            if t_in is None:
-                t_in = np.zeros((width, k), dtype)
-            else:
-                np.maximum(t_in, zeros[:, :k], out=t_in)
-            if t_out is None:
-                t_out = np.ones((width, k), dtype)
-            else:
-                np.minimum(t_out, ones[:, :k], out=t_out)
-            t_in += tol
-            hit = np.logical_or.reduce(t_out > t_in, axis=0)
-            out[ii[hit]] = True
+        for r0 in range(0, seg.n, rows):
+            r1 = min(seg.n, r0 + rows)
+            s, inv = s_cols[:, r0:r1], inv_cols[:, r0:r1]
+            for b0 in range(0, nb, nb_block):
+                b1 = min(nb, b0 + nb_block)
+                hit = _hits(s, inv, lo[:, b0:b1], hi[:, b0:b1], plan, tol, seg.dtype)
+                out[r0:r1] |= hit.any(axis=1)
     return out
+
+
+# --- grid culling --------------------------------------------------------------------
+
+
+def _pitch(centres: np.ndarray) -> float:
+    """Median spacing of the distinct centre coordinates (0 if fewer than two)."""
+    u = np.unique(np.round(centres, 6))
+    return float(np.median(np.diff(u))) if u.size > 1 else 0.0
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """Uniform cells over the buildings' ground footprints (cached per map).
+
+    Each building is listed in every cell its footprint, grown by ``margin``, touches;
+    table (cells + 1, W) holds building indices padded with NB (the NaN box); the
+    last row is the empty cell. zlo/zhi: the buildings' height range, grown.
+    """
+
+    origin: np.ndarray  # (2,) m
+    cell: np.ndarray  # (2,) m
+    shape: tuple[int, int]
+    table: np.ndarray
+    lo: np.ndarray  # (3,) grown bounding box of all buildings
+    hi: np.ndarray
+
+
+def _grid(buildings: BuildingMap) -> _Grid:
+    g = buildings._cache.get("grid")
+    if g is not None:
+        return g
+    lo, hi = buildings.lo_m, buildings.hi_m
+    nb = lo.shape[0]
+    margin = 1e-2 + 1e-6 * float(np.abs(np.concatenate([lo, hi])).max())
+    box_lo, box_hi = lo.min(axis=0) - margin, hi.max(axis=0) + margin
+    ext = box_hi[:2] - box_lo[:2]
+    base = float(np.sqrt(ext[0] * ext[1] / nb))
+    options = [((base * f, base * f), box_lo[:2]) for f in (0.5, 0.7, 1.0, 1.4, 2.0)]
+    centre = 0.5 * (lo + hi)
+    pitch = (_pitch(centre[:, 0]), _pitch(centre[:, 1]))
+    if min(pitch) > 0:
+        # cell edges in the streets of a regular layout: one building per cell
+        options.append((pitch, centre[:, :2].min(axis=0) - 0.5 * np.asarray(pitch)))
+    best = None
+    for cell, origin in options:
+        cell = np.maximum(np.asarray(cell, dtype=np.float64), 1e-3 * max(ext.max(), 1.0))
+        origin = np.asarray(origin, dtype=np.float64)
+        origin = origin - np.ceil(np.maximum(origin - box_lo[:2], 0.0) / cell) * cell
+        shape = np.ceil((box_hi[:2] - origin) / cell).astype(int)
+        if shape.prod() > 1 << 20:
+            continue
+        i0 = np.clip(np.floor((lo[:, :2] - margin - origin) / cell), 0, shape - 1).astype(int)
+        i1 = np.clip(np.floor((hi[:, :2] + margin - origin) / cell), 0, shape - 1).astype(int)
+        count = np.zeros(shape, dtype=int)
+        for b in range(nb):
+            count[i0[b, 0] : i1[b, 0] + 1, i0[b, 1] : i1[b, 1] + 1] += 1
+        width = int(count.max())
+        cost = width * float(np.sum(1.0 / cell))  # pairs per metre of segment
+        if best is None or cost < best[0]:
+            best = (cost, cell, origin, tuple(int(v) for v in shape), i0, i1, width)
+    _, cell, origin, shape, i0, i1, width = best
+    table = np.full((shape[0] * shape[1] + 1, width), nb, dtype=np.intp)
+    fill = np.zeros(shape[0] * shape[1] + 1, dtype=int)
+    for b in range(nb):
+        for ix in range(i0[b, 0], i1[b, 0] + 1):
+            for iy in range(i0[b, 1], i1[b, 1] + 1):
+                c = ix * shape[1] + iy
+                table[c, fill[c]] = b
+                fill[c] += 1
+    table.setflags(write=False)
+    g = _Grid(origin, cell, shape, table, box_lo, box_hi)
+    buildings._cache["grid"] = g
+    return g
+
+
+def _cell_faces(buildings: BuildingMap, g: _Grid, dtype: np.dtype):
+    """(6 W, cells + 1) dtype: rows a*W.. the lo faces of axis a, (3+a)*W.. the hi faces,
+    per cell slot (NaN = no box), cached. One gather fetches every face of a pair."""
+    key = ("cell_faces", dtype.str)
+    cached = buildings._cache.get(key)
+    if cached is None:
+        lo_f, hi_f = _box_faces(buildings, dtype)
+        table_t = g.table.T  # (W, cells + 1)
+        cached = np.ascontiguousarray(np.concatenate([lo_f[:, table_t], hi_f[:, table_t]])
+                                      .reshape(-1, table_t.shape[1]))
+        buildings._cache[key] = cached
+    return cached
+
+
+def _culled(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarray:
+    """Grid-culled slab test: each segment against the buildings of the cells it crosses.
+
+    Each segment is clipped to the buildings' grown bounding box. Stage 1 tests the
+    buildings of the cell holding its lower end (a handset in a street or a RIS on a
+    facade is most often blocked right there); stage 2 walks the remaining segments'
+    cells (:func:`_cells`). Pairs are laid out (slots, segments), segments innermost.
+    """
+    g = _grid(buildings)
+    out = np.zeros(seg.n, dtype=bool)
+    # Clip to the grown bounding box (float64; a NaN from a segment in a face plane
+    # is ignored, which only keeps more).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / seg.d
+        t1 = (g.lo - seg.s64) * inv
+        t2 = (g.hi - seg.s64) * inv
+    t_lo = np.fmax(np.fmax.reduce(np.fmin(t1, t2), axis=1), 0.0)
+    t_hi = np.fmin(np.fmin.reduce(np.fmax(t1, t2), axis=1), 1.0)
+    idx = np.flatnonzero(t_lo <= t_hi)
+    if idx.size == 0:
+        return out
+    s_xy, d_xy = seg.s64[idx, :2], seg.d[idx, :2]
+    a = (s_xy + t_lo[idx, None] * d_xy - g.origin) / g.cell  # clipped ends, cell units
+    b = (s_xy + t_hi[idx, None] * d_xy - g.origin) / g.cell
+    nx, ny = g.shape
+    faces = _cell_faces(buildings, g, seg.dtype)
+    width = faces.shape[0] // 6
+    plan = _axis_plan(seg, buildings)
+    seg_rows = np.concatenate([seg.s.T, seg.inv.T])  # (6, n)
+
+    def test(rows, cells):
+        """rows (m,) segments; cells (..., m) cell ids -> (m,) bool, any building hit."""
+        m = rows.shape[0]
+        sv = np.take(seg_rows, rows, axis=1)
+        fv = np.take(faces, cells.reshape(-1), axis=1).reshape(6, -1, m)
+        lo, hi = fv[:3], fv[3:]
+        return _hits(sv[:3], sv[3:], lo, hi, plan, tol, seg.dtype).any(axis=0)
+
+    with np.errstate(invalid="ignore"):
+        # stage 1: the cell of the lower end
+        low = np.where((seg.d[idx, 2] < 0)[:, None], b, a)
+        cell = np.minimum(np.maximum(np.floor(low), 0.0), (nx - 1.0, ny - 1.0))
+        hit = test(idx, (cell[:, 0] * ny + cell[:, 1]).astype(np.intp))
+        out[idx[hit]] = True
+        keep = np.flatnonzero(~hit)
+        idx, a, b = idx[keep], a[keep], b[keep]
+        # stage 2: every cell crossed
+        x_major = np.abs(b[:, 0] - a[:, 0]) >= np.abs(b[:, 1] - a[:, 1])
+        for sel, p, q, n_p, n_q, st_p, st_q in ((x_major, 0, 1, nx, ny, ny, 1),
+                                                (~x_major, 1, 0, ny, nx, 1, ny)):
+            sub = np.flatnonzero(sel)
+            if not sub.size:
+                continue
+            for rows, cells in _cells(a[sub, p], b[sub, p], a[sub, q], b[sub, q], n_p, n_q,
+                                      st_p, st_q, nx * ny, max(1, chunk // width)):
+                r = idx[sub[rows]]
+                out[r[test(r, cells)]] = True
+    return out
+
+
+def _cells(pa, pb, qa, qb, n_p: int, n_q: int, stride_p: int, stride_q: int, empty: int,
+           max_slots: int):
+    """Cells crossed by 2D segments whose major axis (in cell units) is p.
+
+    pa, pb, qa, qb: (m,) segment ends in cell units. A segment crosses columns
+    floor(min p)..floor(max p); with |dq/dp| <= 1 it meets at most two rows in
+    each (its q-range over a column is at most one cell long). Adjacent columns use
+    the same q at their common edge, so rounding skips no cell; the buildings' grown
+    footprints absorb the rest. Segments are grouped by column count (powers of two)
+    so the padding stays below 2x, in blocks of at most ``max_slots`` cells.
+    Yields (rows (mb,) indices into the inputs, cells (2, cmax, mb) ids, ``empty`` = none).
+    """
+    swap = pb < pa
+    p0, p1 = np.where(swap, pb, pa), np.where(swap, pa, pb)
+    q0, q1 = np.where(swap, qb, qa), np.where(swap, qa, qb)
+    span = p1 - p0
+    slope = np.divide(q1 - q0, span, out=np.zeros_like(span), where=span > 0)
+    i0 = np.maximum(np.floor(p0), 0.0)
+    i1 = np.minimum(np.floor(p1), n_p - 1.0)
+    count = (i1 - i0).astype(np.intp) + 1
+    packed = np.stack([p0, p1, q0, slope, i0, i1])  # (6, m)
+    bucket = np.ceil(np.log2(count)).astype(np.intp)  # 1, 2, 3-4, 5-8, ...
+    for bk in np.unique(bucket).tolist():
+        members = np.flatnonzero(bucket == bk)
+        cmax = int(count[members].max())
+        step = max(1, max_slots // (2 * cmax))
+        for start in range(0, members.shape[0], step):
+            rows = members[start : start + step]
+            p0r, p1r, q0r, slr, i0r, i1r = np.take(packed, rows, axis=1)
+            # q at the column edges, clamped to the segment: cmax + 1 edges
+            edge = i0r + np.arange(cmax + 1.0)[:, None]
+            qe = np.minimum(np.maximum(edge, p0r), p1r)
+            qe -= p0r
+            qe *= slr
+            qe += q0r
+            fe = np.minimum(np.maximum(np.floor(qe), 0.0), n_q - 1.0)
+            r_lo = np.minimum(fe[:-1], fe[1:])
+            r_hi = np.maximum(fe[:-1], fe[1:])
+            col = edge[:-1]
+            cells = np.empty((2,) + col.shape)
+            np.multiply(col, stride_p, out=cells[0])
+            cells[0] += r_lo * stride_q
+            cells[1] = np.where(r_hi > r_lo, cells[0] + stride_q, empty)
+            cells[:, col > i1r] = empty
+            yield rows, cells.astype(np.intp)

@@ -1,0 +1,290 @@
+"""Gateway latency under load, and what that load costs a training run; printed as JSON.
+
+Starts a router, a sim node, an agent node and the gateway as separate processes on
+127.0.0.1 (free ports, multicast scouting off), starts one D-DQN training run, warms it
+up, then alternates phases of ``--phase-s`` seconds: idle, load, idle, load, idle.
+In a load phase ``--clients`` concurrent httpx async clients each loop over
+``GET /runs/{id}`` and ``GET /runs/{id}/episodes`` (at most ``--max-requests`` in all);
+p50/p99 latency and requests/s per endpoint are reported.
+
+Training throughput of a phase: env-steps/s from the simulator's own Status messages
+(subscribed to on Zenoh): ``(episode * slots + step) * num_envs`` against the node's
+``wall_time_s``, first and last sample of the phase. ``slowdown_fraction`` compares the
+load phases with the idle phases around them.
+
+``--pin`` puts router, sim and agent on CPU 0 and gateway and load clients on CPU 1
+(``sched_setaffinity``), to tell what the gateway does to the run apart from plain CPU
+contention on a small machine. Torch runs one thread per process (``OMP_NUM_THREADS=1``,
+like ``uavris train``). Everything is torn down at the end (or on error).
+
+Usage: python benchmarks/bench_api.py [--scenario paper-default] [--phase-s 10] [--pin]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import platform
+import socket
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+from uavris_common import topics
+from uavris_common.bus import ZenohBus
+from uavris_common.launcher import Child, wait_port
+from uavris_common.messages import MessageError, Status, decode_json
+from uavris_common.settings import Settings
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait(pred, timeout: float, what: str, poll: float = 0.1):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(poll)
+    raise RuntimeError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+class Stack:
+    def __init__(self, root: Path, pin: bool):
+        self.pin = pin and hasattr(os, "sched_setaffinity") and (os.cpu_count() or 1) >= 2
+        router_port, api_port = _free_port(), _free_port()
+        self.root = root
+        self.endpoint = f"tcp/127.0.0.1:{router_port}"
+        self.url = f"http://127.0.0.1:{api_port}"
+        self.env = {**os.environ, "UAVRIS_DATA_DIR": str(root / "data"),
+                    "UAVRIS_ZENOH_MODE": "client", "UAVRIS_ZENOH_CONNECT": self.endpoint,
+                    "UAVRIS_ZENOH_LISTEN": "", "UAVRIS_LOG_LEVEL": "WARNING",
+                    "UAVRIS_API_PORT": str(api_port), "PYTHONUNBUFFERED": "1",
+                    "OMP_NUM_THREADS": "1"}
+        self.children: list[Child] = []
+
+    def spawn(self, name: str, *args: str) -> Child:
+        child = Child(name, [sys.executable, "-m", "uavris_common.cli", *args], self.env,
+                      self.root / "logs" / f"{name}.log")
+        if self.pin:
+            os.sched_setaffinity(child.proc.pid, {1} if name == "api" else {0})
+        self.children.append(child)
+        return child
+
+    def start(self) -> None:
+        router = self.spawn("router", "router", "--listen", self.endpoint)
+        wait_port("127.0.0.1", int(self.endpoint.rsplit(":", 1)[1]), router, 15)
+        self.spawn("sim", "sim", "--node-id", "sim-bench")
+        self.spawn("agent", "agent", "--node-id", "agent-bench")
+        api = self.spawn("api", "api")
+
+        def ready():
+            if not api.alive:
+                raise RuntimeError(f"api exited:\n{api.tail(30)}")
+            try:
+                nodes = httpx.get(f"{self.url}/health", timeout=1).json()["nodes"]
+            except (httpx.HTTPError, ValueError, KeyError):
+                return False
+            return {n["node_id"] for n in nodes} >= {"sim-bench", "agent-bench"}
+        _wait(ready, 90, "gateway and nodes")
+
+    def close(self) -> None:
+        for child in reversed(self.children):
+            child.kill()
+            child.wait(5)
+
+
+class Progress:
+    """The sim's Status of one run, as (receive time, env steps done, node wall time).
+
+    Samples are time-stamped in the subscription callback (a zenoh thread), so they are
+    right even while the main thread is busy generating load.
+    """
+
+    def __init__(self, endpoint: str, run_id: str, slots: int, num_envs: int):
+        self.bus = ZenohBus(Settings(zenoh_mode="client", zenoh_connect=[endpoint]))
+        self.slots, self.num_envs = slots, num_envs
+        self.samples: list[tuple[float, int, float]] = []  # list.append is atomic
+        self.sub = self.bus.subscribe(topics.status(run_id), self._on_status)
+
+    def _on_status(self, _key: str, payload: bytes) -> None:
+        try:
+            msg = decode_json(payload, Status)
+        except MessageError:
+            return
+        if msg.node_kind == "sim" and msg.state == "running":
+            steps = (msg.episode * self.slots + msg.step) * self.num_envs
+            self.samples.append((time.time(), steps, msg.wall_time_s))
+
+    def rate(self, t0: float, t1: float) -> float | None:
+        inside = [s for s in list(self.samples) if t0 <= s[0] <= t1]
+        if len(inside) < 2 or inside[-1][2] <= inside[0][2]:
+            return None
+        return (inside[-1][1] - inside[0][1]) / (inside[-1][2] - inside[0][2])
+
+    def close(self) -> None:
+        self.sub.close()
+        self.bus.close()
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def _pct(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    s = sorted(values)
+    return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
+
+
+async def _load(url: str, run_id: str, clients: int, duration_s: float,
+                max_requests: int) -> dict:
+    paths = {"run": f"/runs/{run_id}", "episodes": f"/runs/{run_id}/episodes"}
+    lat: dict[str, list[float]] = {k: [] for k in paths}
+    errors = {"count": 0}
+    budget = {"left": max_requests}
+    deadline = time.perf_counter() + duration_s
+    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
+    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=10.0) as client:
+        async def worker(i: int) -> None:
+            n = i
+            while time.perf_counter() < deadline and budget["left"] > 0:
+                budget["left"] -= 1
+                name = "run" if n % 2 == 0 else "episodes"
+                n += 1
+                t = time.perf_counter()
+                try:
+                    r = await client.get(paths[name])
+                    ok = r.status_code == 200
+                except httpx.HTTPError:
+                    ok = False
+                if ok:
+                    lat[name].append(time.perf_counter() - t)
+                else:
+                    errors["count"] += 1
+        t0 = time.perf_counter()
+        await asyncio.gather(*(worker(i) for i in range(clients)))
+        elapsed = time.perf_counter() - t0
+    out = {"clients": clients, "duration_s": round(elapsed, 2), "errors": errors["count"]}
+    for name, values in lat.items():
+        key = "GET /runs/{id}" if name == "run" else "GET /runs/{id}/episodes"
+        out[key] = {"requests": len(values),
+                    "requests_per_s": round(len(values) / elapsed, 1),
+                    "p50_ms": round(1e3 * _pct(values, 0.50), 2),
+                    "p99_ms": round(1e3 * _pct(values, 0.99), 2)}
+    out["total_requests_per_s"] = round(sum(len(v) for v in lat.values()) / elapsed, 1)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="paper-default")
+    p.add_argument("--algorithm", default="ddqn")
+    p.add_argument("--num-envs", type=int, default=16)
+    p.add_argument("--clients", type=int, default=50)
+    p.add_argument("--phase-s", type=float, default=10.0)
+    p.add_argument("--warmup-episodes", type=int, default=3)
+    p.add_argument("--max-requests", type=int, default=200_000)
+    p.add_argument("--pin", action="store_true", help="training on CPU 0, gateway and "
+                   "clients on CPU 1")
+    args = p.parse_args(argv)
+
+    root = Path(tempfile.mkdtemp(prefix="bench-api-"))
+    stack = Stack(root, args.pin)
+    progress = None
+    try:
+        stack.start()
+        if stack.pin:
+            os.sched_setaffinity(0, {1})  # the load clients
+        slots = httpx.get(f"{stack.url}/scenarios/{args.scenario}").json()[
+            "config"]["episode"]["length_slots"]
+        r = httpx.post(f"{stack.url}/runs", timeout=30, json={
+            "scenario": args.scenario, "algorithm": args.algorithm, "episodes": 100_000,
+            "num_envs": args.num_envs, "seed": 0})
+        r.raise_for_status()
+        run_id = r.json()["id"]
+        progress = Progress(stack.endpoint, run_id, slots, args.num_envs)
+        # Warm-up: the replay buffer fills and learning starts before anything is timed.
+        _wait(lambda: httpx.get(f"{stack.url}/runs/{run_id}").json()["progress"]["episode"]
+              >= args.warmup_episodes, 180, "warm-up episodes", poll=0.2)
+
+        phases = []
+        loads = []
+        for name in ("idle", "load", "idle", "load", "idle"):
+            t0 = time.time()
+            if name == "load":
+                api_pid = next(c.proc.pid for c in stack.children if c.name == "api")
+                cpu0, client0 = _cpu_s(api_pid), time.process_time()
+                ld = asyncio.run(_load(stack.url, run_id, args.clients, args.phase_s,
+                                       args.max_requests))
+                n = sum(ld[k]["requests"] for k in ("GET /runs/{id}", "GET /runs/{id}/episodes"))
+                ld["gateway_cpu_ms_per_request"] = round(1e3 * (_cpu_s(api_pid) - cpu0)
+                                                         / max(n, 1), 2)
+                ld["client_cpu_ms_per_request"] = round(1e3 * (time.process_time() - client0)
+                                                        / max(n, 1), 2)
+                loads.append(ld)
+            else:
+                time.sleep(args.phase_s)
+            rate = progress.rate(t0, time.time())
+            phases.append({"phase": name, "env_steps_per_s": round(rate, 1) if rate else None})
+        idle = [ph["env_steps_per_s"] for ph in phases
+                if ph["phase"] == "idle" and ph["env_steps_per_s"]]
+        loaded = [ph["env_steps_per_s"] for ph in phases
+                  if ph["phase"] == "load" and ph["env_steps_per_s"]]
+        base = statistics.mean(idle) if idle else None
+        under = statistics.mean(loaded) if loaded else None
+        result = {
+            "benchmark": "api",
+            "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                        "platform": platform.platform(), "pinned": stack.pin},
+            "run": {"scenario": args.scenario, "algorithm": args.algorithm,
+                    "num_envs": args.num_envs, "episode_slots": slots},
+            "load": _merge_loads(loads),
+            "training": {"phases": phases,
+                         "idle_env_steps_per_s": round(base, 1) if base else None,
+                         "load_env_steps_per_s": round(under, 1) if under else None,
+                         "slowdown_fraction": round(1 - under / base, 3)
+                         if base and under else None,
+                         "target_slowdown_fraction": 0.10},
+        }
+        httpx.post(f"{stack.url}/runs/{run_id}/stop", timeout=30)
+        print(json.dumps(result, indent=2))
+        return 0
+    finally:
+        if progress is not None:
+            progress.close()
+        stack.close()
+
+
+def _merge_loads(loads: list[dict]) -> dict:
+    """One figure per endpoint over all load phases (latencies are kept per phase too)."""
+    out = {"clients": loads[0]["clients"], "phases": loads}
+    for key in ("GET /runs/{id}", "GET /runs/{id}/episodes"):
+        out[key] = {"requests": sum(ld[key]["requests"] for ld in loads),
+                    "requests_per_s": round(statistics.mean(ld[key]["requests_per_s"]
+                                                            for ld in loads), 1),
+                    "p50_ms": round(statistics.mean(ld[key]["p50_ms"] for ld in loads), 2),
+                    "p99_ms": round(max(ld[key]["p99_ms"] for ld in loads), 2)}
+    out["errors"] = sum(ld["errors"] for ld in loads)
+    for key in ("gateway_cpu_ms_per_request", "client_cpu_ms_per_request"):
+        out[key] = round(statistics.mean(ld[key] for ld in loads), 2)
+    return out
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,105 @@
+# uavris-twin: Zenoh router + simulator node + agent node + REST gateway.
+#
+#   docker compose up --build      # then http://127.0.0.1:8000/docs
+#   docker compose run --rm api uavris run --scenario small --algo ddqn --episodes 20
+#
+# Every service is configured through UAVRIS_* variables (uavris_common.settings) and
+# runs the same entry point the integration tests start (`uavris sim`, `uavris agent`,
+# `uavris api`). Host ports are bound to 127.0.0.1 only. Episode files, checkpoints and
+# metrics live in the `uavris-data` volume (mounted at /data everywhere).
+
+name: uavris-twin
+
+x-node-env: &node-env
+  UAVRIS_ZENOH_MODE: client
+  UAVRIS_ZENOH_CONNECT: tcp/router:7447
+  UAVRIS_DATA_DIR: /data
+  UAVRIS_LOG_LEVEL: INFO
+
+x-node-health: &node-health
+  # The node touches this file every second while its heartbeat runs.
+  test: ["CMD", "python", "-c",
+         "import os, sys, time; sys.exit(time.time() - os.path.getmtime('/tmp/uavris-health') > 10)"]
+  interval: 5s
+  timeout: 3s
+  retries: 5
+  start_period: 20s
+
+services:
+  router:
+    image: eclipse/zenoh:1.10.2  # same release as the eclipse-zenoh Python package
+    command: ["--listen", "tcp/0.0.0.0:7447", "--rest-http-port", "8000",
+              "--no-multicast-scouting"]
+    ports:
+      - "127.0.0.1:7447:7447"  # lets `uavris run` on the host reach the twin
+    # Zenoh passes payloads >= 3 KiB through shared memory: one /dev/shm for all services.
+    ipc: shareable
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/local/router"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+      start_period: 5s
+    restart: unless-stopped
+
+  sim:
+    build: {context: ., dockerfile: Dockerfile.sim}
+    image: uavris-twin/sim:0.1.0
+    command: ["uavris", "sim", "--health-file", "/tmp/uavris-health"]
+    environment:
+      <<: *node-env
+      UAVRIS_NODE_ID: sim-1
+    volumes: ["uavris-data:/data"]
+    ipc: "service:router"
+    depends_on:
+      router: {condition: service_healthy}
+    healthcheck: *node-health
+    # SIGTERM: the node stops its runs (the episode in progress stays a recoverable
+    # .part file, finished ones are complete) and exits; give it time to do so.
+    stop_grace_period: 20s
+    restart: unless-stopped
+
+  agent:
+    build: {context: ., dockerfile: Dockerfile.agent}
+    image: uavris-twin/agent:0.1.0
+    command: ["uavris", "agent", "--health-file", "/tmp/uavris-health"]
+    environment:
+      <<: *node-env
+      UAVRIS_NODE_ID: agent-1
+    volumes: ["uavris-data:/data"]
+    ipc: "service:router"
+    depends_on:
+      router: {condition: service_healthy}
+    healthcheck: *node-health
+    stop_grace_period: 20s
+    restart: unless-stopped
+
+  api:
+    build: {context: ., dockerfile: Dockerfile.api}
+    image: uavris-twin/api:0.1.0
+    command: ["uavris", "api"]
+    environment:
+      <<: *node-env
+      UAVRIS_NODE_ID: api-1
+      UAVRIS_API_HOST: 0.0.0.0  # inside the container; the host side is 127.0.0.1 only
+      UAVRIS_API_PORT: "8000"
+      # UAVRIS_API_TOKEN: set it (e.g. from an .env file) to require a bearer token
+    ports:
+      - "127.0.0.1:8000:8000"
+    volumes: ["uavris-data:/data"]
+    ipc: "service:router"
+    depends_on:
+      router: {condition: service_healthy}
+      sim: {condition: service_healthy}
+      agent: {condition: service_healthy}
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=3)"]
+      interval: 5s
+      timeout: 4s
+      retries: 5
+      start_period: 10s
+    restart: unless-stopped
+
+volumes:
+  uavris-data: {}

@@ -1,0 +1,331 @@
+"""The radio links of one slot, all at once: UAV->user k, UAV->RIS, RIS->user k.
+
+The same physics as composing :mod:`.pathloss`, :mod:`.arrays`, :mod:`.channel` and
+:mod:`.radiomap` link by link (seed eqs. (1)-(4), (7)-(8); Wu & Zhang, IEEE TWC 2019
+for the RIS links), arranged so that a slot costs a few dozen whole-array operations
+whatever the batch size:
+
+- the 2K+1 links are rows of one (B, L, 3) pair of segment ends, so geometry, the
+  radio-map LoS test and the path loss are one pass each;
+- path loss is ``a + b log10 d`` per link (the TR 36.777 UMi-AV terms or
+  ``-C0 + 10 alpha log10 d``, with the NLoS branch ``max(LoS, a' + b' log10 d)``);
+- every steering entry is ``exp(j 2 pi c)`` with ``c`` in cycles: ``m cos / 2`` for
+  element m of a half-wavelength ULA, ``ih cos_h / 2 + iv cos_v / 2`` for the UPA and
+  ``-d / lambda`` for the propagation phase. ``c`` is reduced to [-1/2, 1/2] in float64
+  before the float32 sine and cosine, so the phase error is ~1e-7 rad;
+- the UPA (a Kronecker product of two ULAs) and the UAV-RIS matrix ``a_RIS a_UAV^H``
+  are outer products of per-axis vectors, with the path amplitude and the Rician LoS
+  weight ``sqrt(K/(K+1))`` folded into one factor;
+- the scattered part ``sqrt(1/(K+1)) CN(0, 1)`` comes from the polar form of the draw
+  (:func:`.rng.polar_from_words`), scaled per link.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from . import radiomap
+
+_LN10_OVER_20 = np.log(10.0) / 20.0
+_TWO_PI_F32 = np.float32(2.0 * np.pi)
+
+
+def rician_weights(k_factor_lin: float) -> tuple[float, float]:
+    """(LoS weight sqrt(K/(K+1)), scatter weight sqrt(1/(K+1))); K = inf is pure LoS."""
+    k = float(k_factor_lin)
+    if np.isinf(k):
+        return 1.0, 0.0
+    return float(np.sqrt(k / (k + 1.0))), float(np.sqrt(1.0 / (k + 1.0)))
+
+
+def axis_index(vector, name: str) -> tuple[int, float]:
+    """(axis, sign) of a +-unit coordinate vector (the RIS axes and normal are)."""
+    v = np.asarray(vector, dtype=np.float64)
+    nz = np.flatnonzero(v)
+    if v.shape != (3,) or nz.size != 1 or abs(v[nz[0]]) != 1.0:
+        raise ValueError(f"{name} must be a unit coordinate vector, got {v.tolist()}")
+    return int(nz[0]), float(v[nz[0]])
+
+
+@dataclass(frozen=True, eq=False)
+class LinkPlan:
+    """Per-scenario constants of the slot's links (built once, see :meth:`build`).
+
+    Link order: l = 0..K-1 UAV->user l, then (with a RIS) l = K UAV->RIS and
+    l = K+1..2K RIS->user l-K-1. Per-link arrays have L = 2K+1 (K without RIS) entries.
+    """
+
+    num_users: int
+    num_antennas: int
+    num_h: int
+    num_v: int
+    has_ris: bool
+    uav_height_m: float
+    user_height_m: float
+    ris_position_m: np.ndarray
+    inv_wavelength_per_m: float
+    # path loss (dB) = a + b log10 d; NLoS: max(that, a_nlos + b_nlos log10 d)
+    pl_a: np.ndarray
+    pl_b: np.ndarray
+    pl_a_nlos: np.ndarray
+    pl_b_nlos: np.ndarray
+    shadow_std_db: tuple[float, float] | None  # UAV-user links (LoS, NLoS), or None
+    w_when_los: np.ndarray  # (2, L) float32: LoS-component and scatter weights, link LoS
+    w_when_nlos: np.ndarray  # (2, L) float32: the same for a blocked link
+    los_model: str  # "radiomap" (buildings), "3gpp" (TR 36.777 eq. (2) draw) or "open"
+    buildings: radiomap.BuildingMap | None
+    los_d1_m: float
+    los_p1_m: float
+    uav_ris_scatter: bool  # the UAV-RIS link has a finite K (a scatter draw)
+    front_axis: tuple[int, float]
+    # steering slots: cycles = a_coef * unit[:, a_col] + f_coef * frac[:, f_col]
+    slot_a_col: np.ndarray
+    slot_a_coef: np.ndarray
+    slot_f_col: np.ndarray
+    slot_f_coef: np.ndarray
+    slot_amp_col: np.ndarray  # column of the LoS amplitude of each slot (2L = "1")
+    scatter_col: np.ndarray  # column of the scatter amplitude of each scatter word (L + link)
+    ends_can_meet: bool  # a RIS at a handset's or the UAV's height: distances may be 0
+    _templates: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def num_links(self) -> int:
+        return self.pl_a.shape[0]
+
+    @property
+    def num_elements(self) -> int:
+        return self.num_h * self.num_v
+
+    @property
+    def scatter_sizes(self) -> tuple[int, ...]:
+        """Words per row of the scatter draws, in draw order (direct, UAV-RIS, RIS-user)."""
+        k, m, n = self.num_users, self.num_antennas, self.num_elements
+        if not self.has_ris:
+            return (k * m,)
+        return (k * m, n * m, k * n) if self.uav_ris_scatter else (k * m, k * n)
+
+    @classmethod
+    def build(cls, *, num_users, num_antennas, num_h, num_v, has_ris, uav_height_m,
+              user_height_m, ris_position_m, wavelength_m, ris_axis_h, ris_axis_v,
+              ris_normal, direct_model, carrier_ghz, c0_db, uav_user_exponent,
+              uav_ris_exponent, ris_user_exponent, shadow_fading, direct_k_lin, ris_user_k_lin,
+              uav_ris_k_lin, blocked_ris_loss_db, los_model, buildings) -> "LinkPlan":
+        k, m, nh, nv = int(num_users), int(num_antennas), int(num_h), int(num_v)
+        L = 2 * k + 1 if has_ris else k
+        h = float(uav_height_m)
+        log_h, f_term = np.log10(h), 20.0 * np.log10(carrier_ghz)
+        a = np.empty(L)
+        b = np.empty(L)
+        if direct_model == "umi_av":  # TR 36.777 Table B-2 (seed eq. (1))
+            a[:k], b[:k] = 30.9 + f_term, 22.25 - 0.5 * log_h
+            a_n, b_n = np.full(L, 32.4 + f_term), np.full(L, 43.2 - 7.6 * log_h)
+        else:
+            a[:k], b[:k] = -c0_db, 10.0 * uav_user_exponent
+            a_n, b_n = a.copy(), b.copy()
+        if has_ris:
+            a[k:], b[k], b[k + 1:] = -c0_db, 10.0 * uav_ris_exponent, 10.0 * ris_user_exponent
+            # a blocked RIS link adds a fixed loss (>= 0, so the max picks it)
+            a_n[k:], b_n[k:] = a[k:] + blocked_ris_loss_db, b[k:]
+        if direct_model != "umi_av":
+            a_n[:k], b_n[:k] = a[:k], b[:k]
+        shadow = None
+        if direct_model == "umi_av" and shadow_fading:
+            shadow = (float(np.maximum(5.0 * np.exp(-0.01 * h), 2.0)), 8.0)
+        w = np.zeros((2, 2, L))  # [LoS weight | scatter weight][link LoS | NLoS][link]
+        w[:, 0, :k] = np.reshape(rician_weights(direct_k_lin), (2, 1))
+        w[1, 1, :k] = 1.0  # NLoS: Rayleigh (K = 0)
+        if has_ris:
+            w[:, :, k] = np.reshape(rician_weights(uav_ris_k_lin), (2, 1))
+            w[:, 0, k + 1:] = np.reshape(rician_weights(ris_user_k_lin), (2, 1))
+            w[1, 1, k + 1:] = 1.0
+        d1 = float(np.maximum(294.05 * log_h - 432.94, 18.0))
+        p1 = float(233.98 * log_h - 0.95)
+        # steering slots (see module doc); a_col indexes the flattened (L, 3) unit vectors
+        ih_ax, ih_sign = axis_index(ris_axis_h, "ris_axis_h")
+        iv_ax, iv_sign = axis_index(ris_axis_v, "ris_axis_v")
+        a_col, a_coef, f_col, f_coef, amp_col = [], [], [], [], []
+
+        def slots(link, axis, coefs, with_phase, amp):
+            a_col.extend([3 * link + axis] * len(coefs))
+            a_coef.extend(coefs)
+            f_col.extend([link] * len(coefs))
+            f_coef.extend([-1.0 if with_phase else 0.0] * len(coefs))
+            amp_col.extend([link if amp else 2 * L] * len(coefs))
+
+        half_m = [-0.5 * i for i in range(m)]  # h^H rows carry the conjugate response
+        for u in range(k):
+            slots(u, 0, half_m, True, True)
+        if has_ris:
+            # a_RIS toward the UAV uses the RIS->UAV direction, minus the UAV->RIS one
+            slots(k, ih_ax, [-0.5 * ih_sign * i for i in range(nh)], False, False)
+            slots(k, iv_ax, [-0.5 * iv_sign * i for i in range(nv)], False, False)
+            slots(k, 0, half_m, True, True)
+            for u in range(k):
+                link = k + 1 + u
+                slots(link, ih_ax, [-0.5 * ih_sign * i for i in range(nh)], False, False)
+                slots(link, iv_ax, [-0.5 * iv_sign * i for i in range(nv)], True, True)
+        n = nh * nv
+        if has_ris:
+            scatter = list(np.repeat(np.arange(k), m))
+            if uav_ris_k_lin is not None and not np.isinf(uav_ris_k_lin):
+                scatter += [k] * (n * m)
+            scatter += list(np.repeat(np.arange(k + 1, 2 * k + 1), n))
+        else:
+            scatter = list(np.repeat(np.arange(k), m))
+        return cls(
+            num_users=k, num_antennas=m, num_h=nh, num_v=nv, has_ris=bool(has_ris),
+            uav_height_m=h, user_height_m=float(user_height_m),
+            ris_position_m=np.asarray(ris_position_m, dtype=np.float64),
+            inv_wavelength_per_m=1.0 / float(wavelength_m),
+            pl_a=a, pl_b=b, pl_a_nlos=a_n, pl_b_nlos=b_n, shadow_std_db=shadow,
+            w_when_los=w[:, 0].astype(np.float32), w_when_nlos=w[:, 1].astype(np.float32),
+            los_model=los_model, buildings=buildings, los_d1_m=d1, los_p1_m=p1,
+            uav_ris_scatter=bool(has_ris and uav_ris_k_lin is not None
+                                 and not np.isinf(uav_ris_k_lin)),
+            front_axis=axis_index(ris_normal, "ris_normal"),
+            slot_a_col=np.array(a_col, dtype=np.intp), slot_a_coef=np.array(a_coef),
+            slot_f_col=np.array(f_col, dtype=np.intp), slot_f_coef=np.array(f_coef),
+            slot_amp_col=np.array(amp_col, dtype=np.intp),
+            scatter_col=L + np.array(scatter, dtype=np.intp),
+            ends_can_meet=bool(has_ris and float(ris_position_m[2]) in (float(user_height_m), h)),
+        )
+
+    def segment_templates(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """(S, E) (B, L, 3) float64 with the fixed ends filled in (cached per B; copy!)."""
+        t = self._templates.get(b)
+        if t is None:
+            k, L = self.num_users, self.num_links
+            s = np.zeros((b, L, 3))
+            e = np.zeros((b, L, 3))
+            s[:, : k + 1, 2] = self.uav_height_m
+            e[:, :k, 2] = self.user_height_m
+            if self.has_ris:
+                s[:, k + 1 :] = self.ris_position_m
+                e[:, k] = self.ris_position_m
+                e[:, k + 1 :, 2] = self.user_height_m
+            for a in (s, e):
+                a.setflags(write=False)
+            t = self._templates[b] = (s, e)
+        return t
+
+
+class LinkChannels(NamedTuple):
+    h_direct: np.ndarray  # (B, K, M) complex64, rows h_{U,k}^H
+    h_ris_user: np.ndarray | None  # (B, K, N) complex64, rows h_{S,k}^H (0 behind the RIS)
+    H_uav_ris: np.ndarray | None  # (B, N, M) complex64
+    los_uav_user: np.ndarray  # (B, K) bool
+    los_uav_ris: np.ndarray  # (B,) bool
+    los_ris_user: np.ndarray  # (B, K) bool, LoS and in front of the RIS
+    ris_response: np.ndarray | None  # (B, N): H_uav_ris = ris_response (x) uav_factor when
+    uav_factor: np.ndarray | None  # (B, M)   the UAV-RIS link is pure LoS, else None
+
+
+def draw_links(plan: LinkPlan, uav_xy_m, user_xy_m, scatter, shadow_normal=None,
+               los_uniform=None) -> LinkChannels:
+    """All link channels of one slot (eqs. (1)-(4), (7)-(8)).
+
+    uav_xy_m: (B, 2) float64, m; user_xy_m: (B, K, 2) float64, m.
+    scatter: (magnitude, cos, sin), each (B, sum(plan.scatter_sizes)) float32, the polar
+        form of the CN(0, 1) draws in draw order (see :func:`.rng.polar_from_words`).
+    shadow_normal: (B, K) float64 N(0, 1), when the plan has shadow fading.
+    los_uniform: (B, K) float64 U(0, 1), when the LoS model is "3gpp".
+    """
+    p = plan
+    b = uav_xy_m.shape[0]
+    k, m, L = p.num_users, p.num_antennas, p.num_links
+    s_t, e_t = p.segment_templates(b)
+    start = s_t.copy()
+    end = e_t.copy()
+    start[:, : k + 1, :2] = uav_xy_m[:, None, :]
+    end[:, :k, :2] = user_xy_m
+    if p.has_ris:
+        end[:, k + 1 :, :2] = user_xy_m
+    rel = end - start
+    sq = rel * rel
+    dist = np.sqrt(sq.sum(axis=2))  # (B, L)
+    if p.ends_can_meet:
+        np.maximum(dist, 1e-9, out=dist)  # coincident ends: finite, if meaningless, numbers
+    unit = rel / dist[..., None]
+
+    if p.los_model == "radiomap":
+        los = ~radiomap.blocked_unchecked(start.reshape(-1, 3), end.reshape(-1, 3),
+                                          p.buildings).reshape(b, L)
+    else:
+        los = np.ones((b, L), dtype=bool)
+        if p.los_model == "3gpp":  # TR 36.777 eq. (2), UAV-user links only
+            d2d = np.sqrt(sq[:, :k, 0] + sq[:, :k, 1])
+            ratio = p.los_d1_m / np.maximum(d2d, p.los_d1_m)
+            far = ratio + np.exp(-d2d / p.los_p1_m) * (1.0 - ratio)
+            p_los = np.where(d2d <= p.los_d1_m, 1.0, np.clip(far, 0.0, 1.0))
+            los[:, :k] = los_uniform < p_los
+
+    # large-scale loss, then the amplitudes of the LoS and scatter parts per link:
+    # amp[:, 0] = 10^(-PL/20) sqrt(K/(K+1)), amp[:, 1] = 10^(-PL/20) sqrt(1/(K+1)), amp[:, 2, 0] = 1
+    log_d = np.log10(dist)
+    pl = p.pl_b * log_d
+    pl += p.pl_a
+    pl_n = p.pl_b_nlos * log_d
+    pl_n += p.pl_a_nlos
+    np.maximum(pl, pl_n, out=pl_n)
+    pl = np.where(los, pl, pl_n)
+    if p.shadow_std_db is not None:
+        pl[:, :k] += np.where(los[:, :k], *p.shadow_std_db) * shadow_normal
+    pl *= -_LN10_OVER_20
+    amp = np.empty((b, 2 * L + 1), dtype=np.float32)
+    amp[:, 2 * L] = 1.0
+    amp2 = amp[:, : 2 * L].reshape(b, 2, L)
+    np.multiply(np.exp(pl).astype(np.float32)[:, None, :],
+                np.where(los[:, None, :], p.w_when_los, p.w_when_nlos), out=amp2)
+    if p.has_ris:
+        axis, sign = p.front_axis
+        in_front = unit[:, k + 1 :, axis] * sign > 0.0
+        amp2[:, :, k + 1 :] *= in_front[:, None, :]
+
+    # steering vectors: phases in cycles, reduced, then one sin/cos pass
+    frac = dist * p.inv_wavelength_per_m
+    frac -= np.floor(frac)
+    cyc = unit.reshape(b, 3 * L)[:, p.slot_a_col] * p.slot_a_coef
+    cyc += frac[:, p.slot_f_col] * p.slot_f_coef
+    cyc -= np.rint(cyc)
+    ang = cyc.astype(np.float32)
+    ang *= _TWO_PI_F32
+    amp_slot = amp[:, p.slot_amp_col]
+    vec = np.empty(ang.shape, dtype=np.complex64)
+    np.multiply(np.cos(ang), amp_slot, out=vec.real)
+    np.multiply(np.sin(ang), amp_slot, out=vec.imag)
+
+    mag, cos_s, sin_s = scatter
+    bm = mag * amp[:, p.scatter_col]
+    z = np.empty(bm.shape, dtype=np.complex64)
+    np.multiply(bm, cos_s, out=z.real)
+    np.multiply(bm, sin_s, out=z.imag)
+
+    km = k * m
+    h_direct = vec[:, :km].reshape(b, k, m) + z[:, :km].reshape(b, k, m)
+    if not p.has_ris:
+        none = np.zeros((b, k), dtype=bool)
+        return LinkChannels(h_direct, None, None, los, np.zeros(b, dtype=bool), none,
+                            None, None)
+    nh, nv = p.num_h, p.num_v
+    n = nh * nv
+    c = km
+    ris_resp = (vec[:, c : c + nh, None] * vec[:, None, c + nh : c + nh + nv]).reshape(b, n)
+    c += nh + nv
+    uav_factor = vec[:, c : c + m]
+    c += m
+    H = ris_resp[:, :, None] * uav_factor[:, None, :]
+    zc = km
+    if p.uav_ris_scatter:
+        H += z[:, zc : zc + n * m].reshape(b, n, m)
+        zc += n * m
+    per_user = vec[:, c:].reshape(b, k, nh + nv)
+    h_ru = (per_user[..., :nh, None] * per_user[..., None, nh:]).reshape(b, k, n)
+    h_ru += z[:, zc:].reshape(b, k, n)
+    rank_one = not p.uav_ris_scatter
+    return LinkChannels(
+        h_direct, h_ru, H, los[:, :k], los[:, k], los[:, k + 1 :] & in_front,
+        ris_resp if rank_one else None, uav_factor if rank_one else None,
+    )

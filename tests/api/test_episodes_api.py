@@ -1,0 +1,97 @@
+"""Episode listing, MCAP download (Range), summaries, and crafted ids / indices."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+from mcap.reader import make_reader
+
+from .fakes import write_episode
+
+pytestmark = pytest.mark.timeout(60)
+
+
+@pytest.fixture
+def run_id(client, settings):
+    rid = client.post("/runs", json={"scenario": "small", "episodes": 3}).json()["id"]
+    write_episode(settings.data_dir, rid, 0, 5, result={"reward_mean": "-2.5",
+                                                        "energy_j_mean": "750.0"})
+    write_episode(settings.data_dir, rid, 1, 7)
+    write_episode(settings.data_dir, rid, 2, 3, part=True)  # still being written
+    return rid
+
+
+def test_list_only_finished_files(client, run_id, settings):
+    eps = client.get(f"/runs/{run_id}/episodes").json()["episodes"]
+    assert [e["index"] for e in eps] == [0, 1]
+    assert [e["steps"] for e in eps] == [5, 7]
+    assert eps[0]["reward"] == -2.5 and eps[0]["energy_j"] == 750.0
+    assert eps[1]["reward"] is None  # no result record, no metrics row
+    folder = settings.data_dir / "runs" / run_id / "episodes"
+    assert eps[1]["bytes"] == (folder / "000001.mcap").stat().st_size
+
+
+def test_download_is_the_file_with_range_support(client, run_id, settings):
+    path = settings.data_dir / "runs" / run_id / "episodes" / "000000.mcap"
+    r = client.get(f"/runs/{run_id}/episodes/0")
+    assert r.status_code == 200
+    assert r.headers["content-type"] == "application/vnd.mcap"
+    assert int(r.headers["content-length"]) == path.stat().st_size
+    assert r.content == path.read_bytes()
+    reader = make_reader(io.BytesIO(r.content))
+    counts = reader.get_summary().statistics.channel_message_counts
+    assert sorted(counts.values()) == [5, 6, 6]  # actions; states and telemetry incl. reset
+    part = client.get(f"/runs/{run_id}/episodes/0", headers={"Range": "bytes=0-7"})
+    assert part.status_code == 206 and part.content == path.read_bytes()[:8]
+    assert client.get(f"/runs/{run_id}/episodes/2").status_code == 404  # .part never served
+    assert client.get(f"/runs/{run_id}/episodes/9").status_code == 404
+
+
+def test_summary(client, run_id):
+    s = client.get(f"/runs/{run_id}/episodes/0/summary").json()
+    assert s["message_counts"] == {"/state": 6, "/action": 5, "/telemetry": 6, "/scene": 0}
+    assert s["steps"] == 5 and s["message_count"] == 17
+    assert s["schemas"]["/telemetry"] == "uavris.Telemetry"
+    assert s["metadata"]["episode"]["run_id"] == run_id
+    assert s["metadata"]["result"]["reward_mean"] == "-2.5"
+    assert (s["reward"], s["energy_j"]) == (-2.5, 750.0)
+    assert s["end_time_ns"] - s["start_time_ns"] == 5_000_000_000
+    assert client.get(f"/runs/{run_id}/episodes/2/summary").status_code == 404
+
+
+def test_unreadable_file_is_reported_not_a_500(client, run_id, settings):
+    path = settings.data_dir / "runs" / run_id / "episodes" / "000003.mcap"
+    path.write_bytes(b"not an mcap file")
+    assert client.get(f"/runs/{run_id}/episodes/3/summary").status_code == 409
+    eps = {e["index"]: e for e in client.get(f"/runs/{run_id}/episodes").json()["episodes"]}
+    assert eps[3]["steps"] == 0
+
+
+@pytest.mark.parametrize("path", [
+    "/runs/..%2F..%2Fetc/episodes",
+    "/runs/%2e%2e/episodes/0",
+    "/runs/../../etc/passwd",
+    "/runs/.hidden/episodes",
+    "/runs/a%00b/episodes",
+    "/runs/a%0A/episodes",
+    "/runs/run%2F..%2F..%2Fgateway.sqlite3/episodes/0",
+    "/runs/_x/episodes/0",
+])
+def test_crafted_run_ids_never_reach_the_filesystem(client, run_id, path):
+    r = client.get(path)
+    assert r.status_code in (404, 422), (path, r.status_code)
+    assert r.headers["content-type"].startswith("application/json")
+
+
+@pytest.mark.parametrize("index", ["-1", "1.0", "0x1", "1e3", "true", "%2e%2e", "1000000",
+                                   "00000a"])
+def test_crafted_indices(client, run_id, index):
+    r = client.get(f"/runs/{run_id}/episodes/{index}")
+    assert r.status_code in (404, 422), (index, r.status_code)
+    assert r.headers["content-type"].startswith("application/json")
+
+
+def test_unknown_run(client):
+    assert client.get("/runs/does-not-exist/episodes").status_code == 404
+    assert client.get("/runs/does-not-exist/episodes/0").status_code == 404

@@ -1,0 +1,89 @@
+"""Property-based contract test of the whole OpenAPI schema (schemathesis 4).
+
+The app runs in-process (ASGI) with a token, fake nodes on an InMemoryBus and a stored
+run that has finished episode files, so both the "not found" paths and the real ones
+are exercised: half of the generated run ids are swapped for the real one. Every
+response must be non-5xx and match the declared status codes, content types and
+schemas; schemathesis also checks that the token is not ignored and that invalid data
+is rejected. The number of cases run is printed (``-s``) and asserted.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import pytest
+import schemathesis
+from schemathesis.specs.openapi.checks import positive_data_acceptance
+from hypothesis import HealthCheck, settings as hsettings
+
+from uavris_api.main import create_app
+from uavris_api.store import RunUpdate, Store
+from uavris_common.config import load_scenario
+from uavris_common.settings import Settings
+
+from .conftest import FAST, Twin
+from .fakes import write_episode
+
+pytestmark = pytest.mark.timeout(170)
+
+TOKEN = "schemathesis-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+MAX_EXAMPLES = 25
+CASES = {"n": 0, "by_status": {}}
+STATE: dict = {}
+
+
+def _build():
+    data = Path(tempfile.mkdtemp(prefix="uavris-st-")) / "data"
+    twin = Twin(data, sim={"auto": True}, agent={"auto": True})
+    store = Store.in_data_dir(data)
+    rid = "run-schemathesis-0"
+    store.create_run(run_id=rid, scenario_name="small",
+                     scenario_config=load_scenario("small").model_dump(mode="json"),
+                     algorithm="ddqn", episodes=1, seed=0, num_envs=1, options={})
+    store.update_run(rid, RunUpdate(status="completed", episode=1))
+    store.close()
+    write_episode(data, rid, 0, 4, result={"reward_mean": "-1.0", "energy_j_mean": "9.0"})
+    STATE.update(run_id=rid, twin=twin, dir=data.parent)
+    app = create_app(Settings(data_dir=data, api_token=TOKEN), options=FAST,
+                     bus=twin.gateway_bus)
+    return schemathesis.openapi.from_asgi("/openapi.json", app)
+
+
+schema = _build()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _cleanup():
+    yield
+    STATE["twin"].close()
+    shutil.rmtree(STATE["dir"], ignore_errors=True)
+
+
+@schema.parametrize()
+@hsettings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, database=None,
+           suppress_health_check=list(HealthCheck))
+def test_api_contract(case):
+    params = case.path_parameters or {}
+    positive = case.meta is None or case.meta.generation.mode.is_positive
+    if positive and "run_id" in params and len(str(params["run_id"])) % 2 == 0:
+        params["run_id"] = STATE["run_id"]
+        if "index" in params and isinstance(params["index"], int) and params["index"] % 2:
+            params["index"] = 0
+    # Scenario bodies also pass physics rules no schema can state (NOMA needs an even
+    # number of users, the UMi-AV channel an altitude in (22.5, 300] m, ...): a schema-
+    # valid config may rightly get 422, so "positive data is accepted" does not apply.
+    excluded = [positive_data_acceptance] if case.operation.path.startswith("/scenarios") \
+        and case.method in ("POST", "PUT") else []
+    response = case.call_and_validate(headers=AUTH, excluded_checks=excluded)
+    CASES["n"] += 1
+    CASES["by_status"][response.status_code] = CASES["by_status"].get(response.status_code, 0) + 1
+    assert response.status_code < 500
+
+
+def test_zz_cases_were_run():
+    print(f"\nschemathesis cases: {CASES['n']}, by status: {sorted(CASES['by_status'].items())}")
+    assert CASES["n"] >= 100

@@ -1,0 +1,94 @@
+"""Over Zenoh (router + sim node + agent node, separate processes) == in-process.
+
+Same scenario (``small``), algorithm (D-DQN, learning from the first episode), seed:
+the networked run's metrics.csv equals the in-process trainer's (``wall_s`` apart), and
+every MCAP episode file holds the same messages (payloads, log times, sequence numbers)
+and metadata as the in-process run logged through the same ``EpisodeLogger``. Log
+times derive from the step index, so nothing needs masking.
+"""
+
+import math
+from collections import defaultdict
+
+import pytest
+
+from uavris_agent.learner import AgentRun
+from uavris_agent.train import drive, read_metrics, train
+from uavris_common.config import load_scenario
+from uavris_common.episode_log import iter_episode, read_episode
+from uavris_common.settings import episode_path, list_episodes, run_dir
+from uavris_sim.episode_sink import EpisodeLogger
+from uavris_sim.runner import SimRun
+
+from twinlib import DDQN_OPTIONS, small_request, wait_for
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+EPISODES, SEED, NUM_ENVS, RUN_ID = 5, 11, 4, "eq-run"
+
+
+def assert_same_rows(got, want):
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        assert set(g) == set(w)
+        for key in w:
+            if key == "wall_s":
+                continue
+            a, b = g[key], w[key]
+            assert (isinstance(a, float) and math.isnan(a) and math.isnan(b)) or a == b, \
+                (g["episode"], key, a, b)
+
+
+def by_topic(path):
+    out = defaultdict(list)
+    for m in iter_episode(path):
+        out[m.topic].append((m.sequence, m.log_time_ns, m.data))
+    return {t: sorted(v, key=lambda x: x[0]) for t, v in out.items()}
+
+
+def test_zenoh_run_equals_in_process_run(twin, tmp_path):
+    twin.start_node("sim", "s1")
+    twin.start_node("agent", "a1")
+    twin.wait_nodes("s1", "a1")
+    req = small_request(RUN_ID, episodes=EPISODES, seed=SEED, num_envs=NUM_ENVS,
+                        checkpoint_every=2)
+    a = twin.ctl.start_run(req)
+    assert (a.sim_node, a.agent_node) == ("s1", "a1")
+
+    # In-process, meanwhile: the trainer (metrics.csv) and a logged drive (MCAP).
+    inproc = train("small", "ddqn", episodes=EPISODES, seed=SEED, num_envs=NUM_ENVS,
+                   options=DDQN_OPTIONS, out_dir=tmp_path / "inproc", progress=False,
+                   checkpoint_every=2)
+    logged_dir = tmp_path / "inproc-mcap"
+    logger = EpisodeLogger(logged_dir, RUN_ID, load_scenario("small"), seed=SEED,
+                           algorithm="ddqn", num_envs=NUM_ENVS, episodes_total=EPISODES,
+                           log_envs=4)
+    sim = SimRun("small", NUM_ENVS, SEED, EPISODES, episode_sink=logger)
+    agent = AgentRun(sim.spec(), "ddqn", DDQN_OPTIONS, SEED)
+    drive(sim, agent, sim.start())
+    assert_same_rows(agent.metrics, inproc.metrics)
+    assert any(not math.isnan(r["loss"]) for r in agent.metrics), "no learning happened"
+
+    outcome = twin.ctl.wait_run(RUN_ID, timeout_s=90)
+    assert outcome.state == "completed", f"{outcome.reason}\n{twin.logs_tail()}"
+    sim_status = outcome.statuses["sim"]
+    assert sim_status.counters == {"malformed_actions": 0, "stale_actions": 0,
+                                   "rerequests": 0}
+
+    folder = run_dir(twin.data_dir, RUN_ID)
+    # the agent writes its files after the final acknowledgement: wait for the last row
+    wait_for(lambda: len(read_metrics(folder / "metrics.csv")) == EPISODES, 10, "metrics")
+    assert_same_rows(read_metrics(folder / "metrics.csv"), inproc.metrics)
+
+    assert list_episodes(twin.data_dir, RUN_ID) == list(range(EPISODES))
+    assert list_episodes(logged_dir, RUN_ID) == list(range(EPISODES))
+    for ep in range(EPISODES):
+        net_path = episode_path(twin.data_dir, RUN_ID, ep)
+        ref_path = episode_path(logged_dir, RUN_ID, ep)
+        got, want = by_topic(net_path), by_topic(ref_path)
+        assert set(got) == {"/state", "/action", "/telemetry", "/scene"}
+        for topic in want:
+            assert got[topic] == want[topic], f"episode {ep} {topic} differs"
+        assert read_episode(net_path).metadata == read_episode(ref_path).metadata
+        # actions, rewards and energies are in there, for all 4 envs (log_envs = B)
+        assert len(got["/action"][0][2]["actions"]) == NUM_ENVS

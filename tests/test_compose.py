@@ -1,0 +1,130 @@
+"""docker-compose.yml and the Dockerfiles, checked without a Docker engine.
+
+What a broken deployment would get wrong first: a command that is not a real entry
+point, a UAVRIS_* variable the settings ignore (extra="ignore" would hide a typo),
+a port open beyond localhost, a start order without health conditions, a floating
+image tag, torch dragged into the simulator image.
+"""
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+import yaml
+
+from uavris_common.cli import COMMANDS
+from uavris_common.settings import Settings
+
+ROOT = Path(__file__).resolve().parent.parent
+COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+SERVICES = COMPOSE["services"]
+BUILT = {"sim": "uavris_sim.node:main", "agent": "uavris_agent.node:main",
+         "api": "uavris_api.__main__:main"}
+EXTRAS = {"sim": "sim", "agent": "agent", "api": "api"}
+
+
+def _env(service: dict) -> dict[str, str]:
+    env = service.get("environment", {})
+    if isinstance(env, list):
+        env = dict(item.split("=", 1) for item in env)
+    return {str(k): str(v) for k, v in env.items()}
+
+
+def test_expected_services():
+    assert set(SERVICES) == {"router", *BUILT}
+
+
+@pytest.mark.parametrize("name", sorted(BUILT))
+def test_command_is_the_cli_entry_point(name):
+    cmd = SERVICES[name]["command"]
+    assert isinstance(cmd, list) and cmd[0] == "uavris", cmd
+    assert cmd[1] in COMMANDS, f"{cmd[1]!r} is not a uavris command"
+    assert COMMANDS[cmd[1]][0] == BUILT[name]
+    # the Dockerfile's default command is the same entry point
+    dockerfile = (ROOT / f"Dockerfile.{name}").read_text()
+    cmd_line = re.findall(r"^CMD (\[.*\])$", dockerfile, re.M)
+    assert cmd_line and yaml.safe_load(cmd_line[-1])[:2] == cmd[:2]
+
+
+@pytest.mark.parametrize("name", sorted(SERVICES))
+def test_uavris_variables_are_settings_fields(name):
+    fields = {f.upper() for f in Settings.model_fields}
+    for key, value in _env(SERVICES[name]).items():
+        if key.startswith("UAVRIS_"):
+            assert key.removeprefix("UAVRIS_") in fields, f"{name}: {key} is not a setting"
+    env = {k.removeprefix("UAVRIS_").lower(): v for k, v in _env(SERVICES[name]).items()
+           if k.startswith("UAVRIS_")}
+    if env:
+        Settings(**env)  # and the values validate
+
+
+@pytest.mark.parametrize("name", sorted(BUILT))
+def test_nodes_connect_to_the_router_service(name):
+    env = _env(SERVICES[name])
+    assert env["UAVRIS_ZENOH_MODE"] == "client"
+    assert env["UAVRIS_ZENOH_CONNECT"] == "tcp/router:7447"
+    assert env["UAVRIS_DATA_DIR"] == "/data"
+    assert "uavris-data:/data" in SERVICES[name]["volumes"]
+
+
+def test_host_ports_are_bound_to_localhost():
+    for name, svc in SERVICES.items():
+        for port in svc.get("ports", []):
+            text = port if isinstance(port, str) else port.get("host_ip", "") + ":"
+            assert str(text).startswith("127.0.0.1:"), f"{name}: {port}"
+    assert SERVICES["api"]["ports"] == ["127.0.0.1:8000:8000"]
+
+
+def test_start_order_waits_for_health():
+    for name in BUILT:
+        deps = SERVICES[name]["depends_on"]
+        assert isinstance(deps, dict), f"{name}: depends_on needs conditions"
+        assert deps["router"] == {"condition": "service_healthy"}
+    api = SERVICES["api"]["depends_on"]
+    assert api["sim"] == {"condition": "service_healthy"}
+    assert api["agent"] == {"condition": "service_healthy"}
+
+
+@pytest.mark.parametrize("name", sorted(SERVICES))
+def test_every_service_has_a_healthcheck(name):
+    check = SERVICES[name]["healthcheck"]
+    assert check["test"][0] in ("CMD", "CMD-SHELL") and len(check["test"]) > 1
+    assert check.get("interval") and check.get("retries")
+
+
+def test_router_image_is_pinned_and_probed_on_its_rest_api():
+    router = SERVICES["router"]
+    image, _, tag = router["image"].partition(":")
+    assert image == "eclipse/zenoh"
+    assert re.fullmatch(r"\d+\.\d+\.\d+", tag), f"tag {tag!r} is not a pinned release"
+    cmd = router["command"]
+    assert "--rest-http-port" in cmd and cmd[cmd.index("--rest-http-port") + 1] == "8000"
+    assert cmd[cmd.index("--listen") + 1] == "tcp/0.0.0.0:7447"
+    assert any("/@/local/router" in part for part in router["healthcheck"]["test"])
+    # the Python package talks to the same release
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert f'"eclipse-zenoh=={tag}"' in pyproject
+
+
+@pytest.mark.parametrize("name", sorted(BUILT))
+def test_dockerfiles_install_the_right_extra_dependencies_first(name):
+    assert SERVICES[name]["build"]["dockerfile"] == f"Dockerfile.{name}"
+    text = (ROOT / f"Dockerfile.{name}").read_text()
+    installs = re.findall(r'pip install [^\n]*"\.\[(\w+)\]"', text)
+    assert installs == [EXTRAS[name]], installs
+    # dependencies before the source: the first COPY of services/ comes after the install
+    assert text.index(f'.[{EXTRAS[name]}]') < text.index("COPY services")
+    assert "pip install --no-deps ." in text
+    assert re.search(r"^USER (?!root)\w+", text, re.M), "runs as root"
+
+
+def test_sim_image_does_not_carry_torch():
+    code = [line for line in (ROOT / "Dockerfile.sim").read_text().splitlines()
+            if not line.lstrip().startswith("#")]
+    text = "\n".join(code)
+    assert "torch" not in text and ".[agent]" not in text and ".[dev]" not in text
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]
+    assert not any(dep.startswith("torch") for dep in extras["sim"])
+    assert not any(dep.startswith("torch") for dep in extras["api"])
