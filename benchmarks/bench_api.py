@@ -28,6 +28,7 @@ import json
 import os
 import platform
 import socket
+import shutil
 import statistics
 import sys
 import tempfile
@@ -265,10 +266,16 @@ def main(argv: list[str] | None = None) -> int:
         httpx.post(f"{stack.url}/runs/{run_id}/stop", timeout=30)
         print(json.dumps(result, indent=2))
         return 0
+    except BaseException:
+        print(f"bench_api: failed; logs in {root / 'logs'}", file=sys.stderr)
+        root = None  # keep the folder for a look
+        raise
     finally:
         if progress is not None:
             progress.close()
         stack.close()
+        if root is not None:
+            shutil.rmtree(root, ignore_errors=True)
 
 
 def _merge_loads(loads: list[dict]) -> dict:

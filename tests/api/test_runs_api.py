@@ -31,8 +31,11 @@ def test_run_lifecycle_progress_metrics(twin, twin_client):
     assert run["scenario_config"]["name"] == "small" and run["knobs"] == {"log_envs": 1}
     twin.sim.advance(1)
     twin.agent.advance(1)
-    wait_for(lambda: get(c, rid)["progress"]["episode"] == 1, what="episode 1")
-    assert get(c, rid)["metrics"]["reward"] == -1.0
+    # Sim and agent report independently: wait for both.
+    run = wait_for(lambda: (r := get(c, rid))["progress"]["episode"] == 1
+                   and "reward" in r["metrics"] and "episode_reward" in r["metrics"] and r,
+                   what="episode 1 from both nodes")
+    assert run["metrics"]["reward"] == -1.0 and run["metrics"]["episode_reward"] == -0.5
     twin.sim.advance(2)
     twin.agent.advance(2)
     wait_for(lambda: get(c, rid)["status"] == "completed", what="completion")

@@ -10,22 +10,26 @@ is rejected. The number of cases run is printed (``-s``) and asserted.
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
+import uuid
 from pathlib import Path
 
 import pytest
 import schemathesis
+from hypothesis import HealthCheck
+from hypothesis import settings as hsettings
 from schemathesis.specs.openapi.checks import positive_data_acceptance
-from hypothesis import HealthCheck, settings as hsettings
-
-from uavris_api.main import create_app
-from uavris_api.store import RunUpdate, Store
+from uavris_common.bus import InMemoryBus, InMemoryNetwork
 from uavris_common.config import load_scenario
 from uavris_common.settings import Settings
 
-from .conftest import FAST, Twin
-from .fakes import write_episode
+from uavris_api.main import create_app
+from uavris_api.store import RunUpdate, Store
+
+from .conftest import FAST
+from .fakes import FakeNode, write_episode
 
 pytestmark = pytest.mark.timeout(170)
 
@@ -36,31 +40,38 @@ CASES = {"n": 0, "by_status": {}}
 STATE: dict = {}
 
 
-def _build():
-    data = Path(tempfile.mkdtemp(prefix="uavris-st-")) / "data"
-    twin = Twin(data, sim={"auto": True}, agent={"auto": True})
-    store = Store.in_data_dir(data)
+# Built at import (schemathesis needs the schema to parametrize), but nothing runs or is
+# written until the module's fixture: the bus has no threads, the data folder does not
+# exist yet, the gateway's lifespan starts on the first call.
+NETWORK = InMemoryNetwork()
+DATA = Path(tempfile.gettempdir()) / f"uavris-st-{os.getpid()}-{uuid.uuid4().hex[:8]}" / "data"
+APP = create_app(Settings(data_dir=DATA, api_token=TOKEN), options=FAST,
+                 bus=InMemoryBus(NETWORK))
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _twin():
+    nodes = []
+    for kind in ("sim", "agent"):
+        bus = InMemoryBus(NETWORK)
+        node = FakeNode(kind, bus, f"{kind}-st", DATA, auto=True, status_period_s=0.1)
+        node.start()
+        nodes.append((node, bus))
+    store = Store.in_data_dir(DATA)
     rid = "run-schemathesis-0"
     store.create_run(run_id=rid, scenario_name="small",
                      scenario_config=load_scenario("small").model_dump(mode="json"),
                      algorithm="ddqn", episodes=1, seed=0, num_envs=1, options={})
     store.update_run(rid, RunUpdate(status="completed", episode=1))
     store.close()
-    write_episode(data, rid, 0, 4, result={"reward_mean": "-1.0", "energy_j_mean": "9.0"})
-    STATE.update(run_id=rid, twin=twin, dir=data.parent)
-    app = create_app(Settings(data_dir=data, api_token=TOKEN), options=FAST,
-                     bus=twin.gateway_bus)
-    return schemathesis.openapi.from_asgi("/openapi.json", app)
-
-
-schema = _build()
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _cleanup():
+    write_episode(DATA, rid, 0, 4, result={"reward_mean": "-1.0", "energy_j_mean": "9.0"})
+    STATE["run_id"] = rid
     yield
-    STATE["twin"].close()
-    shutil.rmtree(STATE["dir"], ignore_errors=True)
+    for node, bus in nodes:
+        node.shutdown(timeout_s=2)
+        bus.close()
+    shutil.rmtree(DATA.parent, ignore_errors=True)
 
 
 @schema.parametrize()

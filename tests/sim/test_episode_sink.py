@@ -119,3 +119,15 @@ def test_bad_arguments(tmp_path):
     rec.step = 3  # a record before its episode's step 0
     with pytest.raises(RuntimeError, match="before the step-0 record"):
         logger.on_step(rec, None)
+
+
+def test_explicit_folder(tmp_path):
+    logger = EpisodeLogger(tmp_path / "unused", "r1", "small", seed=0, algorithm="x",
+                           num_envs=2, episodes_total=1, folder=tmp_path / "out" / "episodes")
+    run = SimRun("small", 2, 0, 1, episode_sink=logger)
+    rec = run.start()
+    while not rec.episode_over:
+        rec = run.advance(np.ones((2, 7), np.int64))
+    assert [p.name for p in logger.finished] == ["000000.mcap"]
+    assert logger.finished[0].parent == tmp_path / "out" / "episodes"
+    assert not (tmp_path / "unused").exists()

@@ -57,6 +57,7 @@ def create_app(settings: Settings | None = None, *, options: ApiOptions | None =
         gw = Gateway(settings, options, bus=bus, zenoh=zenoh)
         await gw.start()
         app.state.gateway = gw
+        app.state.bus = gw.bus  # the Zenoh session's bus (None with zenoh=False)
         try:
             yield
         finally:

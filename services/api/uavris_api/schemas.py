@@ -70,6 +70,7 @@ class Health(_Response):
     nodes: list[NodeInfo]
     runs: dict[str, int] = Field(description="Number of runs per status.")
     run_control: bool = Field(description="Whether runs can be handed to nodes.")
+    live_clients: int = Field(ge=0, description="Open server-sent-event streams.")
 
 
 # --- scenarios -------------------------------------------------------------------------
@@ -142,10 +143,12 @@ class RunCreate(_Request):
     telemetry_every: json_int(0, 1_000_000) | None = Field(
         None, description="Steps between Telemetry samples (0 = none; "
         "node default 1).")
-    log_envs: json_int(1, MAX_NUM_ENVS) | None = Field(None, description="Rows of the batch logged to MCAP (default 4).")
+    log_envs: json_int(1, MAX_NUM_ENVS) | None = Field(
+        None, description="Rows of the batch logged to MCAP (default 4).")
     log_episodes: bool | None = Field(None, description="Write MCAP episode files "
                                       "(default true).")
-    checkpoint_every: json_int(1, MAX_EPISODES) | None = Field(None, description="Episodes between checkpoints (default 10).")
+    checkpoint_every: json_int(1, MAX_EPISODES) | None = Field(
+        None, description="Episodes between checkpoints (default 10).")
 
     KNOBS: ClassVar[tuple[str, ...]] = ("telemetry_every", "log_envs", "log_episodes",
                                         "checkpoint_every")

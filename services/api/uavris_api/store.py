@@ -79,8 +79,9 @@ CREATE TABLE IF NOT EXISTS episode_metrics (
 """
 
 _RUN_COLUMNS = ("id", "scenario_name", "scenario_config", "algorithm", "episodes", "seed",
-                "num_envs", "options", "knobs", "status", "episode", "metrics", "reason", "sim_node",
-                "agent_node", "assignment_id", "sim_state", "agent_state", "created_at", "started_at", "finished_at", "updated_at")
+                "num_envs", "options", "knobs", "status", "episode", "metrics", "reason",
+                "sim_node", "agent_node", "assignment_id", "sim_state", "agent_state",
+                "created_at", "started_at", "finished_at", "updated_at")
 
 
 class StoreError(Exception):

@@ -72,7 +72,7 @@ HANDSHAKE_TIMEOUT_S = 30.0  # spec <-> ready handshake, and the agent's wait for
 PEER_APPEAR_TIMEOUT_S = 5.0  # the peer's liveliness token must be seen by then
 DEFAULT_ACTION_TIMEOUT_S = 2.0  # re-request (re-publish State) after this long
 DEFAULT_MAX_REREQUESTS = 15  # consecutive re-requests before the run fails
-_FINISHED_KEPT = 32  # finished runs a node still reports in ping replies
+_FINISHED_KEPT = 16  # finished runs a node still reports in ping replies (and keeps in memory)
 
 RunStateName = Literal["idle", "queued", "running", "completed", "failed", "stopped"]
 ACTIVE_STATES = ("queued", "running")

@@ -128,17 +128,20 @@ class EpisodeLogger:
         log_envs: how many leading rows of the batch to log (>= 1).
         overwrite: replace existing finished episode files (a resumed run replays them).
         flush_every: messages between MCAP chunk flushes (a crash loses at most that many).
+        folder: write ``{folder}/{episode:06d}.mcap`` instead (e.g. a trainer's out_dir).
     """
 
     def __init__(self, data_dir: Path | str, run_id: str, scenario: ScenarioConfig | str, *,
                  seed: int, algorithm: str, num_envs: int, episodes_total: int,
                  log_envs: int = DEFAULT_LOG_ENVS, overwrite: bool = False,
                  flush_every: int = DEFAULT_FLUSH_EVERY,
-                 extra_metadata: Mapping[str, str] | None = None):
+                 extra_metadata: Mapping[str, str] | None = None,
+                 folder: Path | str | None = None):
         if isinstance(log_envs, bool) or int(log_envs) != log_envs or log_envs < 1:
             raise ValueError(f"log_envs must be an integer >= 1, got {log_envs!r}")
         self.data_dir = Path(data_dir)
         self.run_id = run_id
+        self.folder = None if folder is None else Path(folder)
         self.scenario = load_scenario(scenario)
         self.params = WorldParams.from_scenario(self.scenario)
         self.slot_ns = slot_ns(self.scenario)
@@ -181,8 +184,10 @@ class EpisodeLogger:
             self.abort()  # an unfinished previous episode stays a .part
             self._episode = int(record.episode)
             meta = {**self._meta, "episode": str(self._episode)}
-            self._writer = EpisodeWriter(episode_path(self.data_dir, self.run_id, self._episode),
-                                         meta, overwrite=self.overwrite,
+            path = episode_path(self.data_dir, self.run_id, self._episode)
+            if self.folder is not None:
+                path = self.folder / path.name
+            self._writer = EpisodeWriter(path, meta, overwrite=self.overwrite,
                                          flush_every=self.flush_every)
             self._reward_sum = np.zeros(record.num_envs)
             self._energy_sum = np.zeros(record.num_envs)

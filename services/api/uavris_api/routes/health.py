@@ -19,4 +19,5 @@ async def health(gw: GatewayDep) -> Health:
                  for n in gw.tracker.nodes()]
     counts = await anyio.to_thread.run_sync(gw.store.count_runs)
     return Health(status="ok", zenoh="connected" if gw.bus is not None else "disabled",
-                  nodes=nodes, runs=counts, run_control=gw.run_control)
+                  nodes=nodes, runs=counts, run_control=gw.run_control,
+                  live_clients=gw.hub.client_count() if gw.hub is not None else 0)

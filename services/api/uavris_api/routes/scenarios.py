@@ -7,7 +7,16 @@ from fastapi import APIRouter, Depends, Response, status
 from ..auth import require_token
 from ..catalog import ConfigInvalid, Resolved, UnknownScenario, is_builtin
 from ..deps import GatewayDep, ScenarioNamePath
-from ..errors import BAD_BODY, CONFLICT, INVALID, NOT_FOUND, TOO_LARGE, UNAUTHORIZED, http_error, responses
+from ..errors import (
+    BAD_BODY,
+    CONFLICT,
+    INVALID,
+    NOT_FOUND,
+    TOO_LARGE,
+    UNAUTHORIZED,
+    http_error,
+    responses,
+)
 from ..schemas import ScenarioCreate, ScenarioDetail, ScenarioSpec, ScenarioSummary, _utc
 from ..store import Conflict, NotFound
 

@@ -204,6 +204,7 @@ def generate_buildings_itu_p1410(
 
 # Up to this many (segment, box) pairs every pair is tested (culling would cost more).
 _FLAT_MAX_PAIRS = 6000
+BUCKET_LOG = 1.0
 
 
 def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768, dtype=np.float32):
@@ -491,15 +492,15 @@ def _grid(buildings: BuildingMap) -> _Grid:
 
 
 def _cell_faces(buildings: BuildingMap, g: _Grid, dtype: np.dtype):
-    """(6 W, cells + 1) dtype: rows a*W.. the lo faces of axis a, (3+a)*W.. the hi faces,
-    per cell slot (NaN = no box), cached. One gather fetches every face of a pair."""
+    """(cells + 1, W, 8) dtype: per cell slot the box (lo_x, lo_y, lo_z, hi_x, hi_y, hi_z,
+    pad, pad), NaN = no box; cached. Whole 32-byte rows are gathered per pair."""
     key = ("cell_faces", dtype.str)
     cached = buildings._cache.get(key)
     if cached is None:
-        lo_f, hi_f = _box_faces(buildings, dtype)
-        table_t = g.table.T  # (W, cells + 1)
-        cached = np.ascontiguousarray(np.concatenate([lo_f[:, table_t], hi_f[:, table_t]])
-                                      .reshape(-1, table_t.shape[1]))
+        lo_f, hi_f = _box_faces(buildings, dtype)  # (3, NB + 1)
+        rows = np.zeros((lo_f.shape[1], 8), dtype=dtype)
+        rows[:, :3], rows[:, 3:6] = lo_f.T, hi_f.T
+        cached = np.ascontiguousarray(rows[g.table])  # (cells + 1, W, 8)
         buildings._cache[key] = cached
     return cached
 
@@ -514,50 +515,68 @@ def _culled(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarr
     """
     g = _grid(buildings)
     out = np.zeros(seg.n, dtype=bool)
-    # Clip to the grown bounding box (float64; a NaN from a segment in a face plane
-    # is ignored, which only keeps more).
+    # Clip to the grown bounding box, per axis on contiguous rows (float64; a NaN from
+    # a segment in a face plane is ignored, which only keeps more).
+    s_t, d_t = seg.s64.T, seg.d.T
+    t_lo, t_hi = np.zeros(seg.n), np.ones(seg.n)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / seg.d
-        t1 = (g.lo - seg.s64) * inv
-        t2 = (g.hi - seg.s64) * inv
-    t_lo = np.fmax(np.fmax.reduce(np.fmin(t1, t2), axis=1), 0.0)
-    t_hi = np.fmin(np.fmin.reduce(np.fmax(t1, t2), axis=1), 1.0)
-    idx = np.flatnonzero(t_lo <= t_hi)
-    if idx.size == 0:
-        return out
-    s_xy, d_xy = seg.s64[idx, :2], seg.d[idx, :2]
-    a = (s_xy + t_lo[idx, None] * d_xy - g.origin) / g.cell  # clipped ends, cell units
-    b = (s_xy + t_hi[idx, None] * d_xy - g.origin) / g.cell
+        for ax in range(3):
+            inv = 1.0 / d_t[ax]
+            t1 = (g.lo[ax] - s_t[ax]) * inv
+            t2 = (g.hi[ax] - s_t[ax]) * inv
+            np.fmax(t_lo, np.fmin(t1, t2), out=t_lo)
+            np.fmin(t_hi, np.fmax(t1, t2), out=t_hi)
+    keep = t_lo <= t_hi
+    if keep.all():
+        idx = np.arange(seg.n)
+    else:
+        idx = np.flatnonzero(keep)
+        if idx.size == 0:
+            return out
+        t_lo, t_hi, s_t, d_t = t_lo[idx], t_hi[idx], s_t[:, idx], d_t[:, idx]
+    # clipped ends in cell units, (2, m) rows: a at t_lo, b at t_hi
+    a = (s_t[:2] + t_lo * d_t[:2] - g.origin[:, None]) / g.cell[:, None]
+    b = (s_t[:2] + t_hi * d_t[:2] - g.origin[:, None]) / g.cell[:, None]
     nx, ny = g.shape
     faces = _cell_faces(buildings, g, seg.dtype)
-    width = faces.shape[0] // 6
+    width = faces.shape[1]
     plan = _axis_plan(seg, buildings)
-    seg_rows = np.concatenate([seg.s.T, seg.inv.T])  # (6, n)
+    seg_rows = np.zeros((seg.n, 8), dtype=seg.dtype)  # (s, inv, pad): 32-byte rows
+    seg_rows[:, :3], seg_rows[:, 3:6] = seg.s, seg.inv
 
     def test(rows, cells):
-        """rows (m,) segments; cells (..., m) cell ids -> (m,) bool, any building hit."""
+        """rows (m,) segments; cells (..., m) cell ids -> (m,) bool, any building hit.
+
+        Gathers whole rows (one copy per pair) and works on their strided columns."""
         m = rows.shape[0]
-        sv = np.take(seg_rows, rows, axis=1)
-        fv = np.take(faces, cells.reshape(-1), axis=1).reshape(6, -1, m)
-        lo, hi = fv[:3], fv[3:]
-        return _hits(sv[:3], sv[3:], lo, hi, plan, tol, seg.dtype).any(axis=0)
+        sv = np.take(seg_rows, rows, axis=0)  # (m, 8)
+        fv = np.take(faces, cells.reshape(-1), axis=0).reshape(-1, m, width, 8)
+        fv = fv.transpose(0, 2, 1, 3).reshape(-1, m, 8) if width > 1 else fv[:, :, 0]
+        s = [sv[:, ax] for ax in range(3)]
+        iv = [sv[:, 3 + ax] for ax in range(3)]
+        lo = [fv[..., ax] for ax in range(3)]
+        hi = [fv[..., 3 + ax] for ax in range(3)]
+        return _hits(s, iv, lo, hi, plan, tol, seg.dtype).any(axis=0)
 
     with np.errstate(invalid="ignore"):
         # stage 1: the cell of the lower end
-        low = np.where((seg.d[idx, 2] < 0)[:, None], b, a)
-        cell = np.minimum(np.maximum(np.floor(low), 0.0), (nx - 1.0, ny - 1.0))
-        hit = test(idx, (cell[:, 0] * ny + cell[:, 1]).astype(np.intp))
+        low = np.where(d_t[2] < 0, b, a)
+        cx = np.minimum(np.maximum(np.floor(low[0]), 0.0), nx - 1.0)
+        cy = np.minimum(np.maximum(np.floor(low[1]), 0.0), ny - 1.0)
+        cx *= ny
+        cx += cy
+        hit = test(idx, cx.astype(np.intp))
         out[idx[hit]] = True
         keep = np.flatnonzero(~hit)
-        idx, a, b = idx[keep], a[keep], b[keep]
+        idx, a, b = idx[keep], a[:, keep], b[:, keep]
         # stage 2: every cell crossed
-        x_major = np.abs(b[:, 0] - a[:, 0]) >= np.abs(b[:, 1] - a[:, 1])
+        x_major = np.abs(b[0] - a[0]) >= np.abs(b[1] - a[1])
         for sel, p, q, n_p, n_q, st_p, st_q in ((x_major, 0, 1, nx, ny, ny, 1),
                                                 (~x_major, 1, 0, ny, nx, 1, ny)):
             sub = np.flatnonzero(sel)
             if not sub.size:
                 continue
-            for rows, cells in _cells(a[sub, p], b[sub, p], a[sub, q], b[sub, q], n_p, n_q,
+            for rows, cells in _cells(a[p, sub], b[p, sub], a[q, sub], b[q, sub], n_p, n_q,
                                       st_p, st_q, nx * ny, max(1, chunk // width)):
                 r = idx[sub[rows]]
                 out[r[test(r, cells)]] = True
@@ -585,7 +604,7 @@ def _cells(pa, pb, qa, qb, n_p: int, n_q: int, stride_p: int, stride_q: int, emp
     i1 = np.minimum(np.floor(p1), n_p - 1.0)
     count = (i1 - i0).astype(np.intp) + 1
     packed = np.stack([p0, p1, q0, slope, i0, i1])  # (6, m)
-    bucket = np.ceil(np.log2(count)).astype(np.intp)  # 1, 2, 3-4, 5-8, ...
+    bucket = np.ceil(np.log2(count) / BUCKET_LOG).astype(np.intp)  # 1, 2, 3-4, 5-8, ...
     for bk in np.unique(bucket).tolist():
         members = np.flatnonzero(bucket == bk)
         cmax = int(count[members].max())

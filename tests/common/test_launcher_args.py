@@ -1,0 +1,77 @@
+"""Argument handling of ``uavris run`` / ``uavris up`` (no processes)."""
+
+import argparse
+import json
+
+import pytest
+
+from uavris_common.launcher import (
+    _add_run_args,
+    _endpoint_port,
+    _saved_request,
+    build_request,
+    port_free,
+)
+from uavris_common.settings import run_dir
+
+
+def parse(*argv):
+    parser = argparse.ArgumentParser()
+    _add_run_args(parser, defaults=False)
+    return parser.parse_args(list(argv))
+
+
+def test_request_from_arguments_applies_overrides_and_options():
+    args = parse("--scenario", "small", "--algo", "ddqn", "--episodes", "3", "--seed", "5",
+                 "--num-envs", "2", "--set", "episode.length_slots=7", "--set",
+                 "ris.mode=none", "--opt", "lr=0.01", "--opt", "learning_starts=10",
+                 "--no-log")
+    req = build_request(args, "r1", resume=False)
+    assert (req.run_id, req.algorithm, req.episodes, req.seed, req.num_envs) == \
+        ("r1", "ddqn", 3, 5, 2)
+    assert req.scenario["episode"]["length_slots"] == 7
+    assert req.scenario["ris"]["mode"] == "none"
+    assert req.options == {"lr": 0.01, "learning_starts": 10}
+    assert req.overrides == {"episode.length_slots": 7, "ris.mode": "none"}
+    assert req.log_episodes is False
+
+
+def test_greedy_gets_the_aligned_ris_unless_told_otherwise():
+    req = build_request(parse("--scenario", "small", "--algo", "greedy", "--episodes", "1"),
+                        None, False)
+    assert req.scenario["ris"]["mode"] == "aligned" and req.overrides == {}
+    req = build_request(parse("--scenario", "small", "--algo", "greedy", "--episodes", "1",
+                              "--set", "ris.mode=none"), None, False)
+    assert req.scenario["ris"]["mode"] == "none"
+
+
+@pytest.mark.parametrize("argv,match", [
+    (("--algo", "ddqn", "--episodes", "1"), "required"),
+    (("--scenario", "nope", "--algo", "ddqn", "--episodes", "1"), "scenario"),
+    (("--scenario", "small", "--algo", "ddqn", "--episodes", "1", "--set", "x"),
+     "key=value"),
+    (("--scenario", "small", "--algo", "ddqn", "--episodes", "1", "--set",
+      "uav.altitude_m=-5"), "scenario"),
+])
+def test_bad_arguments_exit_with_a_message(argv, match):
+    with pytest.raises(SystemExit, match=match):
+        build_request(parse(*argv), None, False)
+
+
+def test_resume_reads_the_saved_request(tmp_path):
+    req = build_request(parse("--scenario", "small", "--algo", "ddqn", "--episodes", "4"),
+                        "r9", False)
+    folder = run_dir(tmp_path, "r9")
+    folder.mkdir(parents=True)
+    (folder / "sim.json").write_text(json.dumps({"request": req.model_dump(mode="json")}))
+    again = _saved_request(tmp_path, "r9", 6)
+    assert again.resume and again.episodes == 6 and again.scenario == req.scenario
+    with pytest.raises(SystemExit, match="not readable"):
+        _saved_request(tmp_path, "other", None)
+
+
+def test_endpoints():
+    assert _endpoint_port("tcp/127.0.0.1:7447") == ("127.0.0.1", 7447)
+    with pytest.raises(SystemExit):
+        _endpoint_port("udp/127.0.0.1:7447")
+    assert isinstance(port_free("127.0.0.1", 0), bool)
