@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from uavris_agent.learner import AgentRun
+from uavris_agent import node as node_module
 from uavris_agent.node import AgentNode, load_agent_checkpoint
 from uavris_agent.train import evaluate, load_checkpoint, read_metrics
 from uavris_common import topics
@@ -162,6 +163,9 @@ def test_answers_like_an_in_process_agent_run(net, node, ctl, tmp_path):
                 assert (math.isnan(v) and math.isnan(row[k])) or row[k] == v, k
     final = [s for s in sim.statuses if s.state == "completed"][-1]
     assert final.metrics["episodes_done"] == 2 and final.counters["duplicate_states"] == 0
+    # drawn with the final checkpoint, before the run reports completed
+    curve = run_dir(tmp_path, "r1") / "learning_curve.png"
+    assert curve.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_duplicate_states_get_the_cached_action_without_learning(net, node, ctl):
@@ -282,3 +286,20 @@ def test_the_sim_stopping_the_run_stops_the_agent_side(net, node, ctl):
         sim.bus.publish(topics.status("r1"), encode_json(msg), reliable_block=True)
     wait_for(lambda: node.runs["r1"].state == "stopped", timeout=5, what="stop")
     assert "node shutting down" in node.runs["r1"].reason
+
+
+@pytest.mark.parametrize("argv, threads", [(["--node-id", "a9"], 1),
+                                           (["--threads", "3", "--node-id", "a9"], 3)])
+def test_main_sets_torch_threads_then_serves(monkeypatch, argv, threads):
+    calls = []
+    monkeypatch.setattr(node_module.torch, "set_num_threads", lambda n: calls.append(n))
+    monkeypatch.setattr(node_module, "serve_node", lambda cls, rest: (cls, rest))
+    assert node_module.main(argv) == (AgentNode, ["--node-id", "a9"])
+    assert calls == [threads]
+
+
+def test_main_refuses_zero_threads(monkeypatch, capsys):
+    monkeypatch.setattr(node_module, "serve_node", lambda cls, rest: 0)
+    with pytest.raises(SystemExit) as exc:
+        node_module.main(["--threads", "0"])
+    assert exc.value.code == 2 and "--threads must be >= 1" in capsys.readouterr().err

@@ -10,6 +10,8 @@ import pytest
 import torch
 from uavris_agent.cli import eval_main, train_main
 from uavris_agent.train import read_metrics
+from uavris_common.config import load_scenario
+from uavris_common.episode_log import read_episode
 
 torch.set_num_threads(1)
 
@@ -92,6 +94,24 @@ def test_force_overwrites(tmp_path, capsys):
     assert "trained static on small for 3 episodes" in out
     assert json.loads((tmp_path / "f" / "config.json").read_text())["algo"] == "static"
     assert len(read_metrics(tmp_path / "f" / "metrics.csv")) == 3
+
+
+def test_log_episodes_writes_one_mcap_per_episode(tmp_path, capsys):
+    assert _train(tmp_path, "--log-episodes", out="logged", episodes=2) == 0
+    folder = tmp_path / "logged" / "episodes"
+    assert sorted(p.name for p in folder.iterdir()) == ["000000.mcap", "000001.mcap"]
+    slots = load_scenario("small").episode.length_slots
+    for ep in (0, 1):
+        summary = read_episode(folder / f"{ep:06d}.mcap")
+        # States of steps 0..T, the T actions between them; telemetry and scene per State
+        assert summary.message_counts == {"/state": slots + 1, "/action": slots,
+                                          "/telemetry": slots + 1, "/scene": slots + 1}
+        meta = summary.metadata["episode"]
+        assert meta["episode"] == str(ep) and meta["run_id"] == "local"
+        assert meta["algorithm"] == "ddqn" and meta["episodes_total"] == "2"
+    # --force removes the logs of the run it replaces
+    assert _train(tmp_path, "--force", out="logged", episodes=1) == 0
+    assert not folder.exists()
 
 
 def test_resume_continues_the_run(tmp_path, capsys):

@@ -20,6 +20,7 @@ from uavris_agent.train import (
     read_metrics,
     train,
 )
+from uavris_common.episode_log import iter_episode
 from uavris_sim.runner import SimRun
 
 torch.set_num_threads(1)
@@ -173,6 +174,51 @@ def test_evaluate_is_greedy_and_does_not_learn(tmp_path):
         torch.testing.assert_close(after["agent"]["policy"]["online"][k], v)
     with pytest.raises(TrainError, match="own directory"):
         evaluate(run_dir / CHECKPOINT_NAME, 1, 0, out_dir=run_dir, force=True)
+
+
+def _episode_messages(path):
+    return [(m.topic, m.sequence, m.log_time_ns, m.data) for m in iter_episode(path)]
+
+
+def test_logged_episodes_resume_like_one_go(tmp_path, monkeypatch):
+    """4 logged episodes in one go == a run that crashes in episode 3 (checkpoint at 2)
+    and is resumed to 4: episode 2 is logged again over its file, episode 3's unfinished
+    .part is replaced; same messages, log times and sequence numbers."""
+    once, twice = tmp_path / "once", tmp_path / "twice"
+    kw = {"num_envs": 2, "options": FAST, "progress": False, "log_episodes": True,
+          "run_id": "r-1"}
+    train("small", "ddqn", 4, 5, once, **kw)
+    original = SimRun.advance
+
+    def dying(self, actions):
+        if self.episode == 3 and self.step == 5:
+            raise RuntimeError("simulated crash")
+        return original(self, actions)
+
+    monkeypatch.setattr(SimRun, "advance", dying)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train("small", "ddqn", 4, 5, twice, checkpoint_every=2, **kw)
+    monkeypatch.setattr(SimRun, "advance", original)
+    logs = twice / "episodes"
+    assert sorted(p.name for p in logs.iterdir()) == [
+        "000000.mcap", "000001.mcap", "000002.mcap", "000003.mcap.part"]
+    train(None, None, 4, None, twice, resume=True, progress=False, log_episodes=True,
+          run_id="r-1")
+    names = [f"{ep:06d}.mcap" for ep in range(4)]
+    assert sorted(p.name for p in (once / "episodes").iterdir()) == names
+    assert sorted(p.name for p in logs.iterdir()) == names
+    for name in names:
+        a = _episode_messages(once / "episodes" / name)
+        assert a and a == _episode_messages(logs / name), name
+        states = list(iter_episode(once / "episodes" / name, "/state"))
+        assert states and all(m.data["run_id"] == "r-1" for m in states)
+
+
+def test_bad_run_id_is_refused_before_writing(tmp_path):
+    with pytest.raises(TrainError, match="run_id"):
+        train("small", "random", 1, 0, tmp_path / "run", num_envs=2, progress=False,
+              log_episodes=True, run_id="../escape")
+    assert not (tmp_path / "run").exists()
 
 
 LEARN_SEEDS = (0, 1000, 2000)

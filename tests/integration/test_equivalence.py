@@ -3,8 +3,9 @@
 Same scenario (``small``), algorithm (D-DQN, learning from the first episode), seed:
 the networked run's metrics.csv equals the in-process trainer's (``wall_s`` apart), and
 every MCAP episode file holds the same messages (payloads, log times, sequence numbers)
-and metadata as the in-process run logged through the same ``EpisodeLogger``. Log
-times derive from the step index, so nothing needs masking.
+and metadata as the trainer's own logs (``train(log_episodes=True)`` with the same run
+id, through the same ``EpisodeLogger``). Log times derive from the step index, so
+nothing needs masking.
 """
 
 import math
@@ -12,13 +13,9 @@ from collections import defaultdict
 
 import pytest
 
-from uavris_agent.learner import AgentRun
-from uavris_agent.train import drive, read_metrics, train
-from uavris_common.config import load_scenario
+from uavris_agent.train import read_metrics, train
 from uavris_common.episode_log import iter_episode, read_episode
 from uavris_common.settings import episode_path, list_episodes, run_dir
-from uavris_sim.episode_sink import EpisodeLogger
-from uavris_sim.runner import SimRun
 
 from twinlib import DDQN_OPTIONS, small_request, wait_for
 
@@ -55,19 +52,12 @@ def test_zenoh_run_equals_in_process_run(twin, tmp_path):
     a = twin.ctl.start_run(req)
     assert (a.sim_node, a.agent_node) == ("s1", "a1")
 
-    # In-process, meanwhile: the trainer (metrics.csv) and a logged drive (MCAP).
+    # In-process, meanwhile: the trainer, logging its episodes (4 rows = the whole batch).
+    inproc_dir = tmp_path / "inproc"
     inproc = train("small", "ddqn", episodes=EPISODES, seed=SEED, num_envs=NUM_ENVS,
-                   options=DDQN_OPTIONS, out_dir=tmp_path / "inproc", progress=False,
-                   checkpoint_every=2)
-    logged_dir = tmp_path / "inproc-mcap"
-    logger = EpisodeLogger(logged_dir, RUN_ID, load_scenario("small"), seed=SEED,
-                           algorithm="ddqn", num_envs=NUM_ENVS, episodes_total=EPISODES,
-                           log_envs=4)
-    sim = SimRun("small", NUM_ENVS, SEED, EPISODES, episode_sink=logger)
-    agent = AgentRun(sim.spec(), "ddqn", DDQN_OPTIONS, SEED)
-    drive(sim, agent, sim.start())
-    assert_same_rows(agent.metrics, inproc.metrics)
-    assert any(not math.isnan(r["loss"]) for r in agent.metrics), "no learning happened"
+                   options=DDQN_OPTIONS, out_dir=inproc_dir, progress=False,
+                   checkpoint_every=2, log_episodes=True, run_id=RUN_ID)
+    assert any(not math.isnan(r["loss"]) for r in inproc.metrics), "no learning happened"
 
     outcome = twin.ctl.wait_run(RUN_ID, timeout_s=90)
     assert outcome.state == "completed", f"{outcome.reason}\n{twin.logs_tail()}"
@@ -81,10 +71,11 @@ def test_zenoh_run_equals_in_process_run(twin, tmp_path):
     assert_same_rows(read_metrics(folder / "metrics.csv"), inproc.metrics)
 
     assert list_episodes(twin.data_dir, RUN_ID) == list(range(EPISODES))
-    assert list_episodes(logged_dir, RUN_ID) == list(range(EPISODES))
+    ref_names = sorted(p.name for p in (inproc_dir / "episodes").iterdir())
+    assert ref_names == [f"{ep:06d}.mcap" for ep in range(EPISODES)]
     for ep in range(EPISODES):
         net_path = episode_path(twin.data_dir, RUN_ID, ep)
-        ref_path = episode_path(logged_dir, RUN_ID, ep)
+        ref_path = inproc_dir / "episodes" / net_path.name
         got, want = by_topic(net_path), by_topic(ref_path)
         assert set(got) == {"/state", "/action", "/telemetry", "/scene"}
         for topic in want:

@@ -64,7 +64,8 @@ def _train_parser() -> _Parser:
     p = _Parser(
         prog="uavris train",
         description="Train an agent in-process on a scenario (D-DQN of Algorithm 1 or a "
-        "baseline) and write config.json, metrics.csv, checkpoint.pt, learning_curve.png.",
+        "baseline) and write config.json, metrics.csv, checkpoint.pt, learning_curve.png "
+        "(and with --log-episodes the MCAP episode logs).",
     )
     p.add_argument("--scenario", help="packaged scenario name or scenario file (YAML/JSON/TOML)")
     p.add_argument("--algo", help="ddqn | dqn | qlearning | random | static | greedy")
@@ -88,6 +89,8 @@ def _train_parser() -> _Parser:
                    help="episodes between checkpoints (default 50; always at the end)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: fastest for 50-unit networks)")
+    p.add_argument("--log-episodes", action="store_true",
+                   help="log every episode to OUT/episodes/NNNNNN.mcap (as a sim node does)")
     return p
 
 
@@ -135,6 +138,7 @@ def train_main(argv: list[str] | None = None) -> int:
             force=args.force,
             progress=not args.no_progress,
             checkpoint_every=args.checkpoint_every,
+            log_episodes=args.log_episodes,
         )
     except (TrainError, ValueError) as exc:
         return _fail(prog, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)

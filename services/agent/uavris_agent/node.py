@@ -14,21 +14,24 @@ A long-running process (``uavris agent``) that takes runs through the control pr
 * at every episode end it appends the metrics row to ``metrics.csv`` and publishes a
   Status with it; every ``checkpoint_every`` episodes and at the end it writes
   ``checkpoint.pt`` (the in-process trainer's format, ``sim`` left None, so
-  ``uavris eval`` reads it); ``config.json`` describes the run.
+  ``uavris eval`` reads it), and at the end ``learning_curve.png``; ``config.json``
+  describes the run. The files are the trainer's (``run_files``), written without
+  importing the simulator.
+
+torch runs on one CPU thread unless ``uavris agent --threads N`` says otherwise.
 
 Loss of the simulator's liveliness token fails the run at once.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
-import os
-import platform
+import sys
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -54,103 +57,23 @@ from uavris_common.messages import (
 )
 from uavris_common.settings import run_dir
 
-from .learner import ALGOS, METRIC_COLUMNS, AgentRun
+from . import run_files
+from .learner import ALGOS, AgentRun
+from .run_files import CHECKPOINT_NAME, CONFIG_NAME, METRICS_NAME
 
 log = logging.getLogger(__name__)
 
 __all__ = ["AgentNode", "AgentRunWorker", "main", "CHECKPOINT_NAME", "METRICS_NAME",
            "CONFIG_NAME", "load_agent_checkpoint"]
 
-# Same names and format as uavris_agent.train, so both kinds of run folders read alike.
-CONFIG_NAME = "config.json"
-METRICS_NAME = "metrics.csv"
-CHECKPOINT_NAME = "checkpoint.pt"
-CHECKPOINT_FORMAT = "uavris-train-checkpoint"
-CHECKPOINT_VERSION = 1
-_VERSION_PACKAGES = ("uavris-twin", "numpy", "torch", "gymnasium", "pydantic", "eclipse-zenoh")
+# The trainer's list, and the transport this process adds.
+_VERSION_PACKAGES = (*run_files.VERSION_PACKAGES, "eclipse-zenoh")
+# torch CPU threads by default, as ``uavris train --threads 1``: fastest for 50-unit
+# networks, and several runs (or nodes) on one machine do not fight over the cores.
+DEFAULT_THREADS = 1
 
-
-# --- run files (the trainer's formats) -------------------------------------------------
-
-
-def _format_value(v: Any) -> str:
-    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
-        return str(int(v))
-    return repr(float(v))  # shortest exact round trip; nan stays 'nan'
-
-
-def _metrics_line(row: dict[str, float]) -> str:
-    return ",".join(_format_value(row[c]) for c in METRIC_COLUMNS)
-
-
-def write_metrics(path: Path, rows: list[dict[str, float]]) -> None:
-    text = "\n".join([",".join(METRIC_COLUMNS)] + [_metrics_line(r) for r in rows]) + "\n"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def append_metrics(path: Path, row: dict[str, float]) -> None:
-    with open(path, "a") as f:
-        f.write(_metrics_line(row) + "\n")
-        f.flush()
-
-
-def _pack(obj: Any) -> Any:
-    """numpy -> plain values that ``torch.load(weights_only=True)`` reads (as train.py)."""
-    if isinstance(obj, np.ndarray):
-        arr = np.ascontiguousarray(obj)
-        return {"__ndarray__": True, "dtype": arr.dtype.str, "shape": list(arr.shape),
-                "data": arr.tobytes()}
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, dict):
-        return {k: _pack(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_pack(v) for v in obj)
-    return obj
-
-
-def _unpack(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        if obj.get("__ndarray__") is True:
-            arr = np.frombuffer(obj["data"], dtype=np.dtype(obj["dtype"]))
-            return arr.reshape(obj["shape"]).copy()
-        return {k: _unpack(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_unpack(v) for v in obj]
-    if isinstance(obj, tuple):
-        return tuple(_unpack(v) for v in obj)
-    return obj
-
-
-def save_agent_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save(_pack(payload), f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def load_agent_checkpoint(path: Path) -> dict[str, Any]:
-    raw = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT \
-            or raw.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path} is not a version-{CHECKPOINT_VERSION} uavris checkpoint")
-    return _unpack(raw)
-
-
-def _versions() -> dict[str, str]:
-    import importlib.metadata
-
-    out = {"python": platform.python_version()}
-    for dist in _VERSION_PACKAGES:
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
+# The trainer's reader, under the name older callers use.
+load_agent_checkpoint = run_files.load_checkpoint
 
 
 @dataclass
@@ -229,7 +152,7 @@ class AgentRunWorker(RunWorker):
             "overrides": req.overrides, "scenario_name": self.spec.scenario_name,
             "scenario_hash": self.spec.scenario_hash, "scenario": req.scenario,
             "agent_config": cfg.model_dump(mode="json") if cfg is not None else {},
-            "spec": self._spec_dict(), "versions": _versions(),
+            "spec": self._spec_dict(), "versions": run_files.package_versions(_VERSION_PACKAGES),
             "created_utc": old.get("created_utc",
                                    datetime.now(timezone.utc).isoformat(timespec="seconds")),
             "resumed_at_episodes": list(old.get("resumed_at_episodes", []))
@@ -243,16 +166,26 @@ class AgentRunWorker(RunWorker):
     def _checkpoint(self) -> None:
         assert self.agent is not None and self.spec is not None
         req = self.request
-        save_agent_checkpoint(self.folder / CHECKPOINT_NAME, {
-            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-            "algo": req.algorithm, "seed": req.seed, "num_envs": req.num_envs,
-            "options": dict(req.options), "overrides": dict(req.overrides),
-            "auto_overrides": {}, "scenario": req.scenario,
-            "scenario_hash": self.spec.scenario_hash,
-            "episodes_done": len(self.agent.metrics), "episodes_target": req.episodes,
-            "metrics_rows": len(self.agent.metrics), "agent": self.agent.state_dict(),
-            "sim": None,  # the simulator keeps its own state (runs/<id>/sim/)
-        })
+        run_files.save_checkpoint(self.folder / CHECKPOINT_NAME, run_files.checkpoint_payload(
+            agent=self.agent, algo=req.algorithm, seed=req.seed, num_envs=req.num_envs,
+            options=dict(req.options), overrides=dict(req.overrides), auto_overrides={},
+            scenario=req.scenario, scenario_hash=self.spec.scenario_hash,
+            episodes_target=req.episodes,
+            sim=None,  # the simulator keeps its own state (runs/<id>/sim/)
+        ))
+
+    def _learning_curve(self) -> None:
+        """learning_curve.png as the trainer draws it; a plotting failure only warns
+        (the run's metrics and checkpoint are already on disk)."""
+        assert self.agent is not None and self.spec is not None
+        req = self.request
+        try:
+            run_files.write_learning_curve(
+                self.folder / run_files.CURVE_NAME, self.agent.metrics,
+                run_files.curve_title(req.algorithm, self.spec.scenario_name, req.seed,
+                                      req.num_envs))
+        except Exception as exc:  # noqa: BLE001 - matplotlib raises many kinds
+            log.warning("run %s: learning curve not written: %s", self.run_id, exc)
 
     def _peer_status(self, payload: bytes) -> None:
         """End the run like the sim did (stopped or failed on its side)."""
@@ -301,7 +234,7 @@ class AgentRunWorker(RunWorker):
         self._noop = np.tile(np.asarray(spec.noop_action, dtype=np.int64), (spec.num_envs, 1))
         self.folder.mkdir(parents=True, exist_ok=True)
         write_json_atomic(self.folder / CONFIG_NAME, self._config())
-        write_metrics(self.folder / METRICS_NAME, self.agent.metrics)
+        run_files.write_metrics(self.folder / METRICS_NAME, self.agent.metrics)
 
     # -- the loop ---------------------------------------------------------------------
     def _send(self, episode: int, step: int, actions: np.ndarray) -> None:
@@ -344,11 +277,13 @@ class AgentRunWorker(RunWorker):
         # The episode's last record: acknowledge first (the sim may go on), then files.
         self._send(state.episode, state.step, self._noop)
         row = self.agent.last_metrics
-        append_metrics(self.folder / METRICS_NAME, row)
+        run_files.append_metrics(self.folder / METRICS_NAME, row)
         done = len(self.agent.metrics)
         last = done >= self.request.episodes
         if last or done % self.request.checkpoint_every == 0:
             self._checkpoint()
+        if last:
+            self._learning_curve()
         self.metrics = {**row, "episodes_done": float(done)}
         self.publish_status()
         return last
@@ -396,5 +331,23 @@ class AgentNode(RunNode):
         return AgentRunWorker(self, run_id, assignment_id, request, payload["peer"])
 
 
+def _threads_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavris agent", add_help=False)
+    p.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                   help=f"torch CPU threads (default {DEFAULT_THREADS}: fastest for "
+                        f"50-unit networks)")
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
-    return serve_node(AgentNode, argv)
+    """``uavris agent [--threads N] [node options]``: set torch's threads, then serve."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = _threads_parser()
+    args, rest = parser.parse_known_args(argv)
+    if "-h" in rest or "--help" in rest:  # the node's help follows
+        print(f"agent option:\n  --threads N   torch CPU threads (default {DEFAULT_THREADS})\n")
+    elif args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
+    else:
+        torch.set_num_threads(args.threads)
+    return serve_node(AgentNode, rest)

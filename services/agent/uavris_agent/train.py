@@ -11,7 +11,9 @@ holds:
   index, written atomically (temporary file + ``os.replace``) every
   ``checkpoint_every`` episodes and at the end; loads with
   ``torch.load(weights_only=True)``;
-* ``learning_curve.png``: reward and energy per episode.
+* ``learning_curve.png``: reward and energy per episode;
+* ``episodes/{episode:06d}.mcap`` with ``log_episodes=True``: the simulator node's
+  ``EpisodeLogger`` fed in-process, so the files equal a Zenoh run's of the same run id.
 
 Resuming continues from the checkpoint's episode boundary with the saved RNG streams
 of both sides, so N episodes in one go and N/2 + resume to N give the same metrics
@@ -20,28 +22,42 @@ of both sides, so N episodes in one go and N/2 + resume to N give the same metri
 
 from __future__ import annotations
 
-import csv
-import importlib.metadata
 import json
 import math
-import os
-import platform
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-import torch
 from uavris_common.config import ScenarioConfig, ScenarioError, load_scenario, scenario_from_dict
+from uavris_common.episode_log import PART_SUFFIX
+from uavris_common.topics import validate_id
+from uavris_sim.episode_sink import EpisodeLogger
 from uavris_sim.runner import SimRun
 
 from .learner import (
     ALGOS,
-    METRIC_COLUMNS,
     AgentRun,
     algo_needs_aligned_ris,
     metrics_summary,
+)
+from .run_files import (  # re-exported: ``from uavris_agent.train import load_checkpoint``
+    CHECKPOINT_NAME,
+    CONFIG_NAME,
+    CURVE_NAME,
+    METRICS_NAME,
+    CheckpointError,
+    TrainError,
+    append_metrics,
+    atomic_write_text,
+    checkpoint_payload,
+    curve_title,
+    load_checkpoint,
+    package_versions,
+    read_metrics,
+    save_checkpoint,
+    write_learning_curve,
+    write_metrics,
 )
 
 __all__ = [
@@ -59,25 +75,12 @@ __all__ = [
     "CURVE_NAME",
 ]
 
-CONFIG_NAME = "config.json"
-METRICS_NAME = "metrics.csv"
-CHECKPOINT_NAME = "checkpoint.pt"
-CURVE_NAME = "learning_curve.png"
 EVAL_NAME = "eval.json"
+EPISODES_DIR = "episodes"  # the MCAP episode logs (log_episodes=True)
 # What --force may delete: only files a run writes, never anything else in the folder.
 RUN_FILES = (CONFIG_NAME, METRICS_NAME, CHECKPOINT_NAME, CHECKPOINT_NAME + ".tmp", CURVE_NAME,
              EVAL_NAME)
-CHECKPOINT_FORMAT = "uavris-train-checkpoint"
-CHECKPOINT_VERSION = 1
-_VERSION_PACKAGES = ("uavris-twin", "numpy", "torch", "gymnasium", "pydantic", "matplotlib")
-
-
-class TrainError(ValueError):
-    """Bad input to train / evaluate (the message is one line naming the problem)."""
-
-
-class CheckpointError(TrainError):
-    """A checkpoint is missing, unreadable or not a training checkpoint."""
+EPISODE_PATTERNS = ("*.mcap", "*.mcap" + PART_SUFFIX)
 
 
 @dataclass
@@ -117,152 +120,6 @@ def drive(
 # -- files ------------------------------------------------------------------------------
 
 
-def package_versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for dist in _VERSION_PACKAGES:
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
-
-
-def _pack(obj):
-    """numpy arrays / scalars -> plain values that ``torch.load(weights_only=True)`` reads."""
-    if isinstance(obj, np.ndarray):
-        arr = np.ascontiguousarray(obj)
-        return {"__ndarray__": True, "dtype": arr.dtype.str, "shape": list(arr.shape),
-                # b"" pickles as a call to bytes(), which weights_only refuses
-                "data": arr.tobytes() if arr.size else None}
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, dict):
-        return {k: _pack(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_pack(v) for v in obj)
-    return obj
-
-
-def _unpack(obj):
-    if isinstance(obj, dict):
-        if obj.get("__ndarray__") is True:
-            arr = np.frombuffer(obj["data"] or b"", dtype=np.dtype(obj["dtype"]))
-            return arr.reshape(obj["shape"]).copy()
-        return {k: _unpack(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_unpack(v) for v in obj]
-    if isinstance(obj, tuple):
-        return tuple(_unpack(v) for v in obj)
-    return obj
-
-
-def _atomic_write_bytes(path: Path, write: Callable[[Any], None]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    _atomic_write_bytes(path, lambda f: f.write(text.encode()))
-
-
-def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    _atomic_write_bytes(path, lambda f: torch.save(_pack(payload), f))
-
-
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a training checkpoint (a file, or a run directory holding checkpoint.pt)."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / CHECKPOINT_NAME
-    if not p.is_file():
-        raise CheckpointError(f"checkpoint {str(p)!r} not found")
-    try:
-        raw = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for a damaged file
-        raise CheckpointError(
-            f"checkpoint {str(p)!r} is damaged or not a torch checkpoint "
-            f"({type(exc).__name__})"
-        ) from None
-    if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{str(p)!r} is not a uavris training checkpoint")
-    if raw.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(
-            f"checkpoint {str(p)!r} has version {raw.get('version')!r}, this code reads "
-            f"version {CHECKPOINT_VERSION}"
-        )
-    missing = [k for k in ("algo", "seed", "num_envs", "options", "overrides", "scenario",
-                           "agent", "sim", "episodes_done") if k not in raw]
-    if missing:
-        raise CheckpointError(f"checkpoint {str(p)!r} lacks {', '.join(missing)}")
-    try:
-        return _unpack(raw)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint {str(p)!r} holds a damaged array ({exc})") from None
-
-
-def _format_value(v) -> str:
-    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
-        return str(int(v))
-    return repr(float(v))  # shortest exact round trip; nan stays 'nan'
-
-
-def _write_metrics_file(path: Path, rows: list[dict[str, float]]) -> None:
-    lines = [",".join(METRIC_COLUMNS)]
-    lines += [",".join(_format_value(r[c]) for c in METRIC_COLUMNS) for r in rows]
-    _atomic_write_text(path, "\n".join(lines) + "\n")
-
-
-def _append_metrics_row(path: Path, row: dict[str, float]) -> None:
-    with open(path, "a") as f:
-        f.write(",".join(_format_value(row[c]) for c in METRIC_COLUMNS) + "\n")
-        f.flush()
-
-
-def read_metrics(path: str | Path) -> list[dict[str, float]]:
-    """metrics.csv back as dicts (episode and env_steps int, the rest float)."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    out = []
-    for r in rows:
-        out.append({k: (int(v) if k in ("episode", "env_steps") else float(v))
-                    for k, v in r.items()})
-    return out
-
-
-def write_learning_curve(path: Path, rows: list[dict[str, float]], title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ep = np.array([r["episode"] for r in rows])
-    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for ax, key, label in (
-        (axes[0], "reward", "episode reward (sum over slots, mean over envs)"),
-        (axes[1], "energy_j", "propulsion energy per episode (J)"),
-    ):
-        y = np.array([r[key] for r in rows], dtype=np.float64)
-        ax.plot(ep, y, lw=0.8, alpha=0.5, label="per episode")
-        w = max(1, len(y) // 20)
-        if w > 1:
-            smooth = np.convolve(y, np.ones(w) / w, mode="valid")
-            ax.plot(ep[w - 1 :], smooth, lw=1.8, label=f"moving mean ({w} episodes)")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    axes[1].set_xlabel("training episode")
-    axes[0].set_title(title)
-    fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-
-
 def _prepare_out_dir(out: Path, force: bool, resumable: bool = True) -> None:
     """Refuse a non-empty folder unless ``force``; with ``force``, remove run files only."""
     if out.exists() and not out.is_dir():
@@ -279,7 +136,19 @@ def _prepare_out_dir(out: Path, force: bool, resumable: bool = True) -> None:
         if force:
             for name in RUN_FILES:
                 (out / name).unlink(missing_ok=True)
+            _remove_episode_logs(out / EPISODES_DIR)
     out.mkdir(parents=True, exist_ok=True)
+
+
+def _remove_episode_logs(folder: Path) -> None:
+    """Delete the MCAP files of a previous run, and the folder once it is empty."""
+    if not folder.is_dir():
+        return
+    for pattern in EPISODE_PATTERNS:
+        for path in folder.glob(pattern):
+            path.unlink(missing_ok=True)
+    if not any(folder.iterdir()):
+        folder.rmdir()
 
 
 # -- progress ---------------------------------------------------------------------------
@@ -356,6 +225,8 @@ def train(
     force: bool = False,
     progress: bool = True,
     checkpoint_every: int = 50,
+    log_episodes: bool = False,
+    run_id: str = "local",
 ) -> TrainResult:
     """Train ``algo`` on ``scenario`` for ``episodes`` episodes; write the run to ``out_dir``.
 
@@ -373,6 +244,11 @@ def train(
             are taken from it, arguments given must match it.
         force: overwrite the run files of a non-empty ``out_dir``.
         checkpoint_every: episodes between checkpoints (one is always written at the end).
+        log_episodes: log every episode to ``out_dir/episodes/{episode:06d}.mcap``
+            through the simulator node's ``EpisodeLogger`` (same messages as a run over
+            Zenoh with the same ``run_id``); a resumed run rewrites the episodes after
+            its checkpoint.
+        run_id: the run id stored in the logged messages and metadata.
 
     Returns: TrainResult (metrics rows of all episodes of the run, summary of the last 10).
     Raises: TrainError (a ValueError) for bad input, before anything is written.
@@ -382,6 +258,11 @@ def train(
     checkpoint_every = _check_int("checkpoint_every", checkpoint_every, 1)
     if resume and force:
         raise TrainError("resume and force exclude each other")
+    if log_episodes:
+        try:
+            validate_id(run_id, "run_id")
+        except ValueError as exc:
+            raise TrainError(str(exc)) from None
 
     ckpt = None
     if resume:
@@ -426,7 +307,10 @@ def train(
         done = 0
 
     # Build both sides before touching the folder: bad options fail here.
-    sim = SimRun(sc, num_envs, seed, episodes)
+    sink = EpisodeLogger(out, run_id, sc, seed=seed, algorithm=algo, num_envs=num_envs,
+                         episodes_total=episodes, overwrite=resume,
+                         folder=out / EPISODES_DIR) if log_episodes else None
+    sim = SimRun(sc, num_envs, seed, episodes, episode_sink=sink)
     try:
         agent = AgentRun(sim.spec(), algo, options, seed)
     except ValueError as exc:
@@ -450,6 +334,7 @@ def train(
         "num_envs": num_envs,
         "episodes": episodes,
         "checkpoint_every": checkpoint_every,
+        "log_episodes": bool(log_episodes),
         "options": options,
         "overrides": user_overrides,
         "auto_overrides": auto_overrides,
@@ -469,33 +354,21 @@ def train(
             config["resumed_at_episodes"] = list(old.get("resumed_at_episodes", [])) + [done]
         except (OSError, ValueError):
             config["resumed_at_episodes"] = [done]
-    _atomic_write_text(out / CONFIG_NAME, json.dumps(config, indent=2, sort_keys=False) + "\n")
+    atomic_write_text(out / CONFIG_NAME, json.dumps(config, indent=2, sort_keys=False) + "\n")
     # The CSV restarts from the checkpoint's rows (rows written after it are redone).
-    _write_metrics_file(out / METRICS_NAME, agent.metrics)
+    write_metrics(out / METRICS_NAME, agent.metrics)
 
     def checkpoint() -> None:
-        save_checkpoint(out / CHECKPOINT_NAME, {
-            "format": CHECKPOINT_FORMAT,
-            "version": CHECKPOINT_VERSION,
-            "algo": algo,
-            "seed": seed,
-            "num_envs": num_envs,
-            "options": options,
-            "overrides": user_overrides,
-            "auto_overrides": auto_overrides,
-            "scenario": sc.model_dump(mode="json"),
-            "scenario_hash": sc.stable_hash(),
-            "episodes_done": len(agent.metrics),
-            "episodes_target": episodes,
-            "metrics_rows": len(agent.metrics),
-            "agent": agent.state_dict(),
-            "sim": sim.state_dict(),
-        })
+        save_checkpoint(out / CHECKPOINT_NAME, checkpoint_payload(
+            agent=agent, algo=algo, seed=seed, num_envs=num_envs, options=options,
+            overrides=user_overrides, auto_overrides=auto_overrides,
+            scenario=sc.model_dump(mode="json"), scenario_hash=sc.stable_hash(),
+            episodes_target=episodes, sim=sim.state_dict()))
 
     bar = _Progress(progress, episodes, done, f"{algo}/{sc.name}")
 
     def on_episode(row: dict[str, float]) -> None:
-        _append_metrics_row(out / METRICS_NAME, row)
+        append_metrics(out / METRICS_NAME, row)
         bar.update(row)
         n = len(agent.metrics)
         if n % checkpoint_every == 0 and n < episodes:
@@ -508,8 +381,10 @@ def train(
             checkpoint()
     finally:
         bar.close()
+        if sink is not None:
+            sink.abort()  # no-op after a finished episode; an interrupted one stays .part
     write_learning_curve(out / CURVE_NAME, agent.metrics,
-                         f"{algo} on {sc.name} (seed {seed}, {num_envs} envs)")
+                         curve_title(algo, sc.name, seed, num_envs))
     return TrainResult(out, list(agent.metrics), metrics_summary(agent.metrics), config)
 
 
@@ -554,12 +429,12 @@ def evaluate(
                 f"choose another folder"
             )
         _prepare_out_dir(out, force, resumable=False)
-        _write_metrics_file(out / METRICS_NAME, [])
+        write_metrics(out / METRICS_NAME, [])
     bar = _Progress(progress, episodes, 0, f"eval {ckpt['algo']}/{sc.name}")
 
     def on_episode(row):
         if out is not None:
-            _append_metrics_row(out / METRICS_NAME, row)
+            append_metrics(out / METRICS_NAME, row)
         bar.update(row)
 
     try:
@@ -580,5 +455,5 @@ def evaluate(
         "versions": package_versions(),
     }
     if out is not None:
-        _atomic_write_text(out / EVAL_NAME, json.dumps(config, indent=2) + "\n")
+        atomic_write_text(out / EVAL_NAME, json.dumps(config, indent=2) + "\n")
     return TrainResult(out, list(agent.metrics), summary, config)
