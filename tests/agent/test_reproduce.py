@@ -14,7 +14,8 @@ import pytest
 from uavris_agent.figures import FIGURES, points_for
 from uavris_agent.reproduce import ci95_half_width, main, reproduce
 
-ENERGY_FIGURES = ("energy-vs-power", "energy-vs-elements", "ablation", "altitude")
+ENERGY_FIGURES = ("energy-vs-power", "energy-vs-elements", "ablation", "altitude",
+                  "energy-models")
 
 
 def test_ci95_known_values():

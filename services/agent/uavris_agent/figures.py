@@ -20,6 +20,7 @@ FIGURES = (
     "energy-vs-elements",
     "ablation",
     "altitude",
+    "energy-models",
 )
 BUDGETS = ("quick", "full")
 LEARNERS = ("ddqn", "dqn", "qlearning")
@@ -196,6 +197,20 @@ def _points_one_seed(figure: str, b: Budget, seed: int) -> list[Point]:
             ]
             pts += _with_references(figure, h, sc, ov, b, seed)
         return pts
+    if figure == "energy-models":
+        # Not a paper figure: the paper's premise (hovering is cheaper) under each
+        # energy model and reward variant, for the honest account in docs/results.md.
+        pts = []
+        for model in ("zeng", "paper_eq5"):
+            for reward in ("shaped", "paper"):
+                ov = {"uav.propulsion.model": model, "reward.variant": reward}
+                tag = f"{model} energy, {reward} reward"
+                pts.append(_energy_point(figure, f"D-DQN | {tag}", None, "ddqn", sc, ov, b, seed))
+                pts.append(_energy_point(figure, f"greedy | {tag}", None, "greedy", sc, ov, b,
+                                         seed))
+                pts.append(_energy_point(figure, f"static | {tag}", None, "static", sc, ov, b,
+                                         seed))
+        return pts
     raise AssertionError(figure)
 
 
@@ -210,4 +225,5 @@ FIGURE_TITLES = {
     "ablation": ("Fig. 10: decoding order, power allocation, phases", "",
                  "energy per episode (J)"),
     "altitude": ("Fig. 11: energy vs UAV altitude", "UAV altitude (m)", "energy per episode (J)"),
+    "energy-models": ("Energy models and reward variants", "", "energy per episode (J)"),
 }

@@ -265,7 +265,7 @@ def plot(figure: str, aggregates: list[dict], path: Path, budget: str) -> None:
     metric = "sum_rate_mbps" if figure == "rate-over-time" else "energy_j"
     fig, ax = plt.subplots(figsize=(7, 4.5))
     series = list(dict.fromkeys(a["series"] for a in aggregates))
-    if figure == "ablation":
+    if figure in ("ablation", "energy-models"):
         means = [next(a for a in aggregates if a["series"] == s)[metric] for s in series]
         ax.bar(range(len(series)), [m["mean"] for m in means],
                yerr=[m["ci95"] or 0.0 for m in means], capsize=4)
