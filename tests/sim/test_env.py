@@ -88,9 +88,9 @@ def test_same_seed_same_episode(name):
     assert not all(_same(x, y) for x, y in zip(a, c))
 
 
-@pytest.mark.parametrize("name", ["paper-default", "small", "paper-3gpp", "paper-oma"])
+@pytest.mark.parametrize("name", ["paper-default", "small", "paper-3gpp", "paper-oma", "three-clusters"])
 def test_batch_row_equals_single_env(name):
-    b = 5
+    b = 8  # paper-default: 8 x 9 links x 121 buildings takes the grid-culled LoS path
     seed = 11
     vec = BatchedSim(name, b)
     single = [BatchedSim(name, 1) for _ in range(b)]

@@ -150,3 +150,44 @@ def test_two_clusters_match_explicit_zf_formulas():
         np.testing.assert_allclose(out.sinr[:, a], gamma_a, rtol=1e-4)
         np.testing.assert_array_equal(out.sic_ok[:, l], ok)
         np.testing.assert_allclose(G[:, a, j], 0.0, atol=1e-8)  # ZF: no inter-cluster leak at a
+
+
+@pytest.mark.parametrize("K", [2, 4, 6])
+@pytest.mark.parametrize("fixed", [False, True])
+def test_rows_do_not_depend_on_the_batch(K, fixed):
+    # Invariant: row i of a batch is computed exactly as a one-row call (the simulator's
+    # batch-row == single-env guarantee rests on it), for every number of clusters.
+    rng = np.random.default_rng(K + 10 * fixed)
+    B, M = 9, 4
+    Hh = (rng.standard_normal((B, K, M)) + 1j * rng.standard_normal((B, K, M))).astype(np.complex64)
+    p = rng.uniform(0.0, 1.0, (B, K))
+    cl = pair_strong_weak(np.sum(np.abs(Hh) ** 2, axis=2))
+    s = rng.integers(0, 2, (B, K // 2)) if fixed else None
+    whole = noma_rates_bps(Hh, p, cl, 0.05, 1.0, 1.0, strong_index=s)
+    for i in range(B):
+        one = noma_rates_bps(Hh[i : i + 1], p[i : i + 1], cl[i : i + 1], 0.05, 1.0, 1.0,
+                             strong_index=None if s is None else s[i : i + 1])
+        for a, b in zip(whole, one):
+            np.testing.assert_array_equal(a[i], b[0])
+
+
+def test_three_clusters_match_explicit_zf_formulas():
+    # L = 3 (general path): eqs. (19)-(20) with explicit unit-norm ZF beams on the strong rows
+    from uavris_sim.physics.precoding import zf_precoder
+
+    rng = np.random.default_rng(4)
+    B, K, M = 32, 6, 4
+    Hh = (rng.standard_normal((B, K, M)) + 1j * rng.standard_normal((B, K, M))).astype(np.complex64)
+    p = rng.uniform(0.1, 1.0, (B, K))
+    cl = np.tile([[0, 3], [1, 4], [2, 5]], (B, 1, 1))  # users 0, 1, 2 strong
+    s2 = 0.2
+    out = noma_rates_bps(Hh, p, cl, s2, 1.0, 0.0, strong_index=np.zeros((B, 3), int))
+    W = zf_precoder(Hh[:, :3]).astype(np.complex128)
+    G = np.abs(Hh.astype(np.complex128) @ W) ** 2  # G[k, j] = |h_k w_j|^2
+    P = p[:, :3] + p[:, 3:]
+    for l in range(3):
+        a, b = l, l + 3
+        others = [j for j in range(3) if j != l]
+        inter = sum(P[:, j] * G[:, b, j] for j in others)
+        gamma_b = p[:, b] * G[:, b, l] / (p[:, a] * G[:, b, l] + inter + s2)
+        np.testing.assert_allclose(out.sinr[:, b], gamma_b, rtol=1e-4)

@@ -190,6 +190,7 @@ class _StepPlan:
     step_draws: tuple  # _layout(...) of step_world
     move_m: np.ndarray  # (5, 2) MOVE_DIRECTIONS * move step
     phi: np.ndarray | None  # (levels,) complex64 reflection coefficient per phase index
+    phase_wrap: np.ndarray | None  # (levels + 2,): (index + delta + 1) -> index mod levels
     obs_slices: dict  # ObservationLayout.slices()
 
     @classmethod
@@ -227,14 +228,15 @@ class _StepPlan:
         if p.trace is None:
             step.append(("walk", "normal", k))
         step += channel
-        phi = None
+        phi = wrap = None
         if has_ris:
             levels = s.ris.phase_levels
             idx = np.arange(levels)[None, :]
             phi = ris.reflection_coefficients(ris.phase_from_index(idx, levels), s.ris.amplitude)[0]
+            wrap = np.mod(np.arange(-1, levels + 1), levels)
         return cls(
             links=lp, channel_draws=_layout(channel), step_draws=_layout(step),
-            move_m=MOVE_DIRECTIONS * p.move_step_m, phi=phi,
+            move_m=MOVE_DIRECTIONS * p.move_step_m, phi=phi, phase_wrap=wrap,
             obs_slices=p.observations.slices(),
         )
 
@@ -298,27 +300,45 @@ def observe(state: WorldState, params: WorldParams) -> np.ndarray:
 # -- channels ------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
 class Channels:
-    h_direct: np.ndarray  # (B, K, M)
-    h_ris_user: np.ndarray | None  # (B, K, N)
-    H_uav_ris: np.ndarray | None  # (B, N, M)
-    los_uav_user: np.ndarray  # (B, K)
-    los_uav_ris: np.ndarray  # (B,)
-    los_ris_user: np.ndarray  # (B, K)
-    # H_uav_ris = ris_response (x) uav_factor when the UAV-RIS link is pure LoS (rank 1)
-    ris_response: np.ndarray | None = None  # (B, N)
-    uav_factor: np.ndarray | None = None  # (B, M)
+    """The channels of one slot (eqs. (7)-(8)); complex64, batch first.
+
+    h_direct (B, K, M), h_ris_user (B, K, N) or None, H_uav_ris (B, N, M) or None (no
+    RIS); los_uav_user (B, K), los_uav_ris (B,), los_ris_user (B, K) bool. A pure-LoS
+    UAV-RIS link is rank one, H_uav_ris = ris_response (B, N) (x) uav_factor (B, M):
+    then only the factors are kept and the matrix is formed on first access.
+    """
+
+    __slots__ = ("h_direct", "h_ris_user", "_H", "los_uav_user", "los_uav_ris",
+                 "los_ris_user", "ris_response", "uav_factor")
+
+    def __init__(self, h_direct, h_ris_user, H_uav_ris, los_uav_user, los_uav_ris,
+                 los_ris_user, ris_response=None, uav_factor=None):
+        self.h_direct, self.h_ris_user, self._H = h_direct, h_ris_user, H_uav_ris
+        self.los_uav_user, self.los_uav_ris, self.los_ris_user = (
+            los_uav_user, los_uav_ris, los_ris_user)
+        self.ris_response, self.uav_factor = ris_response, uav_factor
+
+    @property
+    def H_uav_ris(self) -> np.ndarray | None:
+        if self._H is None and self.ris_response is not None:
+            self._H = self.ris_response[:, :, None] * self.uav_factor[:, None, :]
+        return self._H
 
 
 def _polar(words: np.ndarray, n_normal: int, n_polar: int):
     """(normals (B, n_normal) float64, scatter (magnitude, cos, sin)) of a fused draw."""
-    magnitude, phase = polar_from_words(words[:, :n_polar])
-    cos = np.cos(phase)
-    normals = magnitude[:, :n_normal] * cos[:, :n_normal]
-    normals = _SQRT2 * normals.astype(np.float64)
-    scatter = (magnitude[:, n_normal:], cos[:, n_normal:], np.sin(phase[:, n_normal:]))
-    return normals, scatter
+    if words.shape[0] == 1:  # one row: every slice is contiguous, one pass suffices
+        magnitude, phase = polar_from_words(words[:, :n_polar])
+        cos = np.cos(phase)
+        normals = magnitude[:, :n_normal] * cos[:, :n_normal]
+        scatter = (magnitude[:, n_normal:], cos[:, n_normal:], np.sin(phase[:, n_normal:]))
+    else:  # two passes, so that both blocks come out as contiguous arrays
+        magnitude, phase = polar_from_words(words[:, :n_normal])
+        normals = magnitude * np.cos(phase)
+        magnitude, phase = polar_from_words(words[:, n_normal:n_polar])
+        scatter = (magnitude, np.cos(phase), np.sin(phase))
+    return _SQRT2 * normals.astype(np.float64), scatter
 
 
 def _channels(uav_xy_m, user_xy_m, params: WorldParams, words, layout) -> Channels:
@@ -633,7 +653,8 @@ def step_world(
     # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
     phase_index = state.phase_index
     if s.ris.mode == "controlled":
-        phase_index = np.mod(phase_index + (a[:, lay.phase_slice] - 1), s.ris.phase_levels)
+        # theta_n + delta in [-1, levels]: wrap by a table (same as mod, cheaper for ints)
+        phase_index = np.take(plan.phase_wrap, phase_index + a[:, lay.phase_slice])
     elif s.ris.mode == "random":
         u = uniform_from_words(words[:, cols["phases"]])
         phase_index = np.floor(u * s.ris.phase_levels).astype(np.int64)

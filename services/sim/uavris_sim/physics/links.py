@@ -88,6 +88,11 @@ class LinkPlan:
     slot_f_coef: np.ndarray
     slot_amp_col: np.ndarray  # column of the LoS amplitude of each slot (2L = "1")
     scatter_col: np.ndarray  # column of the scatter amplitude of each scatter word (L + link)
+    ris_h_slot: np.ndarray  # (N,) slot of the horizontal factor of RIS element n (toward UAV)
+    ris_v_slot: np.ndarray  # (N,) slot of its vertical factor
+    uav_slot0: int  # first slot of the UAV factor of the UAV-RIS link
+    ru_h_slot: np.ndarray  # (K N,) slots of the RIS-user factors, user-major
+    ru_v_slot: np.ndarray
     ends_can_meet: bool  # a RIS at a handset's or the UAV's height: distances may be 0
     _templates: dict = field(default_factory=dict, repr=False)
 
@@ -168,6 +173,15 @@ class LinkPlan:
                 slots(link, ih_ax, [-0.5 * ih_sign * i for i in range(nh)], False, False)
                 slots(link, iv_ax, [-0.5 * iv_sign * i for i in range(nv)], True, True)
         n = nh * nv
+        ih_n, iv_n = np.repeat(np.arange(nh), nv), np.tile(np.arange(nv), nh)  # n = ih nv + iv
+        ris_h = ris_v = ru_h = ru_v = np.zeros(0, dtype=np.intp)
+        uav0 = 0
+        if has_ris:
+            base = k * m
+            ris_h, ris_v, uav0 = base + ih_n, base + nh + iv_n, base + nh + nv
+            first = uav0 + m + (nh + nv) * np.arange(k)[:, None]
+            ru_h = (first + ih_n).ravel()
+            ru_v = (first + nh + iv_n).ravel()
         if has_ris:
             scatter = list(np.repeat(np.arange(k), m))
             if uav_ris_k_lin is not None and not np.isinf(uav_ris_k_lin):
@@ -190,6 +204,8 @@ class LinkPlan:
             slot_f_col=np.array(f_col, dtype=np.intp), slot_f_coef=np.array(f_coef),
             slot_amp_col=np.array(amp_col, dtype=np.intp),
             scatter_col=L + np.array(scatter, dtype=np.intp),
+            ris_h_slot=ris_h.astype(np.intp), ris_v_slot=ris_v.astype(np.intp), uav_slot0=int(uav0),
+            ru_h_slot=ru_h.astype(np.intp), ru_v_slot=ru_v.astype(np.intp),
             ends_can_meet=bool(has_ris and float(ris_position_m[2]) in (float(user_height_m), h)),
         )
 
@@ -215,7 +231,7 @@ class LinkPlan:
 class LinkChannels(NamedTuple):
     h_direct: np.ndarray  # (B, K, M) complex64, rows h_{U,k}^H
     h_ris_user: np.ndarray | None  # (B, K, N) complex64, rows h_{S,k}^H (0 behind the RIS)
-    H_uav_ris: np.ndarray | None  # (B, N, M) complex64
+    H_uav_ris: np.ndarray | None  # (B, N, M) complex64; None when rank one (see below)
     los_uav_user: np.ndarray  # (B, K) bool
     los_uav_ris: np.ndarray  # (B,) bool
     los_ris_user: np.ndarray  # (B, K) bool, LoS and in front of the RIS
@@ -245,7 +261,7 @@ def draw_links(plan: LinkPlan, uav_xy_m, user_xy_m, scatter, shadow_normal=None,
         end[:, k + 1 :, :2] = user_xy_m
     rel = end - start
     sq = rel * rel
-    dist = np.sqrt(sq.sum(axis=2))  # (B, L)
+    dist = np.sqrt(sq[..., 0] + sq[..., 1] + sq[..., 2])  # (B, L); faster than sum(axis=2)
     if p.ends_can_meet:
         np.maximum(dist, 1e-9, out=dist)  # coincident ends: finite, if meaningless, numbers
     unit = rel / dist[..., None]
@@ -311,19 +327,22 @@ def draw_links(plan: LinkPlan, uav_xy_m, user_xy_m, scatter, shadow_normal=None,
                             None, None)
     nh, nv = p.num_h, p.num_v
     n = nh * nv
-    c = km
-    ris_resp = (vec[:, c : c + nh, None] * vec[:, None, c + nh : c + nh + nv]).reshape(b, n)
-    c += nh + nv
-    uav_factor = vec[:, c : c + m]
-    c += m
-    H = ris_resp[:, :, None] * uav_factor[:, None, :]
+    # UPA entries as products of per-axis factors, both gathered to full length first:
+    # one contiguous multiply instead of a broadcast with a 4-long inner loop
+    ris_resp = vec[:, p.ris_h_slot]
+    ris_resp *= vec[:, p.ris_v_slot]  # (B, N)
+    uav_factor = vec[:, p.uav_slot0 : p.uav_slot0 + m]
     zc = km
-    if p.uav_ris_scatter:
+    if p.uav_ris_scatter:  # a full matrix: LoS outer product plus its scatter
+        H = ris_resp[:, :, None] * uav_factor[:, None, :]
         H += z[:, zc : zc + n * m].reshape(b, n, m)
         zc += n * m
-    per_user = vec[:, c:].reshape(b, k, nh + nv)
-    h_ru = (per_user[..., :nh, None] * per_user[..., None, nh:]).reshape(b, k, n)
-    h_ru += z[:, zc:].reshape(b, k, n)
+    else:  # rank one; the caller forms a_RIS a_UAV^H only if it needs the matrix
+        H = None
+    h_ru = vec[:, p.ru_h_slot]
+    h_ru *= vec[:, p.ru_v_slot]
+    h_ru += z[:, zc:]
+    h_ru = h_ru.reshape(b, k, n)
     rank_one = not p.uav_ris_scatter
     return LinkChannels(
         h_direct, h_ru, H, los[:, :k], los[:, k], los[:, k + 1 :] & in_front,

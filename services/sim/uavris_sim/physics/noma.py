@@ -86,6 +86,15 @@ class _Orders(NamedTuple):
     cluster_of: np.ndarray  # (K,) cluster of each position
     aa: np.ndarray  # (C, L, L) flat Gram index of (strong l, strong j)
     ba: np.ndarray  # (C, L, L) flat Gram index of (weak l, strong j)
+    # batch-innermost forms: leading axes first, orders last
+    strong_t: np.ndarray  # (L, C)
+    weak_t: np.ndarray  # (L, C)
+    mask_t: np.ndarray  # (K, C, 1)
+    aa_diag: np.ndarray  # (L, C)
+    aa_cross: np.ndarray  # (C,) strong 0 x strong 1 (L = 2)
+    ba_all: np.ndarray  # (L, L, C)
+    pair_entries: np.ndarray  # (7, C) L = 2: Gram rows n_0, n_1, c, r_00, r_01, r_10, r_11
+    pair_powers: np.ndarray  # (4, C) L = 2: positions a_0, a_1, b_0, b_1
 
 
 def _tables(L: int) -> _Orders:
@@ -108,9 +117,33 @@ def _orders(sel: np.ndarray, L: int) -> _Orders:
     weak = 2 * np.arange(L) + 1 - sel
     mask = np.zeros(sel.shape[:-1] + (K,), dtype=bool)
     np.put_along_axis(mask, strong, True, axis=-1)
-    return _Orders(sel, strong, weak, mask, np.repeat(np.arange(L), 2),
-                   strong[..., :, None] * K + strong[..., None, :],
-                   weak[..., :, None] * K + strong[..., None, :])
+    aa = strong[..., :, None] * K + strong[..., None, :]
+    ba = weak[..., :, None] * K + strong[..., None, :]
+    last = lambda x, k: np.moveaxis(x, tuple(range(k)), tuple(range(-k, 0)))  # noqa: E731
+    st, wk = last(strong, 1), last(weak, 1)
+    diag, cross, ba_t = last(np.diagonal(aa, axis1=-2, axis2=-1), 1), aa[..., 0, 1 % L], last(ba, 1)
+    pair_entries = pair_powers = None
+    if L == 2 and sel.ndim == 2:  # (per-row tables: see _orders_rows)
+        pair_entries = np.stack([diag[0], diag[1], cross, ba_t[0, 0], ba_t[0, 1], ba_t[1, 0],
+                                 ba_t[1, 1]])
+        pair_powers = np.concatenate([st, wk])
+    return _Orders(sel, strong, weak, mask, np.repeat(np.arange(L), 2), aa, ba, st, wk,
+                   last(mask, 1)[..., None], diag, cross, ba_t, pair_entries, pair_powers)
+
+
+def _orders_rows(sel: np.ndarray, L: int) -> _Orders:
+    """Batch-innermost tables of one order per row: sel (B, L) 0/1 -> shapes (..., 1, B)."""
+    t = _orders(sel[:, None, :], L)  # (B, 1, ...)
+    to_last = lambda x: np.moveaxis(x, 0, -1)  # noqa: E731  (B, 1, ...) -> (1, ..., B)
+    first = lambda x: np.moveaxis(to_last(x), 0, -2)  # noqa: E731  -> (..., 1, B)
+    st, wk = first(t.strong), first(t.weak)
+    diag, cross, ba_t = (first(np.diagonal(t.aa, axis1=-2, axis2=-1)),
+                         to_last(t.aa[..., 0, 1 % L]), first(t.ba))
+    return t._replace(strong_t=st, weak_t=wk, mask_t=first(t.mask), aa_diag=diag,
+                      aa_cross=cross, ba_all=ba_t,
+                      pair_entries=np.stack([diag[0], diag[1], cross, ba_t[0, 0], ba_t[0, 1],
+                                             ba_t[1, 0], ba_t[1, 1]]),
+                      pair_powers=np.concatenate([st, wk]))
 
 
 def _evaluate(gram, p, noise, bw, t: _Orders, per_row: bool):
@@ -164,6 +197,66 @@ def _evaluate(gram, p, noise, bw, t: _Orders, per_row: bool):
     return rate, sinr, sic_ok
 
 
+def _pairs(G, p, noise, bw, orders: _Orders, per_row: bool):
+    """Two clusters (K = 4), every decoding order at once, batch innermost.
+
+    The closed form of the 2x2 guarded inverse (same guard and unservable rule as
+    :func:`.precoding.zf_from_gram`): with strong norms n_j, cross term c = G[a0, a1]
+    and m_j = n_j + delta, det = m_0 m_1 - |c|^2, the ZF gains are g_0 = det/m_1,
+    g_1 = det/m_0, and weak user l's row through beam j is U_lj / det with
+    U_l0 = r_l0 m_1 - r_l1 conj(c), U_l1 = r_l1 m_0 - r_l0 c, r_lj = G[b_l, a_j].
+    Every array is (..., B): the operations run along the batch, and numpy's array
+    loops give the same numbers for any length, so a row never depends on the batch.
+    G: (K*K, B) complex128 cluster-order Gram (row = flat index); p (K, B); noise, bw:
+    floats or (K, B). Returns rate, sinr (K, C, B) and sic_ok (L, C, B), C orders
+    (1 with per_row).
+    """
+    if per_row:
+        take = lambda x, idx: np.take_along_axis(x, idx.reshape(-1, idx.shape[-1]), axis=0
+                                                 ).reshape(idx.shape)  # noqa: E731
+    else:
+        take = lambda x, idx: np.take(x, idx, axis=0)  # noqa: E731
+    E = take(G, orders.pair_entries)  # (7, C, B): n_0, n_1, c, r_00, r_01, r_10, r_11
+    n = E[:2].real
+    c = E[2]
+    r0, r1 = E[3::2], E[4::2]  # (l, C, B): r_l0, r_l1
+    pw = take(p, orders.pair_powers)  # (4, C, B): p_a0, p_a1, p_b0, p_b1
+    pa, pb = pw[:2], pw[2:]
+    delta = _TIKHONOV * ((n[0] + n[1]) / 2.0) + _FLOOR
+    m = n + delta
+    m0, m1 = m[0], m[1]
+    det = m0 * m1 - (c.real * c.real + c.imag * c.imag)
+    gain = det / m[::-1]  # beam j: det / m_(1-j)
+    gain = np.where((n > 0.0) & (gain > _UNSERVABLE * n), gain, 0.0)
+    u0 = r0 * m1 - r1 * np.conj(c)
+    u1 = r1 * m0 - r0 * c
+    w = gain / (det * det)
+    q0 = (u0.real * u0.real + u0.imag * u0.imag) * w[0]  # q[l, 0] = |h_b,l w_0|^2
+    q1 = (u1.real * u1.real + u1.imag * u1.imag) * w[1]  # q[l, 1]
+    q_own = np.stack([q0[0], q1[1]])
+    inter = np.stack([q1[0], q0[1]]) * (pa + pb)[::-1]  # the other cluster's beam
+    if isinstance(noise, float):
+        na = nb = noise
+    else:
+        nw = take(noise, orders.pair_powers)
+        na, nb = nw[:2], nw[2:]
+    gamma_b = pb * q_own / (pa * q_own + inter + nb)
+    pa_g, pb_g = pa * gain, pb * gain
+    gamma_ab = pb_g / (pa_g + na)
+    sic_ok = gamma_ab >= gamma_b
+    pb_g += na  # SIC fails: user a treats b as noise
+    gamma_a = pa_g / np.where(sic_ok, na, pb_g)
+    cl = orders.cluster_of
+    sinr = np.where(orders.mask_t, np.take(gamma_a, cl, axis=0), np.take(gamma_b, cl, axis=0))
+    rate = np.log2(1.0 + sinr)
+    rate *= bw if isinstance(bw, float) else bw[:, None, :]
+    return rate, sinr, sic_ok
+
+
+_TIKHONOV, _FLOOR, _UNSERVABLE = 1e-12, 1e-150, 1e-10
+_PAIRS_REAL = True
+
+
 def noma_rates_unchecked(H, p, clusters, noise, bw, rmin, strong_index=None) -> NomaRates:
     """:func:`noma_rates_bps` on trusted inputs (no checks).
 
@@ -180,7 +273,26 @@ def noma_rates_unchecked(H, p, clusters, noise, bw, rmin, strong_index=None) -> 
         noise = np.broadcast_to(noise, (B, K))[rows, perm]
     if not isinstance(bw, float):
         bw = np.broadcast_to(bw, (B, K))[rows, perm]
-    if strong_index is not None:
+    if L == 2 and _PAIRS_REAL:  # closed form, batch innermost
+        G = np.ascontiguousarray(gram.reshape(B, K * K).T)
+        nz = noise if isinstance(noise, float) else np.ascontiguousarray(noise.T)
+        bz = bw if isinstance(bw, float) else np.ascontiguousarray(bw.T)
+        if strong_index is not None:
+            order = strong_index.astype(np.int64)
+            rate, sinr, ok = _pairs(G, pc.T, nz, bz, _orders_rows(order, L), True)
+            best_rate, best_sinr, best_ok = rate[:, 0].T, sinr[:, 0].T, ok[:, 0].T
+        else:
+            t = _tables(L)
+            rate, sinr, ok = _pairs(G, pc.T, nz, bz, t, False)  # (K, C, B)
+            if not isinstance(rmin, float):
+                rmin = np.broadcast_to(rmin, (B, K))[rows, perm].T[:, None, :]
+            key = ok.sum(axis=0) * (K + 1) + (rate >= rmin).sum(axis=0)  # (C, B)
+            keep = key == key.max(axis=0)
+            best = np.argmax(np.where(keep, rate.sum(axis=0), -np.inf), axis=0)  # (B,)
+            pick = lambda x: np.take_along_axis(x, best[None, None, :], axis=1)[:, 0].T  # noqa
+            best_rate, best_sinr, best_ok = pick(rate), pick(sinr), pick(ok)
+            order = t.combos[best]
+    elif strong_index is not None:
         order = strong_index.astype(np.int64)
         rate, sinr, ok = _evaluate(gram, pc, noise, bw, _orders(order[:, None, :], L), True)
         best_rate, best_sinr, best_ok = rate[:, 0], sinr[:, 0], ok[:, 0]

@@ -96,7 +96,8 @@ def zf_from_gram(gram) -> tuple[np.ndarray, np.ndarray]:
 
 
 def zf_from_gram_inplace(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`zf_from_gram` on a C-contiguous complex128 temporary, which it overwrites."""
+    """:func:`zf_from_gram` on a complex128 temporary, which it may overwrite."""
+    G = np.ascontiguousarray(G)  # the diagonal view below must alias G
     L = G.shape[-1]
     diag = G.reshape(G.shape[:-2] + (L * L,))[..., :: L + 1]  # a view of the diagonal
     norm2 = diag.real.copy()  # ||h_l||^2, (..., L)

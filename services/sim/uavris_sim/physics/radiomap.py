@@ -204,7 +204,6 @@ def generate_buildings_itu_p1410(
 
 # Up to this many (segment, box) pairs every pair is tested (culling would cost more).
 _FLAT_MAX_PAIRS = 6000
-BUCKET_LOG = 1.0
 
 
 def segments_blocked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768, dtype=np.float32):
@@ -278,23 +277,29 @@ def blocked_unchecked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768
 
 
 class _Segments:
-    """Per-segment arrays shared by the stages (n segments)."""
+    """Per-segment arrays shared by the stages, one contiguous row per axis: (3, n).
+
+    (Whole-array operations on rows run several times faster than on the strided
+    columns of an (n, 3) array.)
+    """
 
     def __init__(self, s: np.ndarray, e: np.ndarray, dtype: np.dtype):
-        self.s64, self.e64, self.dtype = s, e, dtype
-        d = e - s
+        s64 = np.ascontiguousarray(s.T)
+        e64 = np.ascontiguousarray(e.T)
+        self.s64, self.e64, self.dtype = s64, e64, dtype
+        d = e64 - s64
         d += 0.0  # -0.0 -> +0.0: a zero component then has inverse +inf
         self.d = d
         with np.errstate(divide="ignore"):
             self.inv = (1.0 / d).astype(dtype)
-        self.s = s.astype(dtype)
-        self.n = s.shape[0]
+        self.s = s64.astype(dtype)
+        self.n = s64.shape[1]
         # Per-axis extremes of d, s, e: [max d, max s, max e, -min d, -min s, -min e].
-        both = np.concatenate([d, s, e], axis=1)
+        both = np.concatenate([d, s64, e64])  # (9, n)
         if self.n <= 64:  # one reduction beats two for small batches
-            ext = np.concatenate([both, -both], axis=1).max(axis=0).tolist()
+            ext = np.concatenate([both, -both]).max(axis=1).tolist()
         else:
-            ext = both.max(axis=0).tolist() + (-both.min(axis=0)).tolist()
+            ext = both.max(axis=1).tolist() + (-both.min(axis=1)).tolist()
         self.ext = [ext[3 * i : 3 * i + 3] for i in range(6)]
 
 
@@ -404,8 +409,8 @@ def _flat(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarray
     nb_block = min(nb, chunk)
     rows = max(1, chunk // nb_block)
     out = np.zeros(seg.n, dtype=bool)
-    s_cols = seg.s.T[:, :, None]  # (3, n, 1)
-    inv_cols = seg.inv.T[:, :, None]
+    s_cols = seg.s[:, :, None]  # (3, n, 1)
+    inv_cols = seg.inv[:, :, None]
     with np.errstate(invalid="ignore"):
         for r0 in range(0, seg.n, rows):
             r1 = min(seg.n, r0 + rows)
@@ -492,15 +497,15 @@ def _grid(buildings: BuildingMap) -> _Grid:
 
 
 def _cell_faces(buildings: BuildingMap, g: _Grid, dtype: np.dtype):
-    """(cells + 1, W, 8) dtype: per cell slot the box (lo_x, lo_y, lo_z, hi_x, hi_y, hi_z,
-    pad, pad), NaN = no box; cached. Whole 32-byte rows are gathered per pair."""
+    """(6 W, cells + 1) dtype: rows a*W.. the lo faces of axis a, (3+a)*W.. the hi faces,
+    per cell slot (NaN = no box), cached. One gather fetches every face of a pair."""
     key = ("cell_faces", dtype.str)
     cached = buildings._cache.get(key)
     if cached is None:
-        lo_f, hi_f = _box_faces(buildings, dtype)  # (3, NB + 1)
-        rows = np.zeros((lo_f.shape[1], 8), dtype=dtype)
-        rows[:, :3], rows[:, 3:6] = lo_f.T, hi_f.T
-        cached = np.ascontiguousarray(rows[g.table])  # (cells + 1, W, 8)
+        lo_f, hi_f = _box_faces(buildings, dtype)
+        table_t = g.table.T  # (W, cells + 1)
+        cached = np.ascontiguousarray(np.concatenate([lo_f[:, table_t], hi_f[:, table_t]])
+                                      .reshape(-1, table_t.shape[1]))
         buildings._cache[key] = cached
     return cached
 
@@ -517,7 +522,7 @@ def _culled(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarr
     out = np.zeros(seg.n, dtype=bool)
     # Clip to the grown bounding box, per axis on contiguous rows (float64; a NaN from
     # a segment in a face plane is ignored, which only keeps more).
-    s_t, d_t = seg.s64.T, seg.d.T
+    s_t, d_t = seg.s64, seg.d
     t_lo, t_hi = np.zeros(seg.n), np.ones(seg.n)
     with np.errstate(divide="ignore", invalid="ignore"):
         for ax in range(3):
@@ -533,30 +538,23 @@ def _culled(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarr
         idx = np.flatnonzero(keep)
         if idx.size == 0:
             return out
-        t_lo, t_hi, s_t, d_t = t_lo[idx], t_hi[idx], s_t[:, idx], d_t[:, idx]
+        t_lo, t_hi = np.take(t_lo, idx), np.take(t_hi, idx)
+        s_t, d_t = np.take(s_t, idx, axis=1), np.take(d_t, idx, axis=1)
     # clipped ends in cell units, (2, m) rows: a at t_lo, b at t_hi
     a = (s_t[:2] + t_lo * d_t[:2] - g.origin[:, None]) / g.cell[:, None]
     b = (s_t[:2] + t_hi * d_t[:2] - g.origin[:, None]) / g.cell[:, None]
     nx, ny = g.shape
-    faces = _cell_faces(buildings, g, seg.dtype)
-    width = faces.shape[1]
+    faces = _cell_faces(buildings, g, seg.dtype)  # (6 W, cells + 1)
+    width = faces.shape[0] // 6
     plan = _axis_plan(seg, buildings)
-    seg_rows = np.zeros((seg.n, 8), dtype=seg.dtype)  # (s, inv, pad): 32-byte rows
-    seg_rows[:, :3], seg_rows[:, 3:6] = seg.s, seg.inv
+    seg_rows = np.concatenate([seg.s, seg.inv])  # (6, n)
 
     def test(rows, cells):
-        """rows (m,) segments; cells (..., m) cell ids -> (m,) bool, any building hit.
-
-        Gathers whole rows (one copy per pair) and works on their strided columns."""
+        """rows (m,) segments; cells (..., m) cell ids -> (m,) bool, any building hit."""
         m = rows.shape[0]
-        sv = np.take(seg_rows, rows, axis=0)  # (m, 8)
-        fv = np.take(faces, cells.reshape(-1), axis=0).reshape(-1, m, width, 8)
-        fv = fv.transpose(0, 2, 1, 3).reshape(-1, m, 8) if width > 1 else fv[:, :, 0]
-        s = [sv[:, ax] for ax in range(3)]
-        iv = [sv[:, 3 + ax] for ax in range(3)]
-        lo = [fv[..., ax] for ax in range(3)]
-        hi = [fv[..., 3 + ax] for ax in range(3)]
-        return _hits(s, iv, lo, hi, plan, tol, seg.dtype).any(axis=0)
+        sv = np.take(seg_rows, rows, axis=1)
+        fv = np.take(faces, cells.reshape(-1), axis=1).reshape(6, -1, m)
+        return _hits(sv[:3], sv[3:], fv[:3], fv[3:], plan, tol, seg.dtype).any(axis=0)
 
     with np.errstate(invalid="ignore"):
         # stage 1: the cell of the lower end
@@ -566,9 +564,9 @@ def _culled(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarr
         cx *= ny
         cx += cy
         hit = test(idx, cx.astype(np.intp))
-        out[idx[hit]] = True
-        keep = np.flatnonzero(~hit)
-        idx, a, b = idx[keep], a[:, keep], b[:, keep]
+        np.put(out, np.compress(hit, idx), True)
+        miss = ~hit
+        idx, a, b = np.compress(miss, idx), np.compress(miss, a, axis=1), np.compress(miss, b, axis=1)
         # stage 2: every cell crossed
         x_major = np.abs(b[0] - a[0]) >= np.abs(b[1] - a[1])
         for sel, p, q, n_p, n_q, st_p, st_q in ((x_major, 0, 1, nx, ny, ny, 1),
@@ -576,10 +574,11 @@ def _culled(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarr
             sub = np.flatnonzero(sel)
             if not sub.size:
                 continue
-            for rows, cells in _cells(a[p, sub], b[p, sub], a[q, sub], b[q, sub], n_p, n_q,
-                                      st_p, st_q, nx * ny, max(1, chunk // width)):
-                r = idx[sub[rows]]
-                out[r[test(r, cells)]] = True
+            ends = [np.take(v[i], sub) for v, i in ((a, p), (b, p), (a, q), (b, q))]
+            for rows, cells in _cells(*ends, n_p, n_q, st_p, st_q, nx * ny,
+                                      max(1, chunk // width)):
+                r = np.take(idx, np.take(sub, rows))
+                np.put(out, np.compress(test(r, cells), r), True)
     return out
 
 
@@ -604,10 +603,10 @@ def _cells(pa, pb, qa, qb, n_p: int, n_q: int, stride_p: int, stride_q: int, emp
     i1 = np.minimum(np.floor(p1), n_p - 1.0)
     count = (i1 - i0).astype(np.intp) + 1
     packed = np.stack([p0, p1, q0, slope, i0, i1])  # (6, m)
-    bucket = np.ceil(np.log2(count) / BUCKET_LOG).astype(np.intp)  # 1, 2, 3-4, 5-8, ...
+    bucket = np.ceil(np.log2(count)).astype(np.intp)  # 1, 2, 3-4, 5-8, ...
     for bk in np.unique(bucket).tolist():
         members = np.flatnonzero(bucket == bk)
-        cmax = int(count[members].max())
+        cmax = int(np.take(count, members).max())
         step = max(1, max_slots // (2 * cmax))
         for start in range(0, members.shape[0], step):
             rows = members[start : start + step]
@@ -626,5 +625,7 @@ def _cells(pa, pb, qa, qb, n_p: int, n_q: int, stride_p: int, stride_q: int, emp
             np.multiply(col, stride_p, out=cells[0])
             cells[0] += r_lo * stride_q
             cells[1] = np.where(r_hi > r_lo, cells[0] + stride_q, empty)
-            cells[:, col > i1r] = empty
+            invalid = col > i1r
+            np.putmask(cells[0], invalid, empty)
+            np.putmask(cells[1], invalid, empty)
             yield rows, cells.astype(np.intp)
