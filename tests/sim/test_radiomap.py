@@ -264,3 +264,25 @@ def test_city_matches_plain_slab_reference():
     assert 0.2 < expected.mean() < 0.95  # a real mix of LoS and NLoS
     np.testing.assert_array_equal(blocked(uav[:, None, :], users, bm), expected)
     np.testing.assert_array_equal(blocked(users, uav[:, None, :], bm), expected)
+
+
+def test_grid_culling_on_cell_edges_and_axis_parallel_segments():
+    # Invariant: the grid-culled test equals the every-pair test, also for segments that
+    # run exactly along cell edges (the street centre lines of a regular city), through
+    # cell corners, or are axis-parallel / vertical.
+    rng = np.random.default_rng(11)
+    bm = generate_buildings_itu_p1410(500.0, 500.0, rng=rng)
+    pitch = 1000 / math.sqrt(500.0)
+    edges = 0.5 * (500 - 11 * pitch) + pitch * np.arange(12)  # cell edges of the grid
+    pts = []
+    for x in edges[::2]:
+        pts.append(((x, 0.0, 1.5), (x, 500.0, 60.0)))  # along a vertical cell edge
+        pts.append(((0.0, x, 30.0), (500.0, x, 1.5)))  # along a horizontal one
+        pts.append(((x, x, 100.0), (x, x, 0.5)))  # vertical, on a cell corner
+    pts.append(((edges[0], edges[0], 50.0), (edges[-1], edges[-1], 1.5)))  # corner diagonal
+    start = np.array([p[0] for p in pts] + list(rng.uniform(0, 500, (200, 3)) * [1, 1, 0.2]))
+    end = np.array([p[1] for p in pts] + list(rng.uniform(0, 500, (200, 3)) * [1, 1, 0.2]))
+    flat = blocked_unchecked(start, end, bm, method="flat")
+    culled = blocked_unchecked(start, end, bm, method="culled")
+    np.testing.assert_array_equal(culled, flat)
+    assert 0.1 < flat.mean() < 0.9

@@ -25,7 +25,9 @@ from .world import WorldParams, WorldState, reset_world, step_world
 def _squeeze_info(info: dict[str, Any], row: int = 0) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in info.items():
-        if isinstance(value, dict):
+        if type(value) is np.ndarray:  # the common case first (per-step hot path)
+            out[key] = value[row] if value.ndim else value
+        elif isinstance(value, dict):
             out[key] = _squeeze_info(value, row)
         elif isinstance(value, np.ndarray) and value.ndim >= 1:
             out[key] = value[row]
@@ -110,6 +112,7 @@ class UavRisEnv(gym.Env):
         self.sim = BatchedSim(scenario, 1, **overrides)
         self.observation_space = self.sim.single_observation_space()
         self.action_space = self.sim.single_action_space()
+        self._action_shape = (self.sim.params.actions.num_branches,)
 
     @property
     def scenario(self) -> ScenarioConfig:
@@ -123,11 +126,9 @@ class UavRisEnv(gym.Env):
         return obs[0], _squeeze_info(info)
 
     def step(self, action):
-        a = np.asarray(action)
-        if a.shape != (self.sim.params.actions.num_branches,):
-            raise ValueError(
-                f"action must have shape ({self.sim.params.actions.num_branches},), got {a.shape}"
-            )
+        a = action if type(action) is np.ndarray else np.asarray(action)
+        if a.shape != self._action_shape:
+            raise ValueError(f"action must have shape {self._action_shape}, got {a.shape}")
         obs, reward, terminated, truncated, info = self.sim.step(a[None, :])
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), _squeeze_info(info)
 

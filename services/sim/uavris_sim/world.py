@@ -18,7 +18,8 @@ Order of one slot (paper Sec. II, Algorithm 1):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
+import itertools
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from uavris_common.config import ScenarioConfig
@@ -191,7 +192,8 @@ class _StepPlan:
     move_m: np.ndarray  # (5, 2) MOVE_DIRECTIONS * move step
     phi: np.ndarray | None  # (levels,) complex64 reflection coefficient per phase index
     phase_wrap: np.ndarray | None  # (levels + 2,): (index + delta + 1) -> index mod levels
-    obs_slices: dict  # ObservationLayout.slices()
+    obs_offset: np.ndarray  # (D,) observation column x -> (x - offset) / scale
+    obs_scale: np.ndarray
 
     @classmethod
     def build(cls, p: "WorldParams") -> "_StepPlan":
@@ -234,10 +236,17 @@ class _StepPlan:
             idx = np.arange(levels)[None, :]
             phi = ris.reflection_coefficients(ris.phase_from_index(idx, levels), s.ris.amplitude)[0]
             wrap = np.mod(np.arange(-1, levels + 1), levels)
+        lay = p.observations.slices()
+        offset, scale = np.zeros(p.observations.dim), np.ones(p.observations.dim)
+        scale[lay["phase"]] = s.ris.phase_levels
+        for sl in (lay["uav_xy"], lay["user_xy"]):
+            offset[sl] = np.resize(p.area_min_m, sl.stop - sl.start)
+            scale[sl] = np.resize(p.area_max_m - p.area_min_m, sl.stop - sl.start)
+        scale[lay["power"]] = p.max_tx_power_w
         return cls(
             links=lp, channel_draws=_layout(channel), step_draws=_layout(step),
             move_m=MOVE_DIRECTIONS * p.move_step_m, phi=phi, phase_wrap=wrap,
-            obs_slices=p.observations.slices(),
+            obs_offset=offset, obs_scale=scale,
         )
 
 
@@ -284,17 +293,18 @@ class SlotOutcome:
 
 def observe(state: WorldState, params: WorldParams) -> np.ndarray:
     """(B, D) float32 in [0, 1]: phases / levels, UAV and users over the area, powers / P_max."""
-    lay = params.plan.obs_slices
+    plan = params.plan
     b = state.uav_xy_m.shape[0]
-    lo = params.area_min_m
-    span = params.area_max_m - lo
-    out = np.empty((b, params.observations.dim), dtype=np.float32)
+    parts = [state.uav_xy_m, state.user_xy_m.reshape(b, -1), state.power_w]
     if params.observations.num_phases:
-        out[:, lay["phase"]] = state.phase_index / params.scenario.ris.phase_levels
-    out[:, lay["uav_xy"]] = (state.uav_xy_m - lo) / span
-    out[:, lay["user_xy"]] = ((state.user_xy_m - lo) / span).reshape(b, -1)
-    out[:, lay["power"]] = state.power_w / params.max_tx_power_w
-    return np.clip(out, 0.0, 1.0, out=out)
+        parts.insert(0, state.phase_index)
+    # every column as (x - offset) / scale: phase / levels, (xy - min) / span, p / P_max
+    x = np.concatenate(parts, axis=1, dtype=np.float64)
+    x -= plan.obs_offset
+    x /= plan.obs_scale
+    np.maximum(x, 0.0, out=x)
+    np.minimum(x, 1.0, out=x)
+    return x.astype(np.float32)
 
 
 # -- channels ------------------------------------------------------------------
@@ -326,25 +336,33 @@ class Channels:
         return self._H
 
 
-def _polar(words: np.ndarray, n_normal: int, n_polar: int):
-    """(normals (B, n_normal) float64, scatter (magnitude, cos, sin)) of a fused draw."""
+def _polar(words: np.ndarray, n_normal: int, sizes) -> tuple:
+    """(normals (B, n_normal) float64, [(magnitude, cos, sin) per scatter draw]).
+
+    words: a fused draw whose first n_normal columns are normals, then the scatter draws
+    of the given sizes. Row results do not depend on how the columns are grouped.
+    """
+    edges = list(itertools.accumulate(sizes, initial=n_normal))
     if words.shape[0] == 1:  # one row: every slice is contiguous, one pass suffices
-        magnitude, phase = polar_from_words(words[:, :n_polar])
-        cos = np.cos(phase)
+        magnitude, phase = polar_from_words(words[:, : edges[-1]])
+        cos, sin = np.cos(phase), np.sin(phase[:, n_normal:])
         normals = magnitude[:, :n_normal] * cos[:, :n_normal]
-        scatter = (magnitude[:, n_normal:], cos[:, n_normal:], np.sin(phase[:, n_normal:]))
-    else:  # two passes, so that both blocks come out as contiguous arrays
+        blocks = [(magnitude[:, a:z], cos[:, a:z], sin[:, a - n_normal : z - n_normal])
+                  for a, z in zip(edges[:-1], edges[1:])]
+    else:  # one pass per block, so that each comes out contiguous
         magnitude, phase = polar_from_words(words[:, :n_normal])
         normals = magnitude * np.cos(phase)
-        magnitude, phase = polar_from_words(words[:, n_normal:n_polar])
-        scatter = (magnitude, np.cos(phase), np.sin(phase))
-    return _SQRT2 * normals.astype(np.float64), scatter
+        blocks = []
+        for a, z in zip(edges[:-1], edges[1:]):
+            magnitude, phase = polar_from_words(words[:, a:z])
+            blocks.append((magnitude, np.cos(phase), np.sin(phase)))
+    return _SQRT2 * normals.astype(np.float64), blocks
 
 
 def _channels(uav_xy_m, user_xy_m, params: WorldParams, words, layout) -> Channels:
     """Channels from the words of a fused draw laid out by ``layout`` (see _layout)."""
     _, _, cols, n_normal, n_polar = layout
-    normals, scatter = _polar(words, n_normal, n_polar)
+    normals, scatter = _polar(words, n_normal, params.plan.links.scatter_sizes)
     shadow = normals[:, cols["shadow"]] if "shadow" in cols else None
     los_u = uniform_from_words(words[:, cols["los"]]) if "los" in cols else None
     return Channels(*links.draw_links(params.plan.links, uav_xy_m, user_xy_m, scatter,
@@ -654,7 +672,7 @@ def step_world(
     phase_index = state.phase_index
     if s.ris.mode == "controlled":
         # theta_n + delta in [-1, levels]: wrap by a table (same as mod, cheaper for ints)
-        phase_index = np.take(plan.phase_wrap, phase_index + a[:, lay.phase_slice])
+        phase_index = plan.phase_wrap.take(phase_index + a[:, lay.phase_slice])
     elif s.ris.mode == "random":
         u = uniform_from_words(words[:, cols["phases"]])
         phase_index = np.floor(u * s.ris.phase_levels).astype(np.int64)
@@ -667,11 +685,12 @@ def step_world(
     slot = state.slot + 1
     if params.trace is not None:
         t_next = slot * params.slot_s
-        user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])), state.user_xy_m.shape).copy()
+        user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])),
+                                  state.user_xy_m.shape).copy()
         heading = state.user_heading_rad
         ch = _channels(new_uav, user_xy, params, words, plan.step_draws)
     else:
-        normals, scatter = _polar(words, n_normal, n_polar)
+        normals, scatter = _polar(words, n_normal, plan.links.scatter_sizes)
         user_xy, heading = mobility.walk_unchecked(
             state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
             s.users.turn_std_rad, params.area_min_m, params.area_max_m, normals[:, cols["walk"]],

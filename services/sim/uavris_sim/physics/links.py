@@ -17,7 +17,11 @@ whatever the batch size:
   are outer products of per-axis vectors, with the path amplitude and the Rician LoS
   weight ``sqrt(K/(K+1))`` folded into one factor;
 - the scattered part ``sqrt(1/(K+1)) CN(0, 1)`` comes from the polar form of the draw
-  (:func:`.rng.polar_from_words`), scaled per link.
+  (:func:`.rng.polar_from_words`), scaled per link;
+- a pure-LoS UAV-RIS link is rank one, so its matrix is returned as its two factors.
+
+Every operation is elementwise along the batch or a gather, so a row's numbers do not
+depend on the batch it is computed in (the simulator's batch-row guarantee).
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ import numpy as np
 from . import radiomap
 
 _LN10_OVER_20 = np.log(10.0) / 20.0
+# Rows per block of the channel assembly: its ~15 temporaries of (rows, ~100) stay in L2.
+_ROW_BLOCK = 256
 _TWO_PI_F32 = np.float32(2.0 * np.pi)
 
 
@@ -228,6 +234,59 @@ class LinkPlan:
         return t
 
 
+def _assemble(p: LinkPlan, unit_flat, frac, amp, scatter):
+    """Steering vectors and channels of some rows: (h_direct, ris_resp, uav_factor, H, h_ru).
+
+    unit_flat (b, 3L) unit vectors, frac (b, L) propagation phase in cycles, amp
+    (b, 2L + 1) amplitudes, scatter: per draw (magnitude, cos, sin) of these rows.
+    """
+    b = unit_flat.shape[0]
+    k, m, L = p.num_users, p.num_antennas, p.num_links
+    cyc = unit_flat[:, p.slot_a_col] * p.slot_a_coef
+    cyc += frac[:, p.slot_f_col] * p.slot_f_coef
+    cyc -= np.rint(cyc)
+    ang = cyc.astype(np.float32)
+    ang *= _TWO_PI_F32
+    amp_slot = amp[:, p.slot_amp_col]
+    vec = np.empty(ang.shape, dtype=np.complex64)
+    np.multiply(np.cos(ang), amp_slot, out=vec.real)
+    np.multiply(np.sin(ang), amp_slot, out=vec.imag)
+
+    km = k * m
+    blocks = iter(scatter)
+    h_direct = vec[:, :km].reshape(b, k, m).copy()
+    _add_scatter(h_direct, next(blocks), amp[:, L : L + k, None], (b, k, m))
+    if not p.has_ris:
+        return h_direct, None, None, None, None
+    n = p.num_elements
+    # UPA entries as products of per-axis factors, both gathered to full length first:
+    # one contiguous multiply instead of a broadcast with a 4-long inner loop
+    ris_resp = vec[:, p.ris_h_slot]
+    ris_resp *= vec[:, p.ris_v_slot]  # (b, N)
+    uav_factor = vec[:, p.uav_slot0 : p.uav_slot0 + m]
+    H = None
+    if p.uav_ris_scatter:  # a full matrix: LoS outer product plus its scatter
+        H = ris_resp[:, :, None] * uav_factor[:, None, :]
+        _add_scatter(H, next(blocks), amp[:, L + k, None, None], (b, n, m))
+    h_ru = vec[:, p.ru_h_slot]
+    h_ru *= vec[:, p.ru_v_slot]
+    h_ru = h_ru.reshape(b, k, n)
+    _add_scatter(h_ru, next(blocks), amp[:, L + k + 1 : 2 * L, None], (b, k, n))
+    return h_direct, ris_resp, uav_factor, H, h_ru
+
+
+def _add_scatter(dst, block, amp, shape):
+    """dst += amp * |z| (cos + j sin) for one scatter draw, in place (complex64).
+
+    block: (magnitude, cos, sin), each (B, n) float32 with n = prod(shape[1:]);
+    amp: the links' scatter amplitudes, broadcastable to shape.
+    """
+    mag, cos, sin = (x.reshape(shape) for x in block)
+    bm = mag * amp
+    dst.real += bm * cos
+    dst.imag += bm * sin
+
+
 class LinkChannels(NamedTuple):
     h_direct: np.ndarray  # (B, K, M) complex64, rows h_{U,k}^H
     h_ris_user: np.ndarray | None  # (B, K, N) complex64, rows h_{S,k}^H (0 behind the RIS)
@@ -244,8 +303,9 @@ def draw_links(plan: LinkPlan, uav_xy_m, user_xy_m, scatter, shadow_normal=None,
     """All link channels of one slot (eqs. (1)-(4), (7)-(8)).
 
     uav_xy_m: (B, 2) float64, m; user_xy_m: (B, K, 2) float64, m.
-    scatter: (magnitude, cos, sin), each (B, sum(plan.scatter_sizes)) float32, the polar
-        form of the CN(0, 1) draws in draw order (see :func:`.rng.polar_from_words`).
+    scatter: one (magnitude, cos, sin) per scatter draw, in draw order (direct, UAV-RIS
+        with a finite K, RIS-user), each (B, size) float32 (sizes: plan.scatter_sizes):
+        the polar form of the CN(0, 1) draws (see :func:`.rng.polar_from_words`).
     shadow_normal: (B, K) float64 N(0, 1), when the plan has shadow fading.
     los_uniform: (B, K) float64 U(0, 1), when the LoS model is "3gpp".
     """
@@ -300,49 +360,24 @@ def draw_links(plan: LinkPlan, uav_xy_m, user_xy_m, scatter, shadow_normal=None,
         in_front = unit[:, k + 1 :, axis] * sign > 0.0
         amp2[:, :, k + 1 :] *= in_front[:, None, :]
 
-    # steering vectors: phases in cycles, reduced, then one sin/cos pass
+    # steering vectors and channels, in row blocks that keep the temporaries in cache
     frac = dist * p.inv_wavelength_per_m
     frac -= np.floor(frac)
-    cyc = unit.reshape(b, 3 * L)[:, p.slot_a_col] * p.slot_a_coef
-    cyc += frac[:, p.slot_f_col] * p.slot_f_coef
-    cyc -= np.rint(cyc)
-    ang = cyc.astype(np.float32)
-    ang *= _TWO_PI_F32
-    amp_slot = amp[:, p.slot_amp_col]
-    vec = np.empty(ang.shape, dtype=np.complex64)
-    np.multiply(np.cos(ang), amp_slot, out=vec.real)
-    np.multiply(np.sin(ang), amp_slot, out=vec.imag)
-
-    mag, cos_s, sin_s = scatter
-    bm = mag * amp[:, p.scatter_col]
-    z = np.empty(bm.shape, dtype=np.complex64)
-    np.multiply(bm, cos_s, out=z.real)
-    np.multiply(bm, sin_s, out=z.imag)
-
-    km = k * m
-    h_direct = vec[:, :km].reshape(b, k, m) + z[:, :km].reshape(b, k, m)
+    unit_flat = unit.reshape(b, 3 * L)
+    if b <= _ROW_BLOCK:
+        h_direct, ris_resp, uav_factor, H, h_ru = _assemble(p, unit_flat, frac, amp, scatter)
+    else:
+        parts = [_assemble(p, unit_flat[r0 : r0 + _ROW_BLOCK], frac[r0 : r0 + _ROW_BLOCK],
+                           amp[r0 : r0 + _ROW_BLOCK],
+                           [tuple(x[r0 : r0 + _ROW_BLOCK] for x in blk) for blk in scatter])
+                 for r0 in range(0, b, _ROW_BLOCK)]
+        h_direct, ris_resp, uav_factor, H, h_ru = (
+            None if parts[0][i] is None else np.concatenate([q[i] for q in parts])
+            for i in range(5))
     if not p.has_ris:
         none = np.zeros((b, k), dtype=bool)
         return LinkChannels(h_direct, None, None, los, np.zeros(b, dtype=bool), none,
                             None, None)
-    nh, nv = p.num_h, p.num_v
-    n = nh * nv
-    # UPA entries as products of per-axis factors, both gathered to full length first:
-    # one contiguous multiply instead of a broadcast with a 4-long inner loop
-    ris_resp = vec[:, p.ris_h_slot]
-    ris_resp *= vec[:, p.ris_v_slot]  # (B, N)
-    uav_factor = vec[:, p.uav_slot0 : p.uav_slot0 + m]
-    zc = km
-    if p.uav_ris_scatter:  # a full matrix: LoS outer product plus its scatter
-        H = ris_resp[:, :, None] * uav_factor[:, None, :]
-        H += z[:, zc : zc + n * m].reshape(b, n, m)
-        zc += n * m
-    else:  # rank one; the caller forms a_RIS a_UAV^H only if it needs the matrix
-        H = None
-    h_ru = vec[:, p.ru_h_slot]
-    h_ru *= vec[:, p.ru_v_slot]
-    h_ru += z[:, zc:]
-    h_ru = h_ru.reshape(b, k, n)
     rank_one = not p.uav_ris_scatter
     return LinkChannels(
         h_direct, h_ru, H, los[:, :k], los[:, k], los[:, k + 1 :] & in_front,

@@ -18,6 +18,12 @@ strong user's power p_a. With sigma_k^2 the noise of user k:
   gamma_a = p_a |h_a w_l|^2 / (p_b |h_a w_l|^2 + sigma_a^2).
 
 Rates R_k = B_k log2(1 + gamma_k).
+
+Implementation: users are first permuted into cluster order (cluster l's members at
+positions 2l, 2l+1), so that every decoding order reads the one Gram matrix through
+constant index tables. Two clusters (the paper's K = 4) use a closed-form 2x2 kernel
+laid out batch-innermost; more clusters the general guarded inverse of
+:mod:`.precoding`. Each row's numbers never depend on the batch it is computed in.
 """
 
 from __future__ import annotations
@@ -95,6 +101,7 @@ class _Orders(NamedTuple):
     ba_all: np.ndarray  # (L, L, C)
     pair_entries: np.ndarray  # (7, C) L = 2: Gram rows n_0, n_1, c, r_00, r_01, r_10, r_11
     pair_powers: np.ndarray  # (4, C) L = 2: positions a_0, a_1, b_0, b_1
+    pair_sinr_src: np.ndarray  # (K, C) L = 2: row of (gamma_a; gamma_b) x orders, per position
 
 
 def _tables(L: int) -> _Orders:
@@ -122,13 +129,30 @@ def _orders(sel: np.ndarray, L: int) -> _Orders:
     last = lambda x, k: np.moveaxis(x, tuple(range(k)), tuple(range(-k, 0)))  # noqa: E731
     st, wk = last(strong, 1), last(weak, 1)
     diag, cross, ba_t = last(np.diagonal(aa, axis1=-2, axis2=-1), 1), aa[..., 0, 1 % L], last(ba, 1)
-    pair_entries = pair_powers = None
+    pair_entries = pair_powers = pair_sinr_src = None
     if L == 2 and sel.ndim == 2:  # (per-row tables: see _orders_rows)
         pair_entries = np.stack([diag[0], diag[1], cross, ba_t[0, 0], ba_t[0, 1], ba_t[1, 0],
                                  ba_t[1, 1]])
         pair_powers = np.concatenate([st, wk])
+        pair_sinr_src = _sinr_source(mask.T, L)
     return _Orders(sel, strong, weak, mask, np.repeat(np.arange(L), 2), aa, ba, st, wk,
-                   last(mask, 1)[..., None], diag, cross, ba_t, pair_entries, pair_powers)
+                   last(mask, 1)[..., None], diag, cross, ba_t, pair_entries, pair_powers,
+                   pair_sinr_src)
+
+
+def _sinr_source(mask_t: np.ndarray, L: int, orders: int | None = None) -> np.ndarray:
+    """Row of the flattened (2L, C) (gamma_a; gamma_b) stack that feeds each position.
+
+    mask_t: (K, C) strong positions, or (K, 1, B) with one order per row (orders=1);
+    position k is in cluster k // 2. Returns the same shape, intp.
+    """
+    K = 2 * L
+    C = mask_t.shape[-1] if orders is None else orders
+    cluster = np.arange(K).reshape((K,) + (1,) * (mask_t.ndim - 1)) // 2
+    src = np.where(mask_t, cluster, L + cluster) * C
+    if orders is None:
+        src = src + np.arange(C)
+    return src.astype(np.intp)
 
 
 def _orders_rows(sel: np.ndarray, L: int) -> _Orders:
@@ -143,7 +167,8 @@ def _orders_rows(sel: np.ndarray, L: int) -> _Orders:
                       aa_cross=cross, ba_all=ba_t,
                       pair_entries=np.stack([diag[0], diag[1], cross, ba_t[0, 0], ba_t[0, 1],
                                              ba_t[1, 0], ba_t[1, 1]]),
-                      pair_powers=np.concatenate([st, wk]))
+                      pair_powers=np.concatenate([st, wk]),
+                      pair_sinr_src=_sinr_source(first(t.mask), L, orders=1))
 
 
 def _evaluate(gram, p, noise, bw, t: _Orders, per_row: bool):
@@ -215,7 +240,7 @@ def _pairs(G, p, noise, bw, orders: _Orders, per_row: bool):
         take = lambda x, idx: np.take_along_axis(x, idx.reshape(-1, idx.shape[-1]), axis=0
                                                  ).reshape(idx.shape)  # noqa: E731
     else:
-        take = lambda x, idx: np.take(x, idx, axis=0)  # noqa: E731
+        take = lambda x, idx: x.take(idx, axis=0)  # noqa: E731
     E = take(G, orders.pair_entries)  # (7, C, B): n_0, n_1, c, r_00, r_01, r_10, r_11
     n = E[:2].real
     c = E[2]
@@ -225,16 +250,17 @@ def _pairs(G, p, noise, bw, orders: _Orders, per_row: bool):
     delta = _TIKHONOV * ((n[0] + n[1]) / 2.0) + _FLOOR
     m = n + delta
     m0, m1 = m[0], m[1]
-    det = m0 * m1 - (c.real * c.real + c.imag * c.imag)
+    det = m0 * m1 - (c * np.conj(c)).real
     gain = det / m[::-1]  # beam j: det / m_(1-j)
     gain = np.where((n > 0.0) & (gain > _UNSERVABLE * n), gain, 0.0)
-    u0 = r0 * m1 - r1 * np.conj(c)
-    u1 = r1 * m0 - r0 * c
-    w = gain / (det * det)
-    q0 = (u0.real * u0.real + u0.imag * u0.imag) * w[0]  # q[l, 0] = |h_b,l w_0|^2
-    q1 = (u1.real * u1.real + u1.imag * u1.imag) * w[1]  # q[l, 1]
-    q_own = np.stack([q0[0], q1[1]])
-    inter = np.stack([q1[0], q0[1]]) * (pa + pb)[::-1]  # the other cluster's beam
+    u = np.empty((2,) + r0.shape, dtype=r0.dtype)  # (j, l, C, B)
+    np.subtract(r0 * m1, r1 * np.conj(c), out=u[0])
+    np.subtract(r1 * m0, r0 * c, out=u[1])
+    q = (u * np.conj(u)).real  # |U_lj|^2 ...
+    q *= (gain / (det * det))[:, None]  # ... times g_j / det^2 = |h_b,l w_j|^2
+    q4 = q.reshape((4,) + q.shape[2:])  # (j, l) = (0,0), (0,1), (1,0), (1,1)
+    q_own = q4[::3]
+    inter = q4[2:0:-1] * (pa + pb)[::-1]  # l = 0: q[l=0, j=1], l = 1: q[l=1, j=0]
     if isinstance(noise, float):
         na = nb = noise
     else:
@@ -246,15 +272,16 @@ def _pairs(G, p, noise, bw, orders: _Orders, per_row: bool):
     sic_ok = gamma_ab >= gamma_b
     pb_g += na  # SIC fails: user a treats b as noise
     gamma_a = pa_g / np.where(sic_ok, na, pb_g)
-    cl = orders.cluster_of
-    sinr = np.where(orders.mask_t, np.take(gamma_a, cl, axis=0), np.take(gamma_b, cl, axis=0))
+    # position k of order c gets gamma_a or gamma_b of its cluster: one gather
+    both = np.concatenate([gamma_a, gamma_b])  # (2 L, C, B)
+    sinr = take(both.reshape(-1, both.shape[-1]), orders.pair_sinr_src)
     rate = np.log2(1.0 + sinr)
     rate *= bw if isinstance(bw, float) else bw[:, None, :]
     return rate, sinr, sic_ok
 
 
+# the guard and unservable rule of precoding.zf_from_gram
 _TIKHONOV, _FLOOR, _UNSERVABLE = 1e-12, 1e-150, 1e-10
-_PAIRS_REAL = True
 
 
 def noma_rates_unchecked(H, p, clusters, noise, bw, rmin, strong_index=None) -> NomaRates:
@@ -273,7 +300,7 @@ def noma_rates_unchecked(H, p, clusters, noise, bw, rmin, strong_index=None) -> 
         noise = np.broadcast_to(noise, (B, K))[rows, perm]
     if not isinstance(bw, float):
         bw = np.broadcast_to(bw, (B, K))[rows, perm]
-    if L == 2 and _PAIRS_REAL:  # closed form, batch innermost
+    if L == 2:  # the paper's two clusters: closed form, batch innermost
         G = np.ascontiguousarray(gram.reshape(B, K * K).T)
         nz = noise if isinstance(noise, float) else np.ascontiguousarray(noise.T)
         bz = bw if isinstance(bw, float) else np.ascontiguousarray(bw.T)
@@ -289,8 +316,10 @@ def noma_rates_unchecked(H, p, clusters, noise, bw, rmin, strong_index=None) -> 
             key = ok.sum(axis=0) * (K + 1) + (rate >= rmin).sum(axis=0)  # (C, B)
             keep = key == key.max(axis=0)
             best = np.argmax(np.where(keep, rate.sum(axis=0), -np.inf), axis=0)  # (B,)
-            pick = lambda x: np.take_along_axis(x, best[None, None, :], axis=1)[:, 0].T  # noqa
-            best_rate, best_sinr, best_ok = pick(rate), pick(sinr), pick(ok)
+            flat = best * B + np.arange(B)  # (order, row) -> column of the (.., C B) views
+            best_rate = rate.reshape(K, -1).take(flat, axis=1).T
+            best_sinr = sinr.reshape(K, -1).take(flat, axis=1).T
+            best_ok = ok.reshape(L, -1).take(flat, axis=1).T
             order = t.combos[best]
     elif strong_index is not None:
         order = strong_index.astype(np.int64)

@@ -276,6 +276,17 @@ def blocked_unchecked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768
     raise ValueError(f"method must be None, 'flat' or 'culled', got {method!r}")
 
 
+class _NoErrstate:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+_NO_ERRSTATE = _NoErrstate()
+
+
 class _Segments:
     """Per-segment arrays shared by the stages, one contiguous row per axis: (3, n).
 
@@ -290,17 +301,23 @@ class _Segments:
         d = e64 - s64
         d += 0.0  # -0.0 -> +0.0: a zero component then has inverse +inf
         self.d = d
-        with np.errstate(divide="ignore"):
-            self.inv = (1.0 / d).astype(dtype)
-        self.s = s64.astype(dtype)
-        self.n = s64.shape[1]
         # Per-axis extremes of d, s, e: [max d, max s, max e, -min d, -min s, -min e].
         both = np.concatenate([d, s64, e64])  # (9, n)
-        if self.n <= 64:  # one reduction beats two for small batches
+        if s64.shape[1] <= 64:  # one reduction beats two for small batches
             ext = np.concatenate([both, -both]).max(axis=1).tolist()
         else:
             ext = both.max(axis=1).tolist() + (-both.min(axis=1)).tolist()
         self.ext = [ext[3 * i : 3 * i + 3] for i in range(6)]
+        # a zero direction component (then 1/d = inf and 0 * inf = NaN, both intended)
+        self.has_zero = bool((d == 0.0).any())
+        with self.quiet():
+            self.inv = (1.0 / d).astype(dtype)
+        self.s = s64.astype(dtype)
+        self.n = s64.shape[1]
+
+    def quiet(self):
+        """np.errstate for the slab arithmetic: only needed when some d_a is 0."""
+        return np.errstate(divide="ignore", invalid="ignore") if self.has_zero else _NO_ERRSTATE
 
 
 def _map_extremes(buildings: BuildingMap):
@@ -411,7 +428,7 @@ def _flat(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarray
     out = np.zeros(seg.n, dtype=bool)
     s_cols = seg.s[:, :, None]  # (3, n, 1)
     inv_cols = seg.inv[:, :, None]
-    with np.errstate(invalid="ignore"):
+    with seg.quiet():
         for r0 in range(0, seg.n, rows):
             r1 = min(seg.n, r0 + rows)
             s, inv = s_cols[:, r0:r1], inv_cols[:, r0:r1]
@@ -557,16 +574,23 @@ def _culled(seg: _Segments, buildings: BuildingMap, tol, chunk: int) -> np.ndarr
         return _hits(sv[:3], sv[3:], fv[:3], fv[3:], plan, tol, seg.dtype).any(axis=0)
 
     with np.errstate(invalid="ignore"):
-        # stage 1: the cell of the lower end
-        low = np.where(d_t[2] < 0, b, a)
-        cx = np.minimum(np.maximum(np.floor(low[0]), 0.0), nx - 1.0)
-        cy = np.minimum(np.maximum(np.floor(low[1]), 0.0), ny - 1.0)
+        # stage 1: the cell of the lower end, and the cell one cell-length further along
+        # the segment (toward the higher end)
+        desc = d_t[2] < 0
+        low, high = np.where(desc, b, a), np.where(desc, a, b)
+        step = high - low
+        step /= np.maximum(np.abs(step).max(axis=0), 1.0)  # at most one cell per axis
+        step += low
+        pts = np.stack([low, step], axis=1)  # (2 axes, 2 points, m)
+        cx = np.minimum(np.maximum(np.floor(pts[0]), 0.0), nx - 1.0)
+        cy = np.minimum(np.maximum(np.floor(pts[1]), 0.0), ny - 1.0)
         cx *= ny
         cx += cy
         hit = test(idx, cx.astype(np.intp))
         np.put(out, np.compress(hit, idx), True)
         miss = ~hit
-        idx, a, b = np.compress(miss, idx), np.compress(miss, a, axis=1), np.compress(miss, b, axis=1)
+        idx = np.compress(miss, idx)
+        a, b = np.compress(miss, a, axis=1), np.compress(miss, b, axis=1)
         # stage 2: every cell crossed
         x_major = np.abs(b[0] - a[0]) >= np.abs(b[1] - a[1])
         for sel, p, q, n_p, n_q, st_p, st_q in ((x_major, 0, 1, nx, ny, ny, 1),
