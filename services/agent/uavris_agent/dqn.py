@@ -46,7 +46,7 @@ from .networks import (
     joint_to_branches,
 )
 from .replay import ReplayBuffer
-from .schedules import EpsilonGreedy, decaying_learning_rate, validate_nvec
+from .schedules import EpsilonGreedy, learning_rate_for_episode, validate_nvec
 
 __all__ = ["DQNConfig", "DQNAgent", "joint_td_target", "branching_td_target"]
 
@@ -299,14 +299,8 @@ class DQNAgent:
 
     def on_episode_end(self, n_e: int) -> None:
         """Set the learning rate for training episode ``n_e`` (eq. (28), or lr0 if fixed)."""
-        cfg = self.config
-        if int(n_e) != n_e or n_e < 0:
-            raise ValueError(f"n_e must be an integer >= 0, got {n_e!r}")
+        self._lr = learning_rate_for_episode(self.config, n_e)
         self.episodes = int(n_e)
-        if cfg.lr_schedule == "decaying":
-            self._lr = decaying_learning_rate(cfg.lr0, cfg.lr_decay_eta, int(n_e), cfg.lr_floor)
-        else:
-            self._lr = float(cfg.lr0)
         for group in self.optimizer.param_groups:
             group["lr"] = self._lr
 

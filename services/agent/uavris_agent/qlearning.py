@@ -31,7 +31,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from .networks import DEFAULT_MAX_JOINT_ACTIONS, branches_to_joint, joint_to_branches
-from .schedules import EpsilonGreedy, decaying_learning_rate, validate_nvec
+from .schedules import EpsilonGreedy, learning_rate_for_episode, validate_nvec
 
 __all__ = ["StateDiscretiser", "QLearningConfig", "QLearningAgent"]
 
@@ -220,14 +220,8 @@ class QLearningAgent:
 
     def on_episode_end(self, n_e: int) -> None:
         """Learning rate for training episode ``n_e``: eq. (28) or fixed lr0."""
-        cfg = self.config
-        if int(n_e) != n_e or n_e < 0:
-            raise ValueError(f"n_e must be an integer >= 0, got {n_e!r}")
+        self._lr = learning_rate_for_episode(self.config, n_e)
         self.episodes = int(n_e)
-        if cfg.lr_schedule == "decaying":
-            self._lr = decaying_learning_rate(cfg.lr0, cfg.lr_decay_eta, int(n_e), cfg.lr_floor)
-        else:
-            self._lr = float(cfg.lr0)
 
     def state_dict(self) -> dict:
         """Table as tensors (keys (n, D) int64 bin indices, values (n, rows, cols)),

@@ -148,3 +148,13 @@ class EpsilonGreedy:
         p = np.full(n_actions, epsilon / (n_actions - 1))
         p[greedy_index] = 1.0 - epsilon
         return p
+
+
+def learning_rate_for_episode(config, n_e) -> float:
+    """The learning rate of training episode ``n_e`` for a DQN or Q-learning config:
+    eq. (28) for ``lr_schedule == "decaying"``, else the fixed ``lr0``."""
+    if int(n_e) != n_e or n_e < 0:
+        raise ValueError(f"n_e must be an integer >= 0, got {n_e!r}")
+    if config.lr_schedule == "decaying":
+        return decaying_learning_rate(config.lr0, config.lr_decay_eta, int(n_e), config.lr_floor)
+    return float(config.lr0)

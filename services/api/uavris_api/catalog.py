@@ -16,22 +16,13 @@ from pydantic import ValidationError
 from uavris_common.config import (
     ScenarioConfig,
     ScenarioError,
+    deep_merge,
     load_scenario,
     nest_overrides,
     packaged_scenarios,
 )
 
 from .store import Store, StoredScenario
-
-
-def _merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for key, value in changes.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 class ConfigInvalid(Exception):
@@ -131,6 +122,6 @@ class Catalog:
         except ScenarioError as exc:
             raise ConfigInvalid([{"loc": ["body", "overrides"], "msg": str(exc),
                                   "type": "override_conflict"}]) from None
-        data = _merge(base_cfg.model_dump(mode="json"), nested)
+        data = deep_merge(base_cfg.model_dump(mode="json"), nested)
         data["name"] = name
         return validate_config(data, ("body", "overrides"))

@@ -329,11 +329,12 @@ def _read_mapping(path: Path) -> dict[str, Any]:
     return data
 
 
-def _deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+def deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``overrides`` merged in, nested mappings merged key by key."""
     out = dict(base)
     for key, value in overrides.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _deep_merge(out[key], value)
+            out[key] = deep_merge(out[key], value)
         else:
             out[key] = value
     return out
@@ -350,7 +351,7 @@ def nest_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
             if not isinstance(node, dict):
                 raise ScenarioError(f"override {key!r} conflicts with another override")
         if isinstance(value, dict) and isinstance(node.get(parts[-1]), dict):
-            node[parts[-1]] = _deep_merge(node[parts[-1]], value)
+            node[parts[-1]] = deep_merge(node[parts[-1]], value)
         else:
             node[parts[-1]] = value
     return nested
@@ -358,7 +359,7 @@ def nest_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
 
 def scenario_from_dict(data: dict[str, Any], overrides: dict[str, Any] | None = None) -> ScenarioConfig:
     if overrides:
-        data = _deep_merge(data, nest_overrides(overrides))
+        data = deep_merge(data, nest_overrides(overrides))
     try:
         return ScenarioConfig.model_validate(data)
     except ValidationError as err:
