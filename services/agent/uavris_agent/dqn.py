@@ -46,7 +46,12 @@ from .networks import (
     joint_to_branches,
 )
 from .replay import ReplayBuffer
-from .schedules import EpsilonGreedy, learning_rate_for_episode, validate_nvec
+from .schedules import (
+    EpsilonGreedy,
+    check_learning_rate_schedule,
+    learning_rate_for_episode,
+    validate_nvec,
+)
 
 __all__ = ["DQNConfig", "DQNAgent", "joint_td_target", "branching_td_target"]
 
@@ -95,10 +100,7 @@ class DQNConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self):
-        floor = self.lr_floor
-        # the floor only bounds the decaying schedule; a fixed rate may be below it
-        if self.lr_schedule == "decaying" and floor is not None and floor > self.lr0:
-            raise ValueError(f"lr_floor={self.lr_floor} must be <= lr0={self.lr0}")
+        check_learning_rate_schedule(self)
         return self
 
 

@@ -31,7 +31,12 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from .networks import DEFAULT_MAX_JOINT_ACTIONS, branches_to_joint, joint_to_branches
-from .schedules import EpsilonGreedy, learning_rate_for_episode, validate_nvec
+from .schedules import (
+    EpsilonGreedy,
+    check_learning_rate_schedule,
+    learning_rate_for_episode,
+    validate_nvec,
+)
 
 __all__ = ["StateDiscretiser", "QLearningConfig", "QLearningAgent"]
 
@@ -95,10 +100,7 @@ class QLearningConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self):
-        floor = self.lr_floor
-        # the floor only bounds the decaying schedule; a fixed rate may be below it
-        if self.lr_schedule == "decaying" and floor is not None and floor > self.lr0:
-            raise ValueError(f"lr_floor={self.lr_floor} must be <= lr0={self.lr0}")
+        check_learning_rate_schedule(self)
         return self
 
 
