@@ -3,9 +3,10 @@
 Starts a router, a sim node, an agent node and the gateway as separate processes on
 127.0.0.1 (free ports, multicast scouting off), starts one D-DQN training run, warms it
 up, then alternates phases of ``--phase-s`` seconds: idle, load, idle, load, idle.
-In a load phase ``--clients`` concurrent httpx async clients each loop over
+In a load phase ``--clients`` concurrent clients each loop over
 ``GET /runs/{id}`` and ``GET /runs/{id}/episodes`` (at most ``--max-requests`` in all);
-p50/p99 latency and requests/s per endpoint are reported.
+p50/p99 latency and requests/s per endpoint are reported. The clients are raw
+keep-alive HTTP/1.1 connections (asyncio streams), at niceness ``--client-niceness``.
 
 Training throughput of a phase: env-steps/s from the simulator's own Status messages
 (subscribed to on Zenoh): ``(episode * slots + step) * num_envs`` against the node's
@@ -153,34 +154,60 @@ def _pct(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
 
 
+async def _get(reader: asyncio.StreamReader, writer: asyncio.StreamWriter, path: str) -> int:
+    """One keep-alive HTTP/1.1 GET; returns the status code (the body is read and dropped).
+
+    A client this thin (~0.1-0.2 ms CPU per request, httpx takes ~5 ms) keeps the load
+    generator from being the main consumer of a small machine's CPU."""
+    writer.write(f"GET {path} HTTP/1.1\r\nHost: bench\r\n\r\n".encode())
+    head = await reader.readuntil(b"\r\n\r\n")
+    lines = head.split(b"\r\n")
+    status = int(lines[0].split(b" ", 2)[1])
+    length = next((int(line.split(b":", 1)[1]) for line in lines[1:]
+                   if line[:15].lower() == b"content-length:"), None)
+    if length is None:
+        raise ConnectionError(f"no Content-Length in the answer to {path}")
+    await reader.readexactly(length)
+    return status
+
+
 async def _load(url: str, run_id: str, clients: int, duration_s: float,
                 max_requests: int) -> dict:
+    host, port = url.removeprefix("http://").rsplit(":", 1)
     paths = {"run": f"/runs/{run_id}", "episodes": f"/runs/{run_id}/episodes"}
     lat: dict[str, list[float]] = {k: [] for k in paths}
     errors = {"count": 0}
     budget = {"left": max_requests}
     deadline = time.perf_counter() + duration_s
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=10.0) as client:
-        async def worker(i: int) -> None:
-            n = i
-            while time.perf_counter() < deadline and budget["left"] > 0:
-                budget["left"] -= 1
-                name = "run" if n % 2 == 0 else "episodes"
-                n += 1
-                t = time.perf_counter()
-                try:
-                    r = await client.get(paths[name])
-                    ok = r.status_code == 200
-                except httpx.HTTPError:
-                    ok = False
-                if ok:
-                    lat[name].append(time.perf_counter() - t)
-                else:
-                    errors["count"] += 1
-        t0 = time.perf_counter()
-        await asyncio.gather(*(worker(i) for i in range(clients)))
-        elapsed = time.perf_counter() - t0
+
+    async def worker(i: int) -> None:
+        n = i
+        conn = None
+        while time.perf_counter() < deadline and budget["left"] > 0:
+            budget["left"] -= 1
+            name = "run" if n % 2 == 0 else "episodes"
+            n += 1
+            t = time.perf_counter()
+            try:
+                if conn is None:
+                    conn = await asyncio.open_connection(host, int(port))
+                ok = await asyncio.wait_for(_get(*conn, paths[name]), 10.0) == 200
+            except (OSError, asyncio.IncompleteReadError, asyncio.TimeoutError,
+                    ConnectionError, ValueError):
+                ok = False
+                if conn is not None:
+                    conn[1].close()
+                conn = None
+            if ok:
+                lat[name].append(time.perf_counter() - t)
+            else:
+                errors["count"] += 1
+        if conn is not None:
+            conn[1].close()
+
+    t0 = time.perf_counter()
+    await asyncio.gather(*(worker(i) for i in range(clients)))
+    elapsed = time.perf_counter() - t0
     out = {"clients": clients, "duration_s": round(elapsed, 2), "errors": errors["count"]}
     for name, values in lat.items():
         key = "GET /runs/{id}" if name == "run" else "GET /runs/{id}/episodes"
@@ -201,17 +228,29 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--phase-s", type=float, default=10.0)
     p.add_argument("--warmup-episodes", type=int, default=3)
     p.add_argument("--max-requests", type=int, default=200_000)
+    p.add_argument("--api-niceness", type=int, default=None,
+                   help="UAVRIS_API_NICENESS of the gateway (default: its setting, 10)")
+    p.add_argument("--client-niceness", type=int, default=19,
+                   help="niceness of the load clients (default 19: they stand in for "
+                   "dashboards on other machines, not for work of this one)")
     p.add_argument("--pin", action="store_true", help="training on CPU 0, gateway and "
                    "clients on CPU 1")
     args = p.parse_args(argv)
 
     root = Path(tempfile.mkdtemp(prefix="bench-api-"))
     stack = Stack(root, args.pin)
+    if args.api_niceness is not None:
+        stack.env["UAVRIS_API_NICENESS"] = str(args.api_niceness)
     progress = None
     try:
         stack.start()
         if stack.pin:
             os.sched_setaffinity(0, {1})  # the load clients
+        # After the children are spawned (they would inherit it).
+        os.setpriority(os.PRIO_PROCESS, 0, max(args.client_niceness,
+                                                os.getpriority(os.PRIO_PROCESS, 0)))
+        api_pid = next(c.proc.pid for c in stack.children if c.name == "api")
+        api_niceness = os.getpriority(os.PRIO_PROCESS, api_pid)
         slots = httpx.get(f"{stack.url}/scenarios/{args.scenario}").json()[
             "config"]["episode"]["length_slots"]
         r = httpx.post(f"{stack.url}/runs", timeout=30, json={
@@ -229,7 +268,6 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("idle", "load", "idle", "load", "idle"):
             t0 = time.time()
             if name == "load":
-                api_pid = next(c.proc.pid for c in stack.children if c.name == "api")
                 cpu0, client0 = _cpu_s(api_pid), time.process_time()
                 ld = asyncio.run(_load(stack.url, run_id, args.clients, args.phase_s,
                                        args.max_requests))
@@ -252,7 +290,9 @@ def main(argv: list[str] | None = None) -> int:
         result = {
             "benchmark": "api",
             "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                        "platform": platform.platform(), "pinned": stack.pin},
+                        "platform": platform.platform(), "pinned": stack.pin,
+                        "gateway_niceness": api_niceness,
+                        "client_niceness": os.getpriority(os.PRIO_PROCESS, 0)},
             "run": {"scenario": args.scenario, "algorithm": args.algorithm,
                     "num_envs": args.num_envs, "episode_slots": slots},
             "load": _merge_loads(loads),

@@ -95,3 +95,30 @@ def test_crafted_indices(client, run_id, index):
 def test_unknown_run(client):
     assert client.get("/runs/does-not-exist/episodes").status_code == 404
     assert client.get("/runs/does-not-exist/episodes/0").status_code == 404
+
+
+def test_listing_follows_new_files_and_metric_rows(client, run_id, settings):
+    """The body cache never serves a stale listing: a finished file, a metrics row of
+    an episode without a result record, or another page are new keys."""
+    from uavris_api.store import Store
+
+    first = client.get(f"/runs/{run_id}/episodes").json()
+    assert first == client.get(f"/runs/{run_id}/episodes").json()  # from the cache
+    assert first["total"] == 2 and first["episodes"][1]["reward"] is None
+    store = Store.in_data_dir(settings.data_dir)
+    try:
+        store.record_episode(run_id, 1, {"reward": -4.0, "energy_j": 900.0})
+    finally:
+        store.close()
+    second = client.get(f"/runs/{run_id}/episodes").json()["episodes"]
+    assert (second[1]["reward"], second[1]["energy_j"]) == (-4.0, 900.0)
+    # The simulator renames the .part file when the episode ends.
+    folder = settings.data_dir / "runs" / run_id / "episodes"
+    (folder / "000002.mcap.part").rename(folder / "000002.mcap")
+    third = client.get(f"/runs/{run_id}/episodes").json()
+    assert third["total"] == 3 and [e["index"] for e in third["episodes"]] == [0, 1, 2]
+    assert third["episodes"][2]["steps"] == 3
+    page = client.get(f"/runs/{run_id}/episodes", params={"offset": 1, "limit": 1}).json()
+    assert [e["index"] for e in page["episodes"]] == [1] and page["total"] == 3
+    empty = client.get(f"/runs/{run_id}/episodes", params={"offset": 5}).json()
+    assert empty["episodes"] == [] and empty["total"] == 3

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -19,9 +20,23 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--host", help="bind address (default UAVRIS_API_HOST or 127.0.0.1)")
     p.add_argument("--port", type=int, help="port (default UAVRIS_API_PORT or 8000)")
     p.add_argument("--data-dir", help="data folder (default UAVRIS_DATA_DIR or ./data)")
+    p.add_argument("--niceness", type=int, help="CPU niceness to run at, 0..19 (default "
+                   "UAVRIS_API_NICENESS or 10: training nodes on the same machine go first)")
     p.add_argument("--no-zenoh", action="store_true",
                    help="no Zenoh session: scenarios, stored runs and episodes only")
     return p
+
+
+def lower_priority(niceness: int) -> int:
+    """Make this process's niceness at least ``niceness`` (lowering priority needs no
+    privilege; it is never raised); returns the niceness now in force."""
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    if niceness > current:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, niceness)
+        except OSError as exc:  # e.g. a seccomp profile that forbids it: run as we are
+            logging.getLogger(__name__).warning("could not set niceness %d: %s", niceness, exc)
+    return os.getpriority(os.PRIO_PROCESS, 0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
             update["api_port"] = args.port
         if args.data_dir is not None:
             update["data_dir"] = Path(args.data_dir)
+        if args.niceness is not None:
+            update["api_niceness"] = args.niceness
         if update:
             settings = Settings.model_validate({**settings.model_dump(), **update})
     except ValidationError as exc:
@@ -46,6 +63,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     logging.basicConfig(level=settings.log_level,
                         format="%(asctime)s api %(levelname)s %(name)s: %(message)s")
+    # Before any thread starts: on Linux a thread inherits its creator's niceness.
+    lower_priority(settings.api_niceness)
 
     import uvicorn
 

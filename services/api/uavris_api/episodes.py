@@ -111,21 +111,30 @@ class EpisodeIndex:
         return EpisodeFile(index, path, st.st_size, self._summary(path, st.st_mtime_ns,
                                                                   st.st_size))
 
-    def list(self, run_id: str) -> list[EpisodeFile]:
-        """All finished episodes, oldest first.
-
-        Cached per run until the folder's mtime changes: the simulator only ever adds a
-        finished file by renaming ``.part`` to ``.mcap``, which touches the folder.
-        """
-        folder = episodes_dir(self.data_dir, run_id)
+    def stamp(self, run_id: str) -> int | None:
+        """The run folder's mtime (ns), None without a folder: :meth:`list` is the same
+        while this is (the simulator only adds a finished file by renaming ``.part`` to
+        ``.mcap``, which touches the folder)."""
         try:
-            stamp = folder.stat().st_mtime_ns
+            return episodes_dir(self.data_dir, run_id).stat().st_mtime_ns
         except OSError:
+            return None
+
+    def cached_list(self, run_id: str, stamp: int | None) -> list[EpisodeFile] | None:
+        """The listing for ``stamp`` if it is in memory (no file is read), else None."""
+        if stamp is None:
             return []
         with self._lock:
             cached = self._lists.get(run_id)
-            if cached is not None and cached[0] == stamp:
-                return cached[1]
+        return cached[1] if cached is not None and cached[0] == stamp else None
+
+    def list(self, run_id: str) -> list[EpisodeFile]:
+        """All finished episodes, oldest first; cached per run until :meth:`stamp`
+        changes."""
+        stamp = self.stamp(run_id)
+        cached = self.cached_list(run_id, stamp)
+        if cached is not None:
+            return cached
         out = []
         for index in list_episodes(self.data_dir, run_id):
             ep = self.get(run_id, index)

@@ -23,6 +23,7 @@ from uavris_common.control import RunController, open_bus
 from uavris_common.messages import Status
 from uavris_common.settings import Settings
 
+from .body_cache import BodyCache
 from .catalog import Catalog
 from .episodes import EpisodeIndex
 from .live import LiveHub
@@ -65,6 +66,7 @@ class Gateway:
         self.store = Store.in_data_dir(settings.data_dir)
         self.catalog = Catalog(self.store)
         self.episodes = EpisodeIndex(settings.data_dir)
+        self.bodies = BodyCache()
         self._injected_bus = bus
         self._use_zenoh = zenoh
         self.bus: Bus | None = None

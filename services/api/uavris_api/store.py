@@ -378,6 +378,14 @@ class Store:
         return [EpisodeMetrics(r["run_id"], r["episode"], json.loads(r["metrics"]),
                                r["recorded_at"]) for r in rows]
 
+    def episode_metrics_stamp(self, run_id: str, first: int, last: int) -> tuple[int, float]:
+        """(row count, latest write time) of episodes ``first..last``: changes whenever
+        a row there is added or merged into, so a body built from them can be cached."""
+        row = self._read("SELECT COUNT(*) AS n, MAX(recorded_at) AS t FROM episode_metrics "
+                         "WHERE run_id = ? AND episode >= ? AND episode <= ?",
+                         (run_id, first, last))[0]
+        return row["n"], row["t"] or 0.0
+
     def count_runs(self) -> dict[str, int]:
         rows = self._read("SELECT status, COUNT(*) AS n FROM runs GROUP BY status")
         out = dict.fromkeys(RUN_STATUSES, 0)

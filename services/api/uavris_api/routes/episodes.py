@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated
 
+import anyio
+
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import FileResponse
 from uavris_common.episode_log import MEDIA_TYPE
@@ -29,21 +31,40 @@ def _metric(ep: EpisodeFile, file_keys: tuple[str, ...], row_keys: tuple[str, ..
 
 @router.get("", response_model=EpisodeList, summary="Finished episode files of a run",
             responses=responses(NOT_FOUND, INVALID))
-def list_run_episodes(run: RunDep, gw: GatewayDep,
-                      offset: Annotated[int, Query(ge=0, le=MAX_EPISODE), DigitsOnly] = 0,
-                      limit: Annotated[int, Query(ge=1, le=10_000), DigitsOnly] = 1000
-                      ) -> Response:
-    files = gw.episodes.list(run.id)
+async def list_run_episodes(run: RunDep, gw: GatewayDep,
+                            offset: Annotated[int, Query(ge=0, le=MAX_EPISODE), DigitsOnly] = 0,
+                            limit: Annotated[int, Query(ge=1, le=10_000), DigitsOnly] = 1000
+                            ) -> Response:
+    # The polled endpoint: answered on the event loop from the body cache when nothing it
+    # depends on has changed (a stat and one indexed SQLite read); files are read, and
+    # the body built, in the threadpool only when something has.
+    stamp = gw.episodes.stamp(run.id)
+    files = gw.episodes.cached_list(run.id, stamp)
+    if files is None:
+        files = await anyio.to_thread.run_sync(gw.episodes.list, run.id)
     page = files[offset:offset + limit]
+    rows_stamp = gw.store.episode_metrics_stamp(run.id, page[0].index, page[-1].index) \
+        if page else (0, 0.0)
+    key = ("episodes", run.id, stamp, len(files), offset, limit, rows_stamp)
+    body = gw.bodies.get(key)
+    if body is None:
+        body = await anyio.to_thread.run_sync(_episode_list_body, run.id, files, page,
+                                              offset, limit, gw)
+        gw.bodies.put(key, body)
+    return Response(body, media_type="application/json")
+
+
+def _episode_list_body(run_id: str, files: list[EpisodeFile], page: list[EpisodeFile],
+                       offset: int, limit: int, gw) -> bytes:
     rows = {r.episode: r.metrics
-            for r in gw.store.episode_metrics(run.id, page[0].index, page[-1].index)} \
+            for r in gw.store.episode_metrics(run_id, page[0].index, page[-1].index)} \
         if page else {}
-    body = EpisodeList(run_id=run.id, total=len(files), offset=offset, limit=limit, episodes=[
+    body = EpisodeList(run_id=run_id, total=len(files), offset=offset, limit=limit, episodes=[
         EpisodeInfo(index=ep.index, steps=ep.steps, bytes=ep.bytes,
                     energy_j=_metric(ep, ENERGY_KEYS, ("energy_j",), rows),
                     reward=_metric(ep, REWARD_KEYS, ("reward", "episode_reward"), rows))
         for ep in page])
-    return Response(body.model_dump_json(), media_type="application/json")
+    return body.model_dump_json().encode()
 
 
 _MCAP = {
