@@ -2,7 +2,8 @@
 
 Starts a router, a sim node, an agent node and the gateway as separate processes on
 127.0.0.1 (free ports, multicast scouting off), starts one D-DQN training run, warms it
-up, then alternates phases of ``--phase-s`` seconds: idle, load, idle, load, idle.
+up, then alternates phases of ``--phase-s`` seconds: idle, load, idle, ... idle
+(``--load-phases`` load phases).
 In a load phase ``--clients`` concurrent clients each loop over
 ``GET /runs/{id}`` and ``GET /runs/{id}/episodes`` (at most ``--max-requests`` in all);
 p50/p99 latency and requests/s per endpoint are reported. The clients are raw
@@ -228,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--phase-s", type=float, default=10.0)
     p.add_argument("--warmup-episodes", type=int, default=3)
     p.add_argument("--max-requests", type=int, default=200_000)
+    p.add_argument("--load-phases", type=int, default=2,
+                   help="load phases, each between two idle phases (default 2)")
     p.add_argument("--api-niceness", type=int, default=None,
                    help="UAVRIS_API_NICENESS of the gateway (default: its setting, 10)")
     p.add_argument("--client-niceness", type=int, default=19,
@@ -265,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
 
         phases = []
         loads = []
-        for name in ("idle", "load", "idle", "load", "idle"):
+        for name in ["idle", "load"] * args.load_phases + ["idle"]:
             t0 = time.time()
             if name == "load":
                 cpu0, client0 = _cpu_s(api_pid), time.process_time()
@@ -287,6 +290,12 @@ def main(argv: list[str] | None = None) -> int:
                   if ph["phase"] == "load" and ph["env_steps_per_s"]]
         base = statistics.mean(idle) if idle else None
         under = statistics.mean(loaded) if loaded else None
+        # Each load phase against the mean of the idle phases on either side of it: the
+        # background load of a shared machine drifts, and neighbours see the same drift.
+        rates = [ph["env_steps_per_s"] for ph in phases]
+        per_phase = [round(1 - rates[i] / statistics.mean((rates[i - 1], rates[i + 1])), 3)
+                     for i in range(1, len(rates) - 1, 2)
+                     if rates[i] and rates[i - 1] and rates[i + 1]]
         result = {
             "benchmark": "api",
             "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
@@ -301,6 +310,9 @@ def main(argv: list[str] | None = None) -> int:
                          "load_env_steps_per_s": round(under, 1) if under else None,
                          "slowdown_fraction": round(1 - under / base, 3)
                          if base and under else None,
+                         "slowdown_fraction_per_load_phase": per_phase,
+                         "slowdown_fraction_median": round(statistics.median(per_phase), 3)
+                         if per_phase else None,
                          "target_slowdown_fraction": 0.10},
         }
         httpx.post(f"{stack.url}/runs/{run_id}/stop", timeout=30)
