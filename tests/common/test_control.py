@@ -261,3 +261,29 @@ def test_run_request_validation(bad):
     data = {"scenario": SCENARIO, "algorithm": "ddqn", "episodes": 2, **bad}
     with pytest.raises(ValueError):
         RunRequest.model_validate(data)
+
+
+def test_node_options_take_max_runs_from_the_setting_and_the_flag(monkeypatch):
+    from uavris_common.control import node_options
+
+    monkeypatch.setenv("UAVRIS_MAX_RUNS", "3")
+    assert node_options("sim", ["--node-id", "s1"])[2:] == ("s1", 3)
+    assert node_options("sim", ["--node-id", "s1", "--max-runs", "2"])[3] == 2
+    monkeypatch.delenv("UAVRIS_MAX_RUNS")
+    assert node_options("agent", ["--node-id", "a1"])[3] == 1
+
+
+@pytest.mark.parametrize("env, argv, needle", [
+    ({"UAVRIS_MAX_RUNS": "0"}, [], "max_runs"),
+    ({"UAVRIS_MAX_RUNS": "many"}, [], "max_runs"),
+    ({}, ["--max-runs", "0"], "--max-runs must be >= 1"),
+    ({}, ["--node-id", "../x"], "node_id"),
+])
+def test_node_options_refuse_bad_values_with_exit_2(monkeypatch, capsys, env, argv, needle):
+    from uavris_common.control import node_options
+
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    with pytest.raises(SystemExit) as exc:
+        node_options("sim", argv)
+    assert exc.value.code == 2 and needle in capsys.readouterr().err

@@ -877,40 +877,54 @@ def write_json_atomic(path: Any, data: Any) -> None:
     os.replace(tmp, path)
 
 
-def serve_node(node_cls: type[RunNode], argv: list[str] | None = None) -> int:
-    """Shared main of the sim and agent nodes: settings from UAVRIS_*, run until
-    SIGTERM/SIGINT, then stop the runs cleanly."""
+def node_options(kind: str, argv: list[str] | None = None):
+    """The command line and ``UAVRIS_*`` settings of a node, checked: returns
+    ``(args, settings, node_id, max_runs)``; a bad value exits with status 2 and a
+    message that names it."""
     import argparse
-    import signal
 
     from .settings import Settings
 
-    kind = node_cls.kind
     parser = argparse.ArgumentParser(prog=f"uavris {kind}",
                                      description=f"Run a {kind} node (settings: UAVRIS_* "
                                                  f"environment variables).")
     parser.add_argument("--node-id", help="node id (default: UAVRIS_NODE_ID or a random one)")
-    parser.add_argument("--max-runs", type=int, default=1, help="runs served at once")
+    parser.add_argument("--max-runs", type=int, default=None,
+                        help="runs served at once (default: UAVRIS_MAX_RUNS or 1)")
     parser.add_argument("--health-file", help="file touched every second while healthy")
     parser.add_argument("--exit-with-parent", action="store_true",
                         help="stop when the parent process goes away (used by uavris up)")
     args = parser.parse_args(argv)
-    settings = Settings()
-    logging.basicConfig(level=settings.log_level,
-                        format=f"%(asctime)s {kind} %(levelname)s %(name)s: %(message)s")
+    try:
+        settings = Settings()
+    except ValueError as exc:  # pydantic's ValidationError names the UAVRIS_ setting
+        parser.error(f"bad UAVRIS_* setting: {exc}")
+    max_runs = settings.max_runs if args.max_runs is None else args.max_runs
     try:
         node_id = validate_id(node_id_for(kind, args.node_id or settings.node_id), "node_id")
-        if args.max_runs < 1:
-            raise ValueError(f"--max-runs must be >= 1, got {args.max_runs}")
+        if max_runs < 1:
+            raise ValueError(f"--max-runs must be >= 1, got {max_runs}")
     except ValueError as exc:
         parser.error(str(exc))
+    return args, settings, node_id, max_runs
+
+
+def serve_node(node_cls: type[RunNode], argv: list[str] | None = None) -> int:
+    """Shared main of the sim and agent nodes: settings from UAVRIS_*, run until
+    SIGTERM/SIGINT, then stop the runs cleanly."""
+    import signal
+
+    kind = node_cls.kind
+    args, settings, node_id, max_runs = node_options(kind, argv)
+    logging.basicConfig(level=settings.log_level,
+                        format=f"%(asctime)s {kind} %(levelname)s %(name)s: %(message)s")
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     parent = os.getppid()
     bus = open_bus(settings)
     try:
-        node = node_cls(bus, node_id, settings.data_dir, max_runs=args.max_runs,
+        node = node_cls(bus, node_id, settings.data_dir, max_runs=max_runs,
                         health_file=args.health_file)
         node.start()
         while not stop.wait(0.5):

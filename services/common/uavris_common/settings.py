@@ -58,6 +58,7 @@ class Settings(BaseSettings):
     # machine the simulator/agent loop then wins the CPU over dashboard polling. 0 = off.
     api_niceness: int = Field(10, ge=0, le=19)
     node_id: str | None = None
+    max_runs: int = Field(1, ge=1, le=64)  # runs a sim/agent node serves at once
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"] = "INFO"
 
     @field_validator("zenoh_connect", "zenoh_listen", mode="before")
