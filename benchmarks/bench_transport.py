@@ -9,7 +9,10 @@ Figures:
   ``small``: env-steps/s at B = 1, 64, 1024 (the sim's ``run_env_steps_per_s``:
   resets and end-of-episode acks included, handshake excluded);
 - the same loop without Telemetry samples (``telemetry_every=0``);
-- the same loop in-process (``SimRun`` + ``AgentRun`` joined by ``train.drive``);
+- the same loop in-process (``SimRun`` + ``AgentRun`` joined by ``train.drive``): no
+  telemetry and no checkpoints, so the like-for-like Zenoh figure is the one without
+  telemetry (``*_no_telemetry`` ratios); the nodes' per-episode sim checkpoint is
+  written off the critical path (``checkpoint_every`` = 10000 here);
 - each figure is the best of 2 interleaved repeats (``--quick``: 1, fewer episodes);
 - ratios: at B = 1 the transport overhead per step (1/zenoh - 1/in-process) over the
   raw RTT through the router (target <= 1.5), at B = 1024 zenoh / in-process
@@ -221,6 +224,7 @@ def main() -> None:
         twin.close()
     inproc, zenoh_sps = best["in_process"], best["zenoh"]
     overhead_us = (1 / zenoh_sps[1] - 1 / inproc[1]) * 1e6
+    overhead_nt_us = (1 / best["zenoh_no_telemetry"][1] - 1 / inproc[1]) * 1e6
     result = {
         "benchmark": "transport",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
@@ -238,6 +242,8 @@ def main() -> None:
             "b1_transport_overhead_us": overhead_us,
             "b1_overhead_over_rtt": overhead_us / rtt_router["median_us"],
             "b1_overhead_over_rtt_target": 1.5,
+            "b1_no_telemetry_overhead_us": overhead_nt_us,
+            "b1_no_telemetry_overhead_over_rtt": overhead_nt_us / rtt_router["median_us"],
             "b64_zenoh_over_in_process": zenoh_sps[64] / inproc[64],
             "b1024_zenoh_over_in_process": zenoh_sps[1024] / inproc[1024],
             "b1024_no_telemetry_over_in_process":

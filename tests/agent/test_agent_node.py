@@ -303,3 +303,50 @@ def test_main_refuses_zero_threads(monkeypatch, capsys):
     with pytest.raises(SystemExit) as exc:
         node_module.main(["--threads", "0"])
     assert exc.value.code == 2 and "--threads must be >= 1" in capsys.readouterr().err
+
+
+# --- both real nodes on one bus: the callback hot path and its re-entrant fallback -----
+
+@pytest.mark.parametrize("threaded", [True, False])
+def test_real_sim_and_agent_nodes_complete_a_run_on_any_bus(tmp_path, threaded):
+    """Threaded bus: Actions/States are answered in the delivery callbacks (the zenoh
+    case). Synchronous bus: every publish delivers in the publisher's thread, so a
+    callback that publishes re-enters the other node's callback: those deliveries go
+    to the worker threads instead (no recursion, no deadlock), with the same result."""
+    from uavris_sim.node import SimNode
+
+    net = InMemoryNetwork(threaded=threaded)
+    sim_node = SimNode(InMemoryBus(net), "s1", tmp_path, status_period_s=0.1)
+    agent_node = AgentNode(InMemoryBus(net), "a1", tmp_path, status_period_s=0.1)
+    sim_node.start()
+    agent_node.start()
+    c = RunController(InMemoryBus(net), control_timeout_s=5)
+    try:
+        c.wait_for_nodes(1, 1, 10)
+        req = request("r1", algorithm="random", options={}, episodes=3, num_envs=3,
+                      checkpoint_every=2)
+        c.start_run(req)
+        outcome = c.wait_run("r1", 40)
+        assert outcome.state == "completed", outcome.reason
+        sim_w, agent_w = sim_node.runs["r1"], agent_node.runs["r1"]
+        assert sim_w.counters == {"malformed_actions": 0, "stale_actions": 0,
+                                  "rerequests": 0}
+        assert agent_w.counters == {"malformed_states": 0, "stale_states": 0,
+                                    "duplicate_states": 0}
+        assert agent_w.agent.env_steps == 3 * 20 * 3
+        assert len(read_metrics(run_dir(tmp_path, "r1") / "metrics.csv")) == 3
+        # sim checkpoints: 2 (paired with the agent's, written before the State that
+        # completes it) and the latest, 3 (written after the State went out)
+        assert sorted(p.name for p in (run_dir(tmp_path, "r1") / "sim").iterdir()) == \
+            ["000002.npz", "000003.npz"]
+        # the in-process reference: same episodes, same rewards
+        ref_sim = SimRun(SMALL, 3, 0, 3)
+        ref = AgentRun(ref_sim.spec(), "random", {}, 0)
+        from uavris_agent.train import drive
+        drive(ref_sim, ref, ref_sim.start())
+        rows = read_metrics(run_dir(tmp_path, "r1") / "metrics.csv")
+        assert [r["reward"] for r in rows] == [w["reward"] for w in ref.metrics]
+    finally:
+        c.close()
+        sim_node.shutdown(timeout_s=5)
+        agent_node.shutdown(timeout_s=5)

@@ -153,3 +153,31 @@ def test_queue_subscription_drops_oldest_or_newest():
     assert oldest.qsize() == 0
     with pytest.raises(ValueError):
         QueueSubscription(bus, "t", maxsize=0)
+
+
+def test_publisher_for_binds_one_key():
+    from uavris_common.bus import publisher_for
+
+    net = InMemoryNetwork()
+    a, b = InMemoryBus(net), InMemoryBus(net)
+    got = []
+    b.subscribe("k/x", lambda k, p: got.append((k, p)))
+    put = publisher_for(a, "k/x", reliable_block=True, express=True)
+    put(b"1")
+    put(bytearray(b"2"))
+    assert got == [("k/x", b"1"), ("k/x", b"2")]
+    with pytest.raises(ValueError):
+        publisher_for(a, "k/*", reliable_block=True)
+
+    class PlainBus:  # a Bus without publisher(): falls back to publish()
+        def __init__(self):
+            self.sent = []
+
+        def publish(self, key, payload, *, reliable_block):
+            self.sent.append((key, payload, reliable_block))
+    plain = PlainBus()
+    publisher_for(plain, "k/y", reliable_block=False)(b"3")
+    assert plain.sent == [("k/y", b"3", False)]
+    a.close()
+    with pytest.raises(RuntimeError):
+        put(b"4")

@@ -296,3 +296,63 @@ def test_control_and_status_validation():
         Status(run_id="r", node_id="n", node_kind="sim", state="exploded")
     with pytest.raises(ValueError):
         Status(run_id="r", node_id="n", node_kind="sim", state="idle", counters={"x": -1})
+
+
+# --- hand-written header checks (the binary hot path skips pydantic) -------------------
+
+@pytest.mark.parametrize("patch,match", [
+    ({"info": [1, 2]}, "info"),
+    ({"info": "x"}, "info"),
+    ({"run_id": 7}, "run_id"),
+    ({"run_id": "a" * 65}, "run_id"),
+    ({"run_id": "ok\n"}, "run_id"),
+    ({"schema_version": "1"}, "schema_version"),
+    ({"schema_version": True}, "schema_version"),
+    ({"episode": 2.5}, "episode"),
+    ({"step": None}, "step"),
+])
+def test_header_field_checks_name_the_field(patch, match):
+    with pytest.raises(MessageError, match=match):
+        decode_state(_state_payload_with(patch))
+
+
+def test_header_without_a_run_id_is_refused():
+    p = bytearray(encode_state(make_state(b=1, d=1)))
+    (hlen,) = struct.unpack_from("<I", p, 4)
+    header = json.loads(p[8:8 + hlen])
+    del header["fields"]["run_id"]
+    with pytest.raises(MessageError, match="run_id"):
+        decode_state(_payload(header, bytes(p[8 + hlen:])))
+
+
+@pytest.mark.parametrize("token", [b"NaN", b"Infinity", b"-Infinity"])
+def test_non_finite_constants_in_a_header_are_refused(token):
+    good = encode_state(make_state(b=1, d=1, info={"x": 1.5}))
+    bad = good.replace(b'"x":1.5', b'"x":' + token.ljust(3))
+    with pytest.raises(MessageError, match="finite|header"):
+        decode_state(bad)
+
+
+def test_deeply_nested_header_is_a_message_error():
+    deep = {"fields": {"info": {"a": [[[[[[[[[[0]]]]]]]]]]}}, "arrays": []}
+    payload = _payload({"fields": {}, "arrays": []})
+    nested = b"[" * 100_000 + b"]" * 100_000
+    raw = json.dumps(deep).encode().replace(b"[[[[[[[[[[0]]]]]]]]]]", nested)
+    raw += b" " * (-(8 + len(raw)) % 8)
+    with pytest.raises(MessageError):
+        decode_state(BINARY_MAGIC + struct.pack("<I", len(raw)) + raw)
+    with pytest.raises(MessageError):
+        decode_state(payload)
+
+
+def test_fast_decode_equals_validated_model():
+    """The hand-checked decode builds exactly what pydantic validation would."""
+    s = make_state(b=3, d=2, info_arrays={"energy_j": np.arange(3.0),
+                                          "satisfied": np.ones((3, 2), bool)})
+    back = decode_state(encode_state(s))
+    again = State.model_validate({k: getattr(back, k) for k in State.model_fields})
+    assert back == again == s
+    a = make_action()
+    back_a = decode_action(encode_action(a))
+    assert back_a == Action.model_validate({k: getattr(back_a, k) for k in Action.model_fields})
+    assert back_a.actions.flags.writeable

@@ -11,6 +11,11 @@ A long-running process (``uavris agent``) that takes runs through the control pr
 * a State it already answered (a re-request) gets the cached Action again: no second
   learning step; older States are counted (``stale_states``) and dropped, undecodable
   ones counted (``malformed_states``);
+* hot path: once running, a State is answered in the transport callback itself
+  (decode, act, encode, publish; then the episode-end files), under the run's lock and
+  without a thread hop; the worker thread watches stop, peer loss and peer statuses,
+  and answers a State itself only when the callback found the lock taken (a callback
+  never waits for it);
 * at every episode end it appends the metrics row to ``metrics.csv`` and publishes a
   Status with it; every ``checkpoint_every`` episodes and at the end it writes
   ``checkpoint.pt`` (the in-process trainer's format, ``sim`` left None, so
@@ -29,6 +34,7 @@ import argparse
 import json
 import logging
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -37,6 +43,7 @@ from typing import Any
 import numpy as np
 import torch
 from uavris_common import topics
+from uavris_common.bus import publisher_for
 from uavris_common.control import (
     HANDSHAKE_TIMEOUT_S,
     RunEnded,
@@ -128,8 +135,16 @@ class AgentRunWorker(RunWorker):
         self._cached: tuple[tuple[int, int], bytes] | None = None
         self._action_key = topics.action(run_id)
         self._noop: np.ndarray | None = None
+        self._put_action = publisher_for(self.bus, self._action_key, reliable_block=True,
+                                         express=True)
+        # Shared by the transport callback and the worker thread.
+        self._lock = threading.Lock()
+        self._hot = False  # States are answered in the callback (once running)
+        self._closed = False
+        self._done = False  # the run's last State was answered
+        self._error: BaseException | None = None  # raised by the callback, for the worker
         self.subscribe(topics.spec(run_id), "spec")
-        self.subscribe(topics.state(run_id), "state")
+        self._handles.append(self.bus.subscribe(topics.state(run_id), self._on_state_sample))
         self.subscribe(topics.status(run_id), "status")
         self.watch_peer()
 
@@ -238,10 +253,16 @@ class AgentRunWorker(RunWorker):
 
     # -- the loop ---------------------------------------------------------------------
     def _send(self, episode: int, step: int, actions: np.ndarray) -> None:
-        payload = encode_action(Action(run_id=self.run_id, episode=episode, step=step,
-                                       actions=actions))
+        arr = np.asarray(actions)
+        if arr.dtype == np.int64 and arr.ndim == 2 and arr.shape[0] >= 1 and arr.shape[1] >= 1:
+            # AgentRun's own (B, nb) int64 choices: no pydantic pass on the hot path
+            action = Action.model_construct(run_id=self.run_id, episode=episode, step=step,
+                                            actions=arr)
+        else:
+            action = Action(run_id=self.run_id, episode=episode, step=step, actions=arr)
+        payload = encode_action(action)
         self._cached = ((episode, step), payload)
-        self.bus.publish(self._action_key, payload, reliable_block=True)
+        self._put_action(payload)
 
     def _on_state(self, payload: bytes) -> bool:
         """Answer one State; True when the run's last episode has ended."""
@@ -258,7 +279,7 @@ class AgentRunWorker(RunWorker):
         if self._cached is not None:
             if key == self._cached[0]:  # a re-request: same answer, no second learning step
                 self.count("duplicate_states")
-                self.bus.publish(self._action_key, self._cached[1], reliable_block=True)
+                self._put_action(self._cached[1])
                 return False
             if key < self._cached[0]:
                 self.count("stale_states")
@@ -288,37 +309,80 @@ class AgentRunWorker(RunWorker):
         self.publish_status()
         return last
 
+    def _on_state_sample(self, _key: str, payload: bytes) -> None:
+        """Transport callback of the state key: answer right here, unless the run is not
+        running yet or the lock is taken (then the worker answers). A callback never
+        waits for the lock, so it can never deadlock against a publisher."""
+        if not self._hot or not self._lock.acquire(blocking=False):
+            self.post(("state", payload))
+            return
+        try:
+            self._handle_state_locked(payload)
+        finally:
+            self._lock.release()
+
+    def _handle_state(self, payload: bytes) -> None:
+        """The worker thread's way in (it may wait for the lock)."""
+        with self._lock:
+            self._handle_state_locked(payload)
+
+    def _handle_state_locked(self, payload: bytes) -> None:
+        if self._closed or self._error is not None:
+            return
+        try:
+            last = self._on_state(payload)
+        except BaseException as exc:  # noqa: BLE001 - handed to the worker thread
+            self._error = exc
+            self.post(("wake", b""))
+            return
+        if last and not self._done:
+            self._done = True
+            self.post(("wake", b""))
+
     def run(self) -> None:
         self.publish_status()
         spec = self._await_spec()
         self._build(spec)
         self.state = "running"
-        self.publish_status()  # the handshake ack
-        while True:
-            item = self.next_item(0.5)
-            if item is None:
-                continue
-            tag, payload = item
-            if tag == "spec":  # the sim did not see our ack yet: repeat it
-                self.publish_status()
-            elif tag == "status":
-                self._peer_status(payload)
-            elif tag == "state" and self._on_state(payload):
-                self.episode = self.request.episodes - 1
-                self.state = "completed"
-                self.publish_status()
-                self._linger()
-                return
+        with self._lock:
+            self._hot = True
+        try:
+            self.publish_status()  # the handshake ack
+            while True:
+                with self._lock:
+                    if self._error is not None:
+                        raise self._error
+                    if self._done:
+                        break
+                item = self.next_item(0.5)
+                if item is None:
+                    continue
+                tag, payload = item
+                if tag == "spec":  # the sim did not see our ack yet: repeat it
+                    self.publish_status()
+                elif tag == "status":
+                    self._peer_status(payload)
+                elif tag == "state":  # before the switch, or the lock was taken
+                    self._handle_state(payload)
+            self.episode = self.request.episodes - 1
+            self.state = "completed"
+            self.publish_status()
+            self._linger()
+        finally:
+            with self._lock:
+                self._hot = False
+                self._closed = True
 
     def _linger(self) -> None:
         """Answer re-requests of the last State for a while: the sim completes only when
-        it has the acknowledgement, and may ask again if it did not get it."""
+        it has the acknowledgement, and may ask again if it did not get it (the callback
+        answers them with the cached Action)."""
         deadline = time.monotonic() + min(2 * self.request.action_timeout_s + 1.0, 10.0)
         try:
             while (left := deadline - time.monotonic()) > 0:
                 item = self.next_item(left)
                 if item is not None and item[0] == "state":
-                    self._on_state(item[1])
+                    self._handle_state(item[1])
         except RunEnded:
             pass  # stopped or the sim went away: the run is complete anyway
 

@@ -15,6 +15,11 @@ Congestion control: ``publish(..., reliable_block=True)`` (State, Action, Contro
 blocks the publisher when the transmit queue is full instead of dropping - a dropped
 action would deadlock the lockstep loop. ``reliable_block=False`` (Telemetry) drops.
 
+Hot path: :func:`publisher_for` returns a ``put(payload)`` callable bound to one key
+(the key is checked once, the zenoh publisher declared once), for the lockstep State
+and Action. With ``express=True`` zenoh sends the message at once instead of batching
+it (lower latency for one message in flight, lower throughput for floods).
+
 Request/reply (run control): ``declare_queryable(key, handler)`` answers queries on a
 concrete key with ``handler(key, payload) -> bytes | None``, called on a worker thread
 owned by the bus (not the transport thread), so a handler may publish, subscribe and
@@ -42,6 +47,7 @@ log = logging.getLogger(__name__)
 SampleCallback = Callable[[str, bytes], None]
 TokenCallback = Callable[[str, bool], None]
 QueryHandler = Callable[[str, bytes], "bytes | None"]
+Put = Callable[[bytes], None]
 
 
 @runtime_checkable
@@ -80,6 +86,22 @@ class Bus(Protocol):
 
     def close(self) -> None:
         """Undeclare everything declared through this bus and disconnect. Idempotent."""
+
+
+def publisher_for(bus: Bus, key: str, *, reliable_block: bool, express: bool = False) -> Put:
+    """A ``put(payload)`` callable publishing on the concrete ``key`` of ``bus``.
+
+    Uses ``bus.publisher(...)`` when the bus has one (:class:`ZenohBus`,
+    :class:`InMemoryBus`: key checked once, no per-call lookups), else wraps ``publish``.
+    """
+    make = getattr(bus, "publisher", None)
+    if make is not None:
+        return make(key, reliable_block=reliable_block, express=express)
+    check_key(key, wildcards=False)
+
+    def put(payload: bytes) -> None:
+        bus.publish(key, payload, reliable_block=reliable_block)
+    return put
 
 
 # --- key expressions -------------------------------------------------------------------
@@ -220,7 +242,7 @@ class ZenohBus:
             raise TypeError(f"config must be Settings or zenoh.Config, got {type(config)!r}")
         self._session = zenoh.open(cfg)
         self._lock = threading.Lock()
-        self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
+        self._publishers: dict[tuple[str, bool, bool], zenoh.Publisher] = {}
         self._handles: set[_Handle] = set()
         self._closed = False
 
@@ -229,24 +251,38 @@ class ZenohBus:
         """The underlying session (for queryables and other zenoh features)."""
         return self._session
 
-    def _publisher(self, key: str, reliable_block: bool) -> zenoh.Publisher:
+    def _publisher(self, key: str, reliable_block: bool, express: bool = False) -> zenoh.Publisher:
         with self._lock:
             if self._closed:
                 raise RuntimeError("bus is closed")
-            pub = self._publishers.get((key, reliable_block))
+            pub = self._publishers.get((key, reliable_block, express))
             if pub is None:
                 pub = self._session.declare_publisher(
                     key,
                     congestion_control=(zenoh.CongestionControl.BLOCK if reliable_block
                                         else zenoh.CongestionControl.DROP),
                     reliability=zenoh.Reliability.RELIABLE,
+                    express=express,
                 )
-                self._publishers[(key, reliable_block)] = pub
+                self._publishers[(key, reliable_block, express)] = pub
             return pub
 
     def publish(self, key: str, payload: bytes, *, reliable_block: bool) -> None:
         check_key(key, wildcards=False)
         self._publisher(key, reliable_block).put(payload)
+
+    def publisher(self, key: str, *, reliable_block: bool, express: bool = False) -> Put:
+        """``put(payload)`` on ``key`` through one declared publisher (see
+        :func:`publisher_for`); raises RuntimeError once the bus is closed."""
+        check_key(key, wildcards=False)
+        pub = self._publisher(key, reliable_block, express)
+        raw_put = pub.put
+
+        def put(payload: bytes) -> None:
+            if self._closed:
+                raise RuntimeError("bus is closed")
+            raw_put(payload)
+        return put
 
     def _register(self, entity: object, undeclare: Callable[[], None]) -> _Handle:
         def release() -> None:
@@ -528,6 +564,17 @@ class InMemoryBus:
         self._check_open()
         check_key(key, wildcards=False)
         self.network.publish(key, bytes(payload))
+
+    def publisher(self, key: str, *, reliable_block: bool, express: bool = False) -> Put:
+        """``put(payload)`` on ``key`` (``reliable_block`` and ``express`` are ignored)."""
+        self._check_open()
+        check_key(key, wildcards=False)
+        network = self.network
+
+        def put(payload: bytes) -> None:
+            self._check_open()
+            network.publish(key, bytes(payload))
+        return put
 
     def subscribe(self, key_expr: str, callback: SampleCallback) -> _Handle:
         self._check_open()

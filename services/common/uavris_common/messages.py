@@ -8,7 +8,9 @@ Two encodings:
   fields and, for each array, ``[name, dtype, shape]`` in payload order. Arrays are
   raw little-endian C-order bytes, each padded with zeros to 8 bytes. Nothing is
   trusted: magic, lengths, dtypes, shapes and total size are checked before numpy
-  touches the bytes.
+  touches the bytes; the header fields and array rules of the models are then checked
+  by hand (no pydantic pass: this is the hot path of every lockstep step) and the
+  model is built with ``model_construct``.
 * **JSON** (``model_dump_json``) for everything else, and for logging States and
   Actions to MCAP.
 
@@ -464,6 +466,14 @@ class ControlReply(_Message):
         return max(self.max_runs - len(self.active_runs), 0)
 
 
+#: header scalar fields of the binary messages (everything but the arrays)
+_HEADER_FIELDS: dict[type, frozenset[str]] = {
+    State: frozenset({"schema_version", "kind", "run_id", "episode", "step", "info"}),
+    Action: frozenset({"schema_version", "kind", "run_id", "episode", "step"}),
+}
+_RUN_ID_RE = re.compile(ID_PATTERN)
+_INFO_DTYPES_BY_STR = {d.str: d for d in INFO_ARRAY_DTYPES}
+
 MODELS: dict[str, type[_Message]] = {
     "EnvSpec": EnvSpec, "State": State, "Action": Action,
     "Telemetry": Telemetry, "Status": Status, "Control": Control,
@@ -528,11 +538,28 @@ def _pad(n: int) -> int:
     return -n % _ALIGN
 
 
+def _header_fields(msg: _Message) -> dict[str, Any]:
+    """The scalar fields of a State/Action header, without a pydantic dump.
+
+    Same content and order as ``model_dump(mode="json")`` minus the arrays (the models
+    hold only JSON-native scalars there: ints, a str and, for State, a JSON dict).
+    """
+    fields: dict[str, Any] = {"schema_version": msg.schema_version, "kind": msg.kind,
+                              "run_id": msg.run_id, "episode": int(msg.episode),
+                              "step": int(msg.step)}
+    if isinstance(msg, State):
+        fields["info"] = msg.info
+    return fields
+
+
 def _encode_binary(msg: _Message) -> bytes:
     arrays = type(msg)._array_fields
     dict_field = type(msg)._array_dict_field
-    exclude = set(arrays) | ({dict_field} if dict_field else set())
-    fields = msg.model_dump(mode="json", exclude=exclude)
+    if isinstance(msg, (State, Action)):
+        fields = _header_fields(msg)
+    else:  # pragma: no cover - only State and Action are binary
+        exclude = set(arrays) | ({dict_field} if dict_field else set())
+        fields = msg.model_dump(mode="json", exclude=exclude)
     parts: list[Any] = []
     specs = []
     for name, dtype in arrays.items():
@@ -544,7 +571,8 @@ def _encode_binary(msg: _Message) -> bytes:
             arr = np.ascontiguousarray(value)
             specs.append([f"{dict_field}.{name}", arr.dtype.str, list(arr.shape)])
             parts.append(arr)
-    header = json.dumps({"fields": fields, "arrays": specs}, separators=(",", ":")).encode()
+    header = json.dumps({"fields": fields, "arrays": specs}, separators=(",", ":"),
+                        allow_nan=False).encode()
     header += b" " * _pad(_PREFIX + len(header))
     out = [BINARY_MAGIC, _LEN.pack(len(header)), header]
     for arr in parts:
@@ -553,6 +581,80 @@ def _encode_binary(msg: _Message) -> bytes:
         if pad:
             out.append(b"\0" * pad)
     return b"".join(out)
+
+
+def _no_constants(token: str) -> Any:
+    raise MessageError(f"header holds {token}: only finite numbers are allowed")
+
+
+def _uint(fields: dict[str, Any], name: str, what: str) -> int:
+    value = fields.get(name)
+    if type(value) is not int or value < 0:  # bool, float and "1" are refused (strict)
+        raise MessageError(f"invalid {what}: {name} must be an integer >= 0, got {value!r:.40}")
+    return value
+
+
+def _check_header_fields(model: type[_Message], fields: dict[str, Any]) -> dict[str, Any]:
+    """Struct-level validation of a State/Action header's scalar fields (no pydantic).
+
+    The same rules as the models (strict types, no unknown fields, run id pattern,
+    schema version, kind tag), checked by hand: this is the hot path of every step.
+    """
+    what = model.__name__
+    allowed = _HEADER_FIELDS[model]
+    unknown = set(fields) - allowed
+    if unknown:
+        raise MessageError(f"invalid {what}: extra fields not permitted: {sorted(unknown)}")
+    version = fields.get("schema_version", SCHEMA_VERSION)
+    if type(version) is not int or version != SCHEMA_VERSION:
+        raise MessageError(f"invalid {what}: schema_version must be {SCHEMA_VERSION}, "
+                           f"got {version!r:.40}")
+    kind = model.model_fields["kind"].default
+    if fields.get("kind", kind) != kind:
+        raise MessageError(f"invalid {what}: kind must be {kind!r}, "
+                           f"got {fields.get('kind')!r:.40}")
+    run_id = fields.get("run_id")
+    if type(run_id) is not str or _RUN_ID_RE.fullmatch(run_id) is None:
+        raise MessageError(f"invalid {what}: run_id must match ^{ID_PATTERN}$, "
+                           f"got {run_id!r:.80}")
+    out: dict[str, Any] = {"run_id": run_id, "episode": _uint(fields, "episode", what),
+                           "step": _uint(fields, "step", what)}
+    if model is State:
+        info = fields.get("info")
+        if info is not None and (type(info) is not dict
+                                 or not all(type(k) is str for k in info)):
+            raise MessageError(f"invalid {what}: info must be null or a JSON object")
+        out["info"] = info
+    return out
+
+
+def _check_state_arrays(arrays: dict[str, np.ndarray], extra: dict[str, np.ndarray]) -> None:
+    """State.model_validate's array rules, by hand: shapes, batch sizes, finite floats."""
+    obs = arrays["observations"]
+    if obs.ndim != 2 or obs.shape[0] < 1 or obs.shape[1] < 1:
+        raise MessageError(f"invalid State: observations must be (B>=1, obs_dim>=1), "
+                           f"got shape {obs.shape}")
+    b = obs.shape[0]
+    for name in ("rewards", "terminated", "truncated"):
+        if arrays[name].shape != (b,):
+            raise MessageError(f"invalid State: {name} must have shape ({b},), "
+                               f"got {arrays[name].shape}")
+    for name, arr in (("observations", obs), ("rewards", arrays["rewards"])):
+        if not np.isfinite(arr).all():
+            raise MessageError(f"invalid State: {name}: array contains NaN or inf")
+    for name, arr in extra.items():
+        if arr.shape[0] != b:
+            raise MessageError(f"invalid State: info_arrays[{name!r}] must have {b} rows "
+                               f"(batch first), got shape {arr.shape}")
+        if arr.dtype.kind == "f" and arr.size and not np.isfinite(arr).all():
+            raise MessageError(f"invalid State: info_arrays[{name!r}] contains NaN or inf")
+
+
+def _check_action_arrays(arrays: dict[str, np.ndarray], extra: dict[str, np.ndarray]) -> None:
+    actions = arrays["actions"]
+    if actions.ndim != 2 or actions.shape[0] < 1 or actions.shape[1] < 1:
+        raise MessageError(f"invalid Action: actions must be (B>=1, n_branches>=1), "
+                           f"got shape {actions.shape}")
 
 
 def _decode_binary(payload: Any, model: type[M]) -> M:
@@ -568,8 +670,9 @@ def _decode_binary(payload: Any, model: type[M]) -> M:
         raise MessageError(f"{name} payload: header length {hlen} does not fit "
                            f"{len(buf)} bytes")
     try:
-        header = json.loads(bytes(buf[_PREFIX:_PREFIX + hlen]).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        header = json.loads(bytes(buf[_PREFIX:_PREFIX + hlen]).decode("utf-8"),
+                            parse_constant=_no_constants)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise MessageError(f"{name} payload: header is not UTF-8 JSON ({exc})") from None
     if (not isinstance(header, dict) or set(header) != {"fields", "arrays"}
             or not isinstance(header["fields"], dict) or not isinstance(header["arrays"], list)):
@@ -585,7 +688,6 @@ def _decode_binary(payload: Any, model: type[M]) -> M:
     arrays: dict[str, np.ndarray] = {}
     extra: dict[str, np.ndarray] = {}
     offset = _PREFIX + hlen
-    allowed_extra = {d.str: d for d in INFO_ARRAY_DTYPES}
     for spec in header["arrays"]:
         if not isinstance(spec, list) or len(spec) != 3 or not isinstance(spec[0], str):
             raise MessageError(f"{name} payload: bad array entry {spec!r:.80}")
@@ -595,17 +697,17 @@ def _decode_binary(payload: Any, model: type[M]) -> M:
             if _INFO_NAME_RE.fullmatch(key) is None or key in extra \
                     or len(extra) >= MAX_INFO_ARRAYS:
                 raise MessageError(f"{name} payload: bad or repeated array entry {spec!r:.80}")
-            if dtype_str not in allowed_extra:
-                raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r} is not one of "
-                                   f"{sorted(allowed_extra)}")
-            dtype = allowed_extra[dtype_str]
+            dtype = _INFO_DTYPES_BY_STR.get(dtype_str) if isinstance(dtype_str, str) else None
+            if dtype is None:
+                raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r:.40} is not "
+                                   f"one of {sorted(_INFO_DTYPES_BY_STR)}")
             target = extra
         else:
             if aname not in expected or aname in arrays:
                 raise MessageError(f"{name} payload: bad or repeated array entry {spec!r:.80}")
             dtype = expected[aname]
             if dtype_str != dtype.str:
-                raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r}, "
+                raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r:.40}, "
                                    f"expected {dtype.str!r}")
             key, target = aname, arrays
         if (not isinstance(shape, list) or not 1 <= len(shape) <= 4
@@ -626,17 +728,19 @@ def _decode_binary(payload: Any, model: type[M]) -> M:
         # Copy: the result must not pin (or alias) the transport buffer, and must be writable.
         target[key] = raw.view(dtype).reshape(shape).copy()
         offset = end + _pad(nbytes)
-    if set(arrays) != set(expected):
+    if len(arrays) != len(expected):
         raise MessageError(f"{name} payload: arrays {sorted(arrays)}, expected "
                            f"{sorted(expected)}")
     if offset != len(buf):
         raise MessageError(f"{name} payload: {len(buf) - offset} trailing bytes")
-    if extra:
-        arrays[dict_field] = extra
-    try:
-        return model.model_validate({**fields, **arrays})
-    except ValidationError as exc:
-        raise MessageError(f"invalid {name}: {_errors(exc)}") from None
+    values = _check_header_fields(model, fields)
+    if model is State:
+        _check_state_arrays(arrays, extra)
+        values["info_arrays"] = extra
+    else:
+        _check_action_arrays(arrays, extra)
+    # Everything the model validators check was checked above: no second pass.
+    return model.model_construct(**values, **arrays)
 
 
 def _decode_guarded(payload: Any, model: type[M]) -> M:

@@ -8,6 +8,15 @@ A long-running process (``uavris sim``) that takes runs through the control prot
 2. publishes State (episode e, step k; binary, BLOCK) and waits for the Action with the
    same run, episode and step; steps ``SimRun``; publishes the next State and a
    Telemetry sample (JSON, DROP) of the logged rows;
+
+   Hot path: after the handshake the Action is handled in the transport callback
+   itself (decode, check, step, publish the next State), under the run's lock, with
+   no thread hop; the MCAP records of the step, the telemetry sample and a checkpoint
+   that no agent checkpoint depends on are written *after* the next State went out,
+   while the agent computes. The worker thread only keeps time (re-requests,
+   failure), watches stop/peer loss/peer statuses, and handles an Action itself when
+   the callback found the lock taken (never waiting for it in a transport thread;
+   e.g. a synchronous in-memory bus delivering re-entrantly) - same code, same counts;
 3. answers nothing else: Actions for another episode/step are counted
    (``stale_actions``) and dropped, undecodable ones counted (``malformed_actions``),
    logged and dropped; a missing Action is re-requested by publishing the same State
@@ -28,12 +37,14 @@ from __future__ import annotations
 import json
 import logging
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from uavris_common import topics
+from uavris_common.bus import publisher_for
 from uavris_common.config import ScenarioError, scenario_from_dict
 from uavris_common.control import (
     HANDSHAKE_TIMEOUT_S,
@@ -124,6 +135,30 @@ def load_sim_checkpoint(path: Path) -> dict[str, Any]:
 # --- one run ---------------------------------------------------------------------------
 
 
+class _DeferredSink:
+    """An ``EpisodeSink`` that records the calls and replays them on ``flush()``.
+
+    The node flushes right after publishing the State of the step, so the MCAP file
+    gets exactly the calls, in the order, the in-process trainer makes (and the record
+    arrays cannot change in between: the next step happens after the flush).
+    """
+
+    def __init__(self, sink: Any):
+        self.sink = sink
+        self._calls: list[tuple[Any, tuple]] = []
+
+    def on_step(self, record: StepRecord, actions: np.ndarray | None) -> None:
+        self._calls.append((self.sink.on_step, (record, actions)))
+
+    def on_episode_end(self, episode: int) -> None:
+        self._calls.append((self.sink.on_episode_end, (episode,)))
+
+    def flush(self) -> None:
+        calls, self._calls = self._calls, []
+        for fn, args in calls:
+            fn(*args)
+
+
 class SimRunWorker(RunWorker):
     """The simulator side of one run (see the module docstring)."""
 
@@ -153,8 +188,9 @@ class SimRunWorker(RunWorker):
                 episodes_total=request.episodes, log_envs=request.log_envs,
                 overwrite=request.resume)
         self.start_episode = int(start_episode)
+        self._sink = _DeferredSink(self.logger) if self.logger is not None else None
         self.sim = SimRun(self.scenario, request.num_envs, request.seed, request.episodes,
-                          episode_sink=self.logger)
+                          episode_sink=self._sink)
         if self.start_episode > 0:
             path = sim_checkpoint_path(self.folder, self.start_episode)
             if not path.is_file():
@@ -176,8 +212,21 @@ class SimRunWorker(RunWorker):
         self._episode_t0 = time.monotonic()
         self._episode_steps = 0
         self._reward_sum: np.ndarray | None = None
+        self._put_state = publisher_for(self.bus, self._state_key, reliable_block=True,
+                                        express=True)
+        self._put_tel = publisher_for(self.bus, self._tel_key, reliable_block=False)
+        # Lockstep state, shared by the transport callback and the worker thread.
+        self._lock = threading.Lock()
+        self._hot = False  # Actions are handled in the callback (after the handshake)
+        self._closed = False  # the run ended: callbacks do nothing
+        self._pending: tuple[StepRecord, bytes] | None = None  # the State awaiting an Action
+        self._deadline = 0.0  # re-request the pending State at this time
+        self._in_a_row = 0  # re-requests of the pending State
+        self._finished = False
+        self._error: BaseException | None = None  # raised by the callback, for the worker
+        self._deferred_checkpoint: int | None = None
         # Subscribe now (before replying ok) so nothing the agent sends is missed.
-        self.subscribe(topics.action(run_id), "action")
+        self._handles.append(self.bus.subscribe(topics.action(run_id), self._on_action_sample))
         self.subscribe(topics.status(run_id), "status")
         self.watch_peer()
 
@@ -225,7 +274,15 @@ class SimRunWorker(RunWorker):
             elif tag == "action":
                 self.count("stale_actions")  # nothing was asked yet
 
-    def _publish_record(self, rec: StepRecord) -> bytes:
+    # -- the lockstep hot path (runs under self._lock) ----------------------------------
+    def _publish_record(self, rec: StepRecord) -> None:
+        """Publish the State of ``rec`` and make it the pending one; then the step's
+        off-critical-path work: telemetry sample, MCAP records, deferred checkpoint."""
+        self.episode, self.step = rec.episode, rec.step
+        if rec.step == 0:
+            self._episode_t0 = time.monotonic()
+            self._episode_steps = 0
+            self._reward_sum = np.zeros(self.sim.num_envs)
         # Our own SimRun's arrays (dtypes fixed by the runner): no second validation on
         # the hot path; the agent's decoder checks everything anyway.
         state = State.model_construct(run_id=self.run_id, episode=rec.episode, step=rec.step,
@@ -233,53 +290,105 @@ class SimRunWorker(RunWorker):
                                       terminated=rec.terminated, truncated=rec.truncated,
                                       info_arrays=rec.info)
         payload = encode_state(state)
-        self.bus.publish(self._state_key, payload, reliable_block=True)
+        self._put_state(payload)
+        self._pending = (rec, payload)
+        self._in_a_row = 0
+        self._deadline = time.monotonic() + self._timeout_s
+        # The agent is busy with the State now: do the rest meanwhile.
         every = self.request.telemetry_every
         if every and rec.step % every == 0:
             tel = (self.logger.telemetry(rec) if self.logger is not None
                    else telemetry_message(self.run_id, rec, self.request.log_envs))
-            self.bus.publish(self._tel_key, encode_json(tel), reliable_block=False)
-        return payload
+            self._put_tel(encode_json(tel))
+        if self._sink is not None:
+            self._sink.flush()
+        if self._deferred_checkpoint is not None:
+            done, self._deferred_checkpoint = self._deferred_checkpoint, None
+            self._save_checkpoint(done)
 
-    def _await_action(self, rec: StepRecord, state_payload: bytes) -> np.ndarray:
-        """The actions answering ``rec``; re-requests and fails as documented."""
-        deadline = time.monotonic() + self._timeout_s
-        in_a_row = 0
-        while True:
-            item = self.next_item(deadline - time.monotonic())
-            if item is None:
-                if time.monotonic() < deadline:
-                    continue
-                if in_a_row >= self.request.max_rerequests:
-                    raise RunEnded("failed", f"no action for episode {rec.episode} step "
-                                             f"{rec.step} after {in_a_row} re-requests "
-                                             f"({self._timeout_s:g} s apart)")
-                in_a_row += 1
-                self.count("rerequests")
-                self.bus.publish(self._state_key, state_payload, reliable_block=True)
-                deadline = time.monotonic() + self._timeout_s
-                continue
-            tag, payload = item
-            if tag == "status":
-                self._peer_status(payload)
-                continue
-            try:
-                action = decode_action(payload)
-            except MessageError as exc:
-                self.count("malformed_actions")
-                self._log_malformed("undecodable", exc)
-                continue
-            if action.run_id != self.run_id or action.episode != rec.episode \
-                    or action.step != rec.step:
-                self.count("stale_actions")
-                continue
-            try:
-                action.check_against(self.spec)
-            except MessageError as exc:
-                self.count("malformed_actions")
-                self._log_malformed("does not fit the spec", exc)
-                continue
-            return action.actions
+    def _on_action_sample(self, _key: str, payload: bytes) -> None:
+        """Transport callback of the action key: handle the Action right here, unless the
+        run is not hot yet or the lock is taken (the worker re-requesting, or a
+        synchronous bus delivering re-entrantly): then the worker handles it. A callback
+        never waits for the lock, so it can never deadlock against a publisher."""
+        if not self._hot or not self._lock.acquire(blocking=False):
+            self.post(("action", payload))
+            return
+        try:
+            self._handle_action_locked(payload)
+        finally:
+            self._lock.release()
+
+    def _handle_action(self, payload: bytes) -> None:
+        """The worker thread's way in (it may wait for the lock)."""
+        with self._lock:
+            self._handle_action_locked(payload)
+
+    def _handle_action_locked(self, payload: bytes) -> None:
+        """Check one Action against the pending State; if it answers it, step and
+        publish the next State (or finish). Errors end the run through the worker."""
+        if self._closed or self._error is not None:
+            return
+        if self._pending is None:
+            self.count("stale_actions")  # nothing is asked (yet, or any more)
+            return
+        rec = self._pending[0]
+        try:
+            action = decode_action(payload)
+        except MessageError as exc:
+            self.count("malformed_actions")
+            self._log_malformed("undecodable", exc)
+            return
+        if action.run_id != self.run_id or action.episode != rec.episode \
+                or action.step != rec.step:
+            self.count("stale_actions")
+            return
+        try:
+            action.check_against(self.spec)
+        except MessageError as exc:
+            self.count("malformed_actions")
+            self._log_malformed("does not fit the spec", exc)
+            return
+        self._pending = None
+        try:
+            self._answered(rec, action.actions)
+        except BaseException as exc:  # noqa: BLE001 - handed to the worker thread
+            self._error = exc
+            self.post(("wake", b""))
+
+    def _answered(self, rec: StepRecord, actions: np.ndarray) -> None:
+        if rec.episode_over:  # that was the agent's acknowledgement
+            status = self.status()  # the episode's end, as it was before the next one
+            nxt = self.sim.next_episode()
+            if nxt is None:
+                self.node.bus.publish(topics.status(self.run_id), encode_json(status),
+                                      reliable_block=True)
+                self._finished = True
+                self.post(("wake", b""))
+                return
+            self._publish_record(nxt)
+            self.node.bus.publish(topics.status(self.run_id), encode_json(status),
+                                  reliable_block=True)
+            return
+        nxt = self.sim.advance(actions)
+        self._episode_steps += 1
+        self._run_steps += 1
+        self._reward_sum += nxt.rewards
+        if nxt.episode_over:
+            self._episode_ended(nxt)
+        self._publish_record(nxt)
+
+    def _rerequest(self) -> None:
+        """The pending State's time is up: publish it again, or fail the run."""
+        rec, payload = self._pending
+        if self._in_a_row >= self.request.max_rerequests:
+            raise RunEnded("failed", f"no action for episode {rec.episode} step "
+                                     f"{rec.step} after {self._in_a_row} re-requests "
+                                     f"({self._timeout_s:g} s apart)")
+        self._in_a_row += 1
+        self.count("rerequests")
+        self._put_state(payload)
+        self._deadline = time.monotonic() + self._timeout_s
 
     def _save_checkpoint(self, episodes_done: int) -> None:
         save_sim_checkpoint(sim_checkpoint_path(self.folder, episodes_done), self.sim.state_dict())
@@ -314,7 +423,12 @@ class SimRunWorker(RunWorker):
     def _episode_ended(self, rec: StepRecord) -> None:
         dt = max(time.monotonic() - self._episode_t0, 1e-9)
         done = rec.episode + 1
-        self._save_checkpoint(done)
+        if done % self.request.checkpoint_every == 0 or done >= self.request.episodes:
+            # The agent checkpoints at this boundary once it has the episode's last
+            # State: our half must be on disk before that State goes out.
+            self._save_checkpoint(done)
+        else:  # nobody resumes from here: written after the State went out
+            self._deferred_checkpoint = done
         self.metrics = {
             "episodes_done": float(done),
             "episode_reward": float(np.mean(self._reward_sum)) if self._reward_sum is not None
@@ -335,28 +449,41 @@ class SimRunWorker(RunWorker):
         self.state = "running"
         self.publish_status()
         self._run_t0 = time.monotonic()
-        rec = self.sim.start() if self.start_episode == 0 else self.sim.next_episode()
-        while rec is not None:
-            self.episode, self.step = rec.episode, rec.step
-            if rec.step == 0:
-                self._episode_t0 = time.monotonic()
-                self._episode_steps = 0
-                self._reward_sum = np.zeros(self.sim.num_envs)
-            payload = self._publish_record(rec)
-            actions = self._await_action(rec, payload)
-            if rec.episode_over:  # that was the agent's acknowledgement
-                self.publish_status()
-                rec = self.sim.next_episode()
-                continue
-            rec = self.sim.advance(actions)
-            self._episode_steps += 1
-            self._run_steps += 1
-            self._reward_sum += rec.rewards
-            if rec.episode_over:
-                self._episode_ended(rec)
+        try:
+            with self._lock:
+                first = self.sim.start() if self.start_episode == 0 else self.sim.next_episode()
+                self._hot = True
+                self._publish_record(first)
+            # From here on the callback drives the loop; this thread keeps time.
+            while True:
+                with self._lock:
+                    if self._error is not None:
+                        raise self._error
+                    if self._finished:
+                        break
+                    if time.monotonic() >= self._deadline and self._pending is not None:
+                        self._rerequest()
+                    wait = self._deadline - time.monotonic()
+                item = self.next_item(wait)  # raises RunEnded on stop or peer loss
+                if item is None:
+                    continue
+                tag, payload = item
+                if tag == "status":
+                    self._peer_status(payload)
+                elif tag == "action":  # the callback found the lock taken: handle it here
+                    self._handle_action(payload)
+        finally:
+            with self._lock:
+                self._hot = False
+                self._closed = True
         self.episode = self.request.episodes - 1
 
     def cleanup(self) -> None:
+        if self._sink is not None:
+            try:
+                self._sink.flush()  # records of a step that failed half-way
+            except Exception:  # noqa: BLE001 - keep what is on disk
+                log.exception("run %s: episode records not written", self.run_id)
         if self.logger is not None:
             self.logger.abort()  # an unfinished episode stays a recoverable .part
 
