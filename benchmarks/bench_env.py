@@ -8,7 +8,7 @@ Figures (all in one run, same machine state):
   bookkeeping) at B = 1024;
 - ratios: batched(1024) / ceiling, batched(1024) / single.
 
-Each figure is the median of ``--repeats`` timed blocks. Usage:
+Each figure is the median of ``--repeats`` timed blocks, after 0.3 s of warm-up. Usage:
     python benchmarks/bench_env.py [--scenario paper-default] [--repeats 5]
 """
 
@@ -25,8 +25,14 @@ from uavris_sim.physics import noma, oma, ris
 from uavris_sim.physics.rng import BatchRng
 
 
-def _median_rate(fn, units_per_call: int, min_time_s: float, repeats: int) -> float:
-    fn()  # warm-up
+def _median_rate(fn, units_per_call: int, min_time_s: float, repeats: int,
+                 warmup_s: float = 0.3) -> float:
+    # Warm up for a while, not one call: a cold process (heap and page tables still
+    # growing, first-use tables being built) would otherwise slow the first figure.
+    t0 = time.perf_counter()
+    fn()
+    while time.perf_counter() - t0 < warmup_s:
+        fn()
     rates = []
     for _ in range(repeats):
         n = 0

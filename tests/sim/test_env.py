@@ -90,7 +90,7 @@ def test_same_seed_same_episode(name):
 
 @pytest.mark.parametrize("name", ["paper-default", "small", "paper-3gpp", "paper-oma", "three-clusters"])
 def test_batch_row_equals_single_env(name):
-    b = 8  # paper-default: 8 x 9 links x 121 buildings takes the grid-culled LoS path
+    b = 8  # paper-default: 8 x 9 links x 121 buildings takes the precomputed LoS maps
     seed = 11
     vec = BatchedSim(name, b)
     single = [BatchedSim(name, 1) for _ in range(b)]
@@ -110,10 +110,36 @@ def test_batch_row_equals_single_env(name):
             np.testing.assert_array_equal(rv[i], rs[0])
             np.testing.assert_array_equal(iv["rates_bps"][i], is_["rates_bps"][0])
             np.testing.assert_array_equal(iv["energy_j"][i], is_["energy_j"][0])
+            for key in ("los_uav_user", "los_uav_ris", "los_ris_user", "decoding_order"):
+                if key in iv:
+                    np.testing.assert_array_equal(iv[key][i], is_[key][0], err_msg=key)
         if tv.all():
             vec.reset(None)
             for s in single:
                 s.reset(None)
+
+
+def test_large_batch_rows_equal_single_envs():
+    # B = 600: every batch-innermost array is long (SIMD loops, blocked hashing); rows are
+    # still exactly the one-row runs
+    b, seed, rows = 600, 5, (0, 257, 599)
+    vec = BatchedSim("paper-default", b)
+    single = {i: BatchedSim("paper-default", 1) for i in rows}
+    vec.reset(seed)
+    for i, s in single.items():
+        s.reset([seed + i])
+    rng = np.random.default_rng(3)
+    nvec = np.asarray(vec.action_nvec)
+    for _ in range(6):
+        acts = rng.integers(0, nvec, size=(b, len(nvec)))
+        ov, rv, _, _, iv = vec.step(acts)
+        for i, s in single.items():
+            os_, rs, _, _, is_ = s.step(acts[i : i + 1])
+            np.testing.assert_array_equal(ov[i], os_[0])
+            np.testing.assert_array_equal(rv[i], rs[0])
+            for key in ("rates_bps", "los_uav_user", "los_uav_ris", "los_ris_user",
+                        "decoding_order"):
+                np.testing.assert_array_equal(iv[key][i], is_[key][0], err_msg=key)
 
 
 def test_vector_env_autoreset_same_step():

@@ -170,3 +170,28 @@ def test_trace_interpolates_linearly_between_samples(times, frac):
     t = times[0] + frac * (times[-1] - times[0])
     np.testing.assert_allclose(tr.positions_at(t), [[3.0 * t + 1.0, -(3.0 * t + 1.0)]],
                                rtol=1e-9, atol=1e-7)
+
+
+def test_walk_folds_only_the_coordinates_past_a_wall_with_the_same_numbers():
+    # walk_unchecked applies the reflection to the coordinates past a wall only; it must give
+    # exactly the numbers of folding the whole array (the k = 0 branch elsewhere), also for
+    # steps longer than the area (several bounces) and on the walls themselves
+    from uavris_sim.physics.mobility import _reflect, walk_unchecked
+
+    rng = np.random.default_rng(12)
+    b, k = 300, 4
+    lo, hi = np.array([-5.0, 10.0]), np.array([45.0, 30.0])
+    pos = rng.uniform(lo, hi, (b, k, 2))
+    pos[:20] = np.where(rng.random((20, k, 2)) < 0.5, lo, hi)  # on the walls
+    heading = rng.uniform(-np.pi, np.pi, (b, k))
+    speed = rng.choice([0.0, 1.0, 3.0, 70.0], (b, k))  # 70 m: several bounces
+    normal = rng.standard_normal((b, k))
+    got_pos, got_heading = walk_unchecked(pos, heading, speed, 1.0, 0.3, lo, hi, normal)
+    h = heading + 0.3 * normal
+    d = np.stack([np.cos(h), np.sin(h)], axis=-1)
+    x = pos + speed[..., None] * d
+    want_pos, odd = _reflect(x, lo, hi)
+    d = np.where(odd, -d, d)
+    np.testing.assert_array_equal(got_pos, want_pos)
+    np.testing.assert_array_equal(got_heading, np.arctan2(d[..., 1], d[..., 0]))
+    assert np.all((got_pos >= lo) & (got_pos <= hi))

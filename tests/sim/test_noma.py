@@ -191,3 +191,33 @@ def test_three_clusters_match_explicit_zf_formulas():
         inter = sum(P[:, j] * G[:, b, j] for j in others)
         gamma_b = p[:, b] * G[:, b, l] / (p[:, a] * G[:, b, l] + inter + s2)
         np.testing.assert_allclose(out.sinr[:, b], gamma_b, rtol=1e-4)
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_batch_innermost_entry_matches_the_checked_kernel(fixed):
+    # noma_rates_t forms the Gram matrix along the batch; same decoding orders and SIC flags
+    # as noma_rates_bps, rates to complex64-input rounding
+    from uavris_sim.physics.noma import noma_rates_t
+
+    rng = np.random.default_rng(21)
+    b, k, m = 257, 4, 4
+    H = ((rng.standard_normal((b, k, m)) + 1j * rng.standard_normal((b, k, m))) * 1e-5).astype(
+        np.complex64)
+    H[3, 1] = H[3, 0]  # a rank-deficient row
+    H[4] = 0.0  # an all-zero row
+    p = rng.uniform(0, 1, (b, k))
+    clusters = np.stack([pair_strong_weak(rng.uniform(0, 1, (1, k)))[0] for _ in range(b)])
+    strong = rng.integers(0, 2, (b, 2)) if fixed else None
+    want = noma_rates_bps(H, p, clusters, 1e-13, 1e6, 1e6, strong)
+    got = noma_rates_t(np.ascontiguousarray(np.moveaxis(H, 0, -1)), p, clusters, 1e-13, 1e6, 1e6,
+                       strong)
+    assert np.isfinite(got.rate_bps).all() and np.isfinite(want.rate_bps).all()
+    np.testing.assert_array_equal(got.rate_bps[4], 0.0)  # nothing to serve
+    np.testing.assert_array_equal(got.strong_index, want.strong_index)
+    np.testing.assert_array_equal(got.sic_ok, want.sic_ok)
+    np.testing.assert_allclose(got.rate_bps, want.rate_bps, rtol=1e-6, atol=1e-3)
+    np.testing.assert_allclose(got.sinr, want.sinr, rtol=1e-5, atol=1e-12)
+    # each row's numbers do not depend on the batch
+    one = noma_rates_t(np.ascontiguousarray(np.moveaxis(H[7:8], 0, -1)), p[7:8], clusters[7:8],
+                       1e-13, 1e6, 1e6, None if strong is None else strong[7:8])
+    np.testing.assert_array_equal(one.rate_bps[0], got.rate_bps[7])

@@ -286,3 +286,135 @@ def test_grid_culling_on_cell_edges_and_axis_parallel_segments():
     culled = blocked_unchecked(start, end, bm, method="culled")
     np.testing.assert_array_equal(culled, flat)
     assert 0.1 < flat.mean() < 0.9
+
+
+# --- precomputed maps for links with one or two ends on a fixed plane ----------------------
+
+from uavris_sim.physics.radiomap import FixedEndMap, TwoPlaneMap, blocked_rows  # noqa: E402
+
+
+def _mixed_map():
+    """A generated city plus list boxes: lifted off the ground, taller than the UAV plane,
+    thin, and one with the fixed end on its facade."""
+    city = generate_buildings_itu_p1410(500.0, 500.0, rng=np.random.default_rng(4),
+                                        keep_out_xy_m=[(240, -10, 260, 10)])
+    extra_lo = np.array([[100.0, 100.0, 30.0], [300.0, 60.0, 0.0], [200.0, 300.0, 0.0],
+                         [262.0, 0.0, 0.0]])
+    extra_hi = np.array([[110.0, 130.0, 60.0], [310.0, 70.0, 150.0], [200.5, 340.0, 40.0],
+                         [270.0, 8.0, 35.0]])
+    return BuildingMap(np.vstack([city.lo_m, extra_lo]), np.vstack([city.hi_m, extra_hi]))
+
+
+def _grazing_points(bm, fixed, plane_z):
+    """Plane points whose segment to ``fixed`` runs exactly through a roof corner or edge
+    midpoint of some building, or lies on footprint faces and the grid lines."""
+    pts = []
+    for lo, hi in zip(bm.lo_m, bm.hi_m):
+        for x in (lo[0], hi[0], 0.5 * (lo[0] + hi[0])):
+            for y in (lo[1], hi[1], 0.5 * (lo[1] + hi[1])):
+                for z in (lo[2], hi[2]):
+                    if z == fixed[2]:
+                        continue
+                    s = (plane_z - fixed[2]) / (z - fixed[2])
+                    if s > 0:
+                        pts.append(fixed[:2] + s * (np.array([x, y]) - fixed[:2]))
+                pts.append((x, y))  # on the footprint's faces and corners
+    return np.array(pts)
+
+
+def _lattice(n=128, size=500.0):
+    e = size * np.arange(n + 1) / n
+    return np.stack(np.meshgrid(e, e, indexing="ij"), axis=-1).reshape(-1, 2)
+
+
+@pytest.mark.parametrize("fixed,plane_z,fixed_is_start", [
+    ((250.0, 0.0, 20.0), 1.5, True),     # RIS -> users (the paper-default geometry)
+    ((250.0, 0.0, 20.0), 100.0, False),  # UAV -> RIS
+    ((0.0, 250.0, 1.5), 1.5, True),      # RIS at handset height: horizontal segments
+    ((120.0, 200.0, 100.0), 100.0, False),  # RIS at UAV height
+    ((262.0, 4.0, 20.0), 1.5, True),     # on a facade (x = 262 face of a list box)
+    ((266.0, 4.0, 20.0), 1.5, True),     # inside a box: every segment starts inside
+    ((105.0, 115.0, 45.0), 100.0, True),  # inside the lifted box
+])
+def test_fixed_end_map_equals_every_pair_test(fixed, plane_z, fixed_is_start):
+    bm = _mixed_map()
+    fixed = np.array(fixed)
+    rng = np.random.default_rng(int(fixed.sum()))
+    pts = np.vstack([rng.uniform(0, 500, (3000, 2)), _lattice(),
+                     _grazing_points(bm, fixed, plane_z),
+                     [(0, 0), (500, 500), (500, 0), (fixed[0], fixed[1]), (-3.0, 20.0),
+                      (520.0, 250.0), (250.0, -1e-9)]])  # the last three: off the plane's bounds
+    for dt in DTYPES:
+        m = FixedEndMap.build(bm, fixed, plane_z, (0, 0), (500, 500), fixed_is_start, dt)
+        assert (m.status != 2).mean() > 0.5  # most cells decided without any test
+        got = m.blocked(pts)
+        s, e = m._ends(pts)
+        ref = blocked_unchecked(np.ascontiguousarray(s), np.ascontiguousarray(e), bm,
+                                dtype=dt, method="flat")
+        np.testing.assert_array_equal(got, ref)
+        inside = np.any(np.all((bm.lo_m < fixed) & (fixed < bm.hi_m), axis=1))
+        assert ref.all() if inside else 0.0 < ref.mean() < 1.0  # a real mix of cases
+
+
+def test_fixed_end_map_on_integer_geometry_matches_the_rational_reference():
+    # every overlap >= 1/144 of the segment: the exact answer is the float one
+    boxes = [((1, 1, 0), (3, 4, 5)), ((5, 0, 0), (6, 6, 2)), ((2, 6, 1), (4, 7, 3))]
+    bm = BuildingMap(np.array([b[0] for b in boxes], float), np.array([b[1] for b in boxes], float))
+    fixed = np.array([0.0, 0.0, 3.0])
+    pts = np.stack(np.meshgrid(np.arange(0, 9.0), np.arange(0, 9.0), indexing="ij"),
+                   axis=-1).reshape(-1, 2)
+    for plane_z in (0.0, 1.0, 5.0, 6.0):
+        m = FixedEndMap.build(bm, fixed, plane_z, (0, 0), (8, 8), True)
+        expected = [any(_exact_blocked(fixed, (x, y, plane_z), lo, hi) for lo, hi in boxes)
+                    for x, y in pts]
+        np.testing.assert_array_equal(m.blocked(pts), expected)
+
+
+def test_fixed_end_map_is_cached_per_geometry():
+    bm = _mixed_map()
+    a = FixedEndMap.get(bm, (250.0, 0.0, 20.0), 1.5, (0, 0), (500, 500), True)
+    assert FixedEndMap.get(bm, (250.0, 0.0, 20.0), 1.5, (0, 0), (500, 500), True) is a
+    other = BuildingMap(bm.lo_m, bm.hi_m)  # an equal map: the tables are shared
+    b = FixedEndMap.get(other, (250.0, 0.0, 20.0), 1.5, (0, 0), (500, 500), True)
+    assert b.buildings is other and b.status is a.status
+
+
+@pytest.mark.parametrize("z_lo,z_hi", [(1.5, 100.0), (0.0, 50.0), (1.5, 30.0)])
+def test_two_plane_map_equals_every_pair_test(z_lo, z_hi):
+    bm = _mixed_map()
+    rng = np.random.default_rng(int(z_hi))
+    n = 4000
+    low = rng.uniform(0, 500, (n, 2))
+    high = rng.uniform(-50, 550, (n, 2))  # the UAV end may be anywhere
+    # adversarial: users on the cell lattice and on footprint faces, the UAV straight above
+    # the user or placed so that the segment runs exactly through a roof corner / edge
+    lat = _lattice(64)
+    faces = _grazing_points(bm, np.array([0.0, 0.0, z_hi]), z_lo)
+    faces = faces[(faces >= 0).all(axis=1) & (faces <= 500).all(axis=1)]
+    extra_low = [lat, faces, low[:300]]
+    extra_high = [lat[::-1], faces[::-1], low[:300]]  # the last: d_xy = 0
+    g_low, g_high = [], []
+    for lo_b, hi_b in zip(bm.lo_m[::7], bm.hi_m[::7]):
+        for corner in ((lo_b[0], lo_b[1]), (hi_b[0], hi_b[1]), (lo_b[0], hi_b[1])):
+            if hi_b[2] <= z_lo:
+                continue
+            p = rng.uniform(0, 500, 2)
+            s = (z_hi - z_lo) / (hi_b[2] - z_lo)
+            g_low.append(p)
+            g_high.append(p + s * (np.array(corner) - p))
+    low = np.vstack([low] + extra_low + [np.array(g_low)])
+    high = np.vstack([high] + extra_high + [np.array(g_high)])
+    start = np.vstack([high.T, np.full(len(high), z_hi)])
+    end = np.vstack([low.T, np.full(len(low), z_lo)])
+    for dt in DTYPES:
+        m = TwoPlaneMap.build(bm, z_lo, z_hi, (0, 0), (500, 500), dt)
+        ref = blocked_rows(start, end, bm, dtype=dt, method="flat")
+        np.testing.assert_array_equal(m.blocked_rows(start, end), ref)
+        np.testing.assert_array_equal(m.blocked_rows(end, start, low_is_end=False),
+                                      blocked_rows(end, start, bm, dtype=dt, method="flat"))
+        assert 0.1 < ref.mean() < 0.95
+    # users off the plane's bounds take the full test
+    off = end.copy()
+    off[0, :5] = -10.0
+    np.testing.assert_array_equal(m.blocked_rows(start, off),
+                                  blocked_rows(start, off, bm, dtype=m.dtype, method="flat"))

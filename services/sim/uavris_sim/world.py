@@ -215,7 +215,8 @@ class _StepPlan:
             direct_k_lin=float(_db_to_lin(ch.direct_los_rician_k_db)),
             ris_user_k_lin=float(_db_to_lin(ch.ris_user_rician_k_db)),
             uav_ris_k_lin=float(k_ur), blocked_ris_loss_db=ch.blocked_ris_link_loss_db,
-            los_model=los_model, buildings=p.buildings,
+            los_model=los_model, buildings=p.buildings, area_min_m=p.area_min_m,
+            area_max_m=p.area_max_m,
         )
         k = p.num_users
         channel = []
@@ -317,56 +318,77 @@ class Channels:
     RIS); los_uav_user (B, K), los_uav_ris (B,), los_ris_user (B, K) bool. A pure-LoS
     UAV-RIS link is rank one, H_uav_ris = ris_response (B, N) (x) uav_factor (B, M):
     then only the factors are kept and the matrix is formed on first access.
+    The arrays are views of the batch-innermost channels ``t`` (:class:`.links.LinkChannelsT`),
+    which the hot path uses directly.
     """
 
-    __slots__ = ("h_direct", "h_ris_user", "_H", "los_uav_user", "los_uav_ris",
-                 "los_ris_user", "ris_response", "uav_factor")
+    __slots__ = ("t", "_H", "los_uav_user", "los_uav_ris", "los_ris_user")
 
-    def __init__(self, h_direct, h_ris_user, H_uav_ris, los_uav_user, los_uav_ris,
-                 los_ris_user, ris_response=None, uav_factor=None):
-        self.h_direct, self.h_ris_user, self._H = h_direct, h_ris_user, H_uav_ris
-        self.los_uav_user, self.los_uav_ris, self.los_ris_user = (
-            los_uav_user, los_uav_ris, los_ris_user)
-        self.ris_response, self.uav_factor = ris_response, uav_factor
+    def __init__(self, t: links.LinkChannelsT, plan: links.LinkPlan):
+        self.t, self._H = t, None
+        self.los_uav_user, self.los_uav_ris, self.los_ris_user = links.row_flags(plan, t)
+
+    h_direct = property(lambda self: links.batch_first(self.t.h_direct))
+    h_ris_user = property(lambda self: links.batch_first(self.t.h_ris_user))
+    ris_response = property(lambda self: links.batch_first(self.t.ris_response))
+    uav_factor = property(lambda self: links.batch_first(self.t.uav_factor))
 
     @property
     def H_uav_ris(self) -> np.ndarray | None:
-        if self._H is None and self.ris_response is not None:
-            self._H = self.ris_response[:, :, None] * self.uav_factor[:, None, :]
+        if self._H is None:
+            if self.t.H_uav_ris is not None:
+                self._H = links.batch_first(self.t.H_uav_ris)
+            elif self.t.ris_response is not None:
+                self._H = self.ris_response[:, :, None] * self.uav_factor[:, None, :]
         return self._H
 
 
-def _polar(words: np.ndarray, n_normal: int, sizes) -> tuple:
-    """(normals (B, n_normal) float64, [(magnitude, cos, sin) per scatter draw]).
+# Words per block of the polar conversion (its temporaries: ~5 numbers per word).
+_POLAR_BLOCK = 32768
 
-    words: a fused draw whose first n_normal columns are normals, then the scatter draws
-    of the given sizes. Row results do not depend on how the columns are grouped.
+
+def _polar_t(words_t: np.ndarray, n_normal: int, sizes) -> tuple:
+    """(normals (n_normal, B) float64, [(magnitude, cos, sin) (n, B) per scatter draw]).
+
+    words_t: a fused batch-innermost draw whose first n_normal rows are normals, then the
+    scatter draws of the given sizes: every block is a contiguous row range, so one pass
+    converts them all.
     """
     edges = list(itertools.accumulate(sizes, initial=n_normal))
-    if words.shape[0] == 1:  # one row: every slice is contiguous, one pass suffices
-        magnitude, phase = polar_from_words(words[:, : edges[-1]])
-        cos, sin = np.cos(phase), np.sin(phase[:, n_normal:])
-        normals = magnitude[:, :n_normal] * cos[:, :n_normal]
-        blocks = [(magnitude[:, a:z], cos[:, a:z], sin[:, a - n_normal : z - n_normal])
-                  for a, z in zip(edges[:-1], edges[1:])]
-    else:  # one pass per block, so that each comes out contiguous
-        magnitude, phase = polar_from_words(words[:, :n_normal])
-        normals = magnitude * np.cos(phase)
-        blocks = []
-        for a, z in zip(edges[:-1], edges[1:]):
-            magnitude, phase = polar_from_words(words[:, a:z])
-            blocks.append((magnitude, np.cos(phase), np.sin(phase)))
+    rows, b = edges[-1], words_t.shape[1]
+    step = max(1, _POLAR_BLOCK // b)
+    if step >= rows:
+        magnitude, phase = polar_from_words(words_t[:rows])
+        cos, sin = np.cos(phase), np.sin(phase[n_normal:])
+    else:  # blocks of rows, so that the temporaries of the conversion stay in L2
+        magnitude = np.empty((rows, b), dtype=np.float32)
+        cos = np.empty((rows, b), dtype=np.float32)
+        sin = np.empty((rows - n_normal, b), dtype=np.float32)
+        for r0 in range(0, rows, step):
+            r1 = min(rows, r0 + step)
+            magnitude[r0:r1], phase = polar_from_words(words_t[r0:r1])
+            np.cos(phase, out=cos[r0:r1])
+            if r1 > n_normal:
+                lo = max(r0, n_normal)
+                np.sin(phase[lo - r0 :], out=sin[lo - n_normal : r1 - n_normal])
+    normals = magnitude[:n_normal] * cos[:n_normal]
+    blocks = [(magnitude[a:z], cos[a:z], sin[a - n_normal : z - n_normal])
+              for a, z in zip(edges[:-1], edges[1:])]
     return _SQRT2 * normals.astype(np.float64), blocks
 
 
-def _channels(uav_xy_m, user_xy_m, params: WorldParams, words, layout) -> Channels:
-    """Channels from the words of a fused draw laid out by ``layout`` (see _layout)."""
+def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=None) -> Channels:
+    """Channels from the words of a fused batch-innermost draw laid out by ``layout``."""
     _, _, cols, n_normal, n_polar = layout
-    normals, scatter = _polar(words, n_normal, params.plan.links.scatter_sizes)
-    shadow = normals[:, cols["shadow"]] if "shadow" in cols else None
-    los_u = uniform_from_words(words[:, cols["los"]]) if "los" in cols else None
-    return Channels(*links.draw_links(params.plan.links, uav_xy_m, user_xy_m, scatter,
-                                      shadow, los_u))
+    lp = params.plan.links
+    normals, scatter = polar if polar is not None else _polar_t(words_t, n_normal,
+                                                                lp.scatter_sizes)
+    shadow = normals[cols["shadow"]] if "shadow" in cols else None
+    los_u = uniform_from_words(words_t[cols["los"]]) if "los" in cols else None
+    t = links.draw_links_t(lp, np.ascontiguousarray(uav_xy_m.T),
+                           np.ascontiguousarray(user_xy_m.transpose(2, 1, 0)), scatter, shadow,
+                           los_u)
+    return Channels(t, lp)
 
 
 def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng) -> Channels:
@@ -377,9 +399,9 @@ def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng) -> Ch
     UAV-RIS (finite K only) and the RIS-user links. See :mod:`.physics.links`.
     """
     layout = params.plan.channel_draws
-    words = rng.words(layout[0], layout[1])
+    words_t = rng.words_t(layout[0], layout[1])
     return _channels(np.asarray(uav_xy_m, dtype=np.float64),
-                     np.asarray(user_xy_m, dtype=np.float64), params, words, layout)
+                     np.asarray(user_xy_m, dtype=np.float64), params, words_t, layout)
 
 
 # -- rates -----------------------------------------------------------------------
@@ -404,17 +426,43 @@ def _aligned_phase_index(ch: Channels, target_user: np.ndarray, params: WorldPar
 def combined(ch: Channels, phase_index: np.ndarray, params: WorldParams) -> np.ndarray:
     """Combined rows h_k^H = h_direct + (h_ris_user * phi) @ H_uav_ris (eqs. (7)-(8)).
 
+    (B, K, M) complex64: a view of :func:`combined_t`.
+    """
+    return links.batch_first(combined_t(ch, phase_index, params))
+
+
+def _fold_sum(x: np.ndarray) -> np.ndarray:
+    """Sum over axis 1 by halving it: elementwise adds only, so every row of the batch
+    gets the same numbers whatever the batch size (a reduction would sum a one-row
+    batch in another order)."""
+    n = x.shape[1]
+    while n > 1:
+        h = n // 2
+        y = x[:, :h] + x[:, h : 2 * h]
+        if n % 2:
+            y[:, 0] += x[:, 2 * h]
+        x, n = y, h
+    return x[:, 0]
+
+
+def combined_t(ch: Channels, phase_index: np.ndarray, params: WorldParams) -> np.ndarray:
+    """:func:`combined` batch innermost: (K, M, B) complex64.
+
     With a pure-LoS UAV-RIS link H_uav_ris = a b^T is rank one, and the product is
     ((h_ris_user * phi) . a) b^T: a dot product per user instead of a matrix product.
     """
+    t = ch.t
     if not params.has_ris:
-        return ch.h_direct
-    phi = params.plan.phi[phase_index]
-    if ch.ris_response is not None:
-        weights = phi * ch.ris_response  # (B, N)
-        s = (ch.h_ris_user * weights[:, None, :]).sum(axis=2)  # (B, K)
-        return ch.h_direct + s[:, :, None] * ch.uav_factor[:, None, :]
-    return ris.combined_channel(ch.h_direct, ch.h_ris_user, ch.H_uav_ris, phi)
+        return t.h_direct
+    phi_t = params.plan.phi.take(phase_index.T)  # (N, B)
+    if t.ris_response is not None:
+        weights = phi_t * t.ris_response  # (N, B)
+        s = _fold_sum(t.h_ris_user * weights[None])  # (K, B)
+        out = s[:, None, :] * t.uav_factor[None]
+        out += t.h_direct
+        return out
+    Hh = ris.combined_channel(ch.h_direct, ch.h_ris_user, ch.H_uav_ris, phi_t.T)
+    return np.ascontiguousarray(np.moveaxis(Hh, 0, -1))
 
 
 @dataclass(frozen=True)
@@ -426,15 +474,18 @@ class RateOutcome:
 
 
 def compute_rates(Hh, state: WorldState, params: WorldParams) -> RateOutcome:
-    return _rates(Hh, state.power_w, state.clusters, state.fixed_strong, params)
+    """Rates of combined rows Hh (B, K, M)."""
+    return _rates(np.moveaxis(Hh, 0, -1), state.power_w, state.clusters, state.fixed_strong,
+                  params)
 
 
-def _rates(Hh, power_w, clusters, fixed_strong, params: WorldParams) -> RateOutcome:
+def _rates(Hh_t, power_w, clusters, fixed_strong, params: WorldParams) -> RateOutcome:
+    """Rates from the batch-innermost combined rows Hh_t (K, M, B)."""
     if params.is_noma:
         # The world's inputs are valid by construction: the unchecked kernel.
         fixed = params.scenario.access.decoding_order == "fixed"
-        out = noma.noma_rates_unchecked(
-            Hh,
+        out = noma.noma_rates_t(
+            Hh_t,
             power_w,
             clusters,
             params.noise_w,
@@ -443,7 +494,8 @@ def _rates(Hh, power_w, clusters, fixed_strong, params: WorldParams) -> RateOutc
             strong_index=fixed_strong if fixed else None,
         )
         return RateOutcome(out.rate_bps, out.sinr, out.strong_index, out.sic_ok)
-    out = oma.oma_rates_bps(Hh, power_w, params.noise_w, params.bandwidth_hz)
+    out = oma.oma_rates_bps(links.batch_first(Hh_t), power_w, params.noise_w,
+                            params.bandwidth_hz)
     return RateOutcome(out.rate_bps, out.sinr, None, None)
 
 
@@ -514,8 +566,7 @@ def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fix
     mode = params.scenario.ris.mode
     if mode == "aligned":
         phase_index = _aligned_phase_index(ch, target_user, params)
-    Hh = combined(ch, phase_index, params)
-    rates = _rates(Hh, power_w, clusters, fixed_strong, params)
+    rates = _rates(combined_t(ch, phase_index, params), power_w, clusters, fixed_strong, params)
     power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params)
     rate = rates.rate_bps
     satisfied = rate >= params.rate_min_bps
@@ -639,8 +690,10 @@ def _apply_power_deltas(power_w, delta, params: WorldParams):
     increased = new > units
     excess = new.sum(axis=1) - levels
     if excess.max() > 0:
-        # cumulative count of increases from the last user backwards
-        undo_order = np.cumsum(increased[:, ::-1], axis=1)[:, ::-1]
+        # cumulative count of increases from the last user backwards: column i counts the
+        # increases of users >= i (an integer product, cheaper than a reversed cumsum)
+        k = increased.shape[1]
+        undo_order = increased.astype(np.int64) @ np.tril(np.ones((k, k), dtype=np.int64))
         new = new - (increased & (undo_order <= excess[:, None]))
     return new * params.power_step_w
 
@@ -666,7 +719,7 @@ def step_world(
 
     # Every random number of the slot in one hash pass (same streams as separate draws).
     sizes, columns, cols, n_normal, n_polar = plan.step_draws
-    words = rng.words(sizes, columns)
+    words = rng.words_t(sizes, columns)  # (words, B): each draw a block of rows
 
     # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
     phase_index = state.phase_index
@@ -674,8 +727,8 @@ def step_world(
         # theta_n + delta in [-1, levels]: wrap by a table (same as mod, cheaper for ints)
         phase_index = plan.phase_wrap.take(phase_index + a[:, lay.phase_slice])
     elif s.ris.mode == "random":
-        u = uniform_from_words(words[:, cols["phases"]])
-        phase_index = np.floor(u * s.ris.phase_levels).astype(np.int64)
+        u = uniform_from_words(words[cols["phases"]])
+        phase_index = np.ascontiguousarray(np.floor(u * s.ris.phase_levels).astype(np.int64).T)
 
     power_w = state.power_w
     if s.access.power_allocation == "agent":
@@ -690,15 +743,13 @@ def step_world(
         heading = state.user_heading_rad
         ch = _channels(new_uav, user_xy, params, words, plan.step_draws)
     else:
-        normals, scatter = _polar(words, n_normal, plan.links.scatter_sizes)
+        polar = _polar_t(words, n_normal, plan.links.scatter_sizes)
         user_xy, heading = mobility.walk_unchecked(
             state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
-            s.users.turn_std_rad, params.area_min_m, params.area_max_m, normals[:, cols["walk"]],
+            s.users.turn_std_rad, params.area_min_m, params.area_max_m, polar[0][cols["walk"]].T,
         )
         # 3. Channels at the new positions.
-        shadow = normals[:, cols["shadow"]] if "shadow" in cols else None
-        los_u = uniform_from_words(words[:, cols["los"]]) if "los" in cols else None
-        ch = Channels(*links.draw_links(plan.links, new_uav, user_xy, scatter, shadow, los_u))
+        ch = _channels(new_uav, user_xy, params, words, plan.step_draws, polar)
 
     # 4-5. Rates, energy, reward.
     phase_index, target, info = _evaluate(

@@ -5,8 +5,13 @@ The same physics as composing :mod:`.pathloss`, :mod:`.arrays`, :mod:`.channel` 
 for the RIS links), arranged so that a slot costs a few dozen whole-array operations
 whatever the batch size:
 
-- the 2K+1 links are rows of one (B, L, 3) pair of segment ends, so geometry, the
-  radio-map LoS test and the path loss are one pass each;
+- every array is laid out batch innermost, (..., B): each operation runs along rows of
+  B numbers (no per-row small loops, no gathers along short axes), which is what makes
+  large batches fast; :func:`draw_links` gives batch-first views of the same numbers;
+- the 2K+1 links are rows of one (3, L, B) pair of segment ends, so geometry and the
+  path loss are one pass each; the LoS test is one call for small batches, and for large
+  ones uses the precomputed radio-map accelerators of :meth:`LinkPlan.los_maps` (the
+  same booleans);
 - path loss is ``a + b log10 d`` per link (the TR 36.777 UMi-AV terms or
   ``-C0 + 10 alpha log10 d``, with the NLoS branch ``max(LoS, a' + b' log10 d)``);
 - every steering entry is ``exp(j 2 pi c)`` with ``c`` in cycles: ``m cos / 2`` for
@@ -37,6 +42,9 @@ _LN10_OVER_20 = np.log(10.0) / 20.0
 # Rows per block of the channel assembly: its ~15 temporaries of (rows, ~100) stay in L2.
 _ROW_BLOCK = 256
 _TWO_PI_F32 = np.float32(2.0 * np.pi)
+# From this many (segment, building) pairs per slot the RIS links use their fixed-end maps
+# (below it the every-pair test of all links in one call is cheaper than the lookups).
+_MAP_MIN_PAIRS = radiomap._FLAT_MAX_PAIRS
 
 
 def rician_weights(k_factor_lin: float) -> tuple[float, float]:
@@ -89,17 +97,17 @@ class LinkPlan:
     front_axis: tuple[int, float]
     # steering slots: cycles = a_coef * unit[:, a_col] + f_coef * frac[:, f_col]
     slot_a_col: np.ndarray
+    slot_a_row: np.ndarray  # the same unit-vector entries as rows axis * L + link of (3 L, B)
     slot_a_coef: np.ndarray
     slot_f_col: np.ndarray
     slot_f_coef: np.ndarray
     slot_amp_col: np.ndarray  # column of the LoS amplitude of each slot (2L = "1")
     scatter_col: np.ndarray  # column of the scatter amplitude of each scatter word (L + link)
-    ris_h_slot: np.ndarray  # (N,) slot of the horizontal factor of RIS element n (toward UAV)
-    ris_v_slot: np.ndarray  # (N,) slot of its vertical factor
-    uav_slot0: int  # first slot of the UAV factor of the UAV-RIS link
-    ru_h_slot: np.ndarray  # (K N,) slots of the RIS-user factors, user-major
-    ru_v_slot: np.ndarray
     ends_can_meet: bool  # a RIS at a handset's or the UAV's height: distances may be 0
+    z_start_m: np.ndarray | None = None  # (L,) heights of the segment ends (UAV, RIS, user)
+    z_end_m: np.ndarray | None = None
+    area_min_m: np.ndarray | None = None  # (2,) where the UAV and the users are (the maps' plane)
+    area_max_m: np.ndarray | None = None
     _templates: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -123,7 +131,8 @@ class LinkPlan:
               user_height_m, ris_position_m, wavelength_m, ris_axis_h, ris_axis_v,
               ris_normal, direct_model, carrier_ghz, c0_db, uav_user_exponent,
               uav_ris_exponent, ris_user_exponent, shadow_fading, direct_k_lin, ris_user_k_lin,
-              uav_ris_k_lin, blocked_ris_loss_db, los_model, buildings) -> "LinkPlan":
+              uav_ris_k_lin, blocked_ris_loss_db, los_model, buildings, area_min_m=None,
+              area_max_m=None) -> "LinkPlan":
         k, m, nh, nv = int(num_users), int(num_antennas), int(num_h), int(num_v)
         L = 2 * k + 1 if has_ris else k
         h = float(uav_height_m)
@@ -179,15 +188,6 @@ class LinkPlan:
                 slots(link, ih_ax, [-0.5 * ih_sign * i for i in range(nh)], False, False)
                 slots(link, iv_ax, [-0.5 * iv_sign * i for i in range(nv)], True, True)
         n = nh * nv
-        ih_n, iv_n = np.repeat(np.arange(nh), nv), np.tile(np.arange(nv), nh)  # n = ih nv + iv
-        ris_h = ris_v = ru_h = ru_v = np.zeros(0, dtype=np.intp)
-        uav0 = 0
-        if has_ris:
-            base = k * m
-            ris_h, ris_v, uav0 = base + ih_n, base + nh + iv_n, base + nh + nv
-            first = uav0 + m + (nh + nv) * np.arange(k)[:, None]
-            ru_h = (first + ih_n).ravel()
-            ru_v = (first + nh + iv_n).ravel()
         if has_ris:
             scatter = list(np.repeat(np.arange(k), m))
             if uav_ris_k_lin is not None and not np.isinf(uav_ris_k_lin):
@@ -207,84 +207,71 @@ class LinkPlan:
                                  and not np.isinf(uav_ris_k_lin)),
             front_axis=axis_index(ris_normal, "ris_normal"),
             slot_a_col=np.array(a_col, dtype=np.intp), slot_a_coef=np.array(a_coef),
+            slot_a_row=np.array([(c % 3) * L + c // 3 for c in a_col], dtype=np.intp),
             slot_f_col=np.array(f_col, dtype=np.intp), slot_f_coef=np.array(f_coef),
             slot_amp_col=np.array(amp_col, dtype=np.intp),
             scatter_col=L + np.array(scatter, dtype=np.intp),
-            ris_h_slot=ris_h.astype(np.intp), ris_v_slot=ris_v.astype(np.intp), uav_slot0=int(uav0),
-            ru_h_slot=ru_h.astype(np.intp), ru_v_slot=ru_v.astype(np.intp),
             ends_can_meet=bool(has_ris and float(ris_position_m[2]) in (float(user_height_m), h)),
+            z_start_m=np.array([h] * min(k + 1, L) + [float(ris_position_m[2])] * (L - k - 1)),
+            z_end_m=np.array([float(user_height_m)] * k
+                             + ([float(ris_position_m[2])] + [float(user_height_m)] * k
+                                if has_ris else [])),
+            area_min_m=None if area_min_m is None else np.asarray(area_min_m, dtype=np.float64),
+            area_max_m=None if area_max_m is None else np.asarray(area_max_m, dtype=np.float64),
         )
 
-    def segment_templates(self, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """(S, E) (B, L, 3) float64 with the fixed ends filled in (cached per B; copy!)."""
-        t = self._templates.get(b)
-        if t is None:
-            k, L = self.num_users, self.num_links
-            s = np.zeros((b, L, 3))
-            e = np.zeros((b, L, 3))
-            s[:, : k + 1, 2] = self.uav_height_m
-            e[:, :k, 2] = self.user_height_m
+    def los_maps(self):
+        """(UAV->user, UAV->RIS, RIS->user) radio-map accelerators (built on first use), or
+        None without a radio map. The RIS is fixed and the UAV and the users move on planes
+        of fixed height, so the RIS links are looked up on precomputed maps over the area,
+        and the UAV-user links test only their per-cell, per-direction candidates (both
+        give exactly the booleans of the segment test: :class:`.radiomap.FixedEndMap`,
+        :class:`.radiomap.TwoPlaneMap`). The RIS entries are None without a RIS.
+        """
+        if self.los_model != "radiomap" or self.area_min_m is None:
+            return None
+        maps = self._templates.get("los_maps")
+        if maps is None:
+            bm, lo, hi = self.buildings, self.area_min_m, self.area_max_m
+            uu = radiomap.TwoPlaneMap.get(bm, self.user_height_m, self.uav_height_m, lo, hi)
+            ur = ru = None
             if self.has_ris:
-                s[:, k + 1 :] = self.ris_position_m
-                e[:, k] = self.ris_position_m
-                e[:, k + 1 :, 2] = self.user_height_m
-            for a in (s, e):
-                a.setflags(write=False)
-            t = self._templates[b] = (s, e)
-        return t
+                get = radiomap.FixedEndMap.get
+                ur = get(bm, self.ris_position_m, self.uav_height_m, lo, hi, fixed_is_start=False)
+                ru = get(bm, self.ris_position_m, self.user_height_m, lo, hi, fixed_is_start=True)
+            maps = self._templates["los_maps"] = (uu, ur, ru)
+        return maps
 
 
-def _assemble(p: LinkPlan, unit_flat, frac, amp, scatter):
-    """Steering vectors and channels of some rows: (h_direct, ris_resp, uav_factor, H, h_ru).
+def _scatter_into(dst, base, block, amp):
+    """dst = base + amp |z| (cos + j sin) for one scatter draw (complex64, batch innermost).
 
-    unit_flat (b, 3L) unit vectors, frac (b, L) propagation phase in cycles, amp
-    (b, 2L + 1) amplitudes, scatter: per draw (magnitude, cos, sin) of these rows.
+    base: the LoS part (complex64, dst's shape) or None (dst already holds it);
+    block: (magnitude, cos, sin), each (n, B) float32 with n = prod(dst.shape[:-1]);
+    amp: the links' scatter amplitudes (float32), broadcastable to dst.
     """
-    b = unit_flat.shape[0]
-    k, m, L = p.num_users, p.num_antennas, p.num_links
-    cyc = unit_flat[:, p.slot_a_col] * p.slot_a_coef
-    cyc += frac[:, p.slot_f_col] * p.slot_f_coef
-    cyc -= np.rint(cyc)
-    ang = cyc.astype(np.float32)
-    ang *= _TWO_PI_F32
-    amp_slot = amp[:, p.slot_amp_col]
-    vec = np.empty(ang.shape, dtype=np.complex64)
-    np.multiply(np.cos(ang), amp_slot, out=vec.real)
-    np.multiply(np.sin(ang), amp_slot, out=vec.imag)
-
-    km = k * m
-    blocks = iter(scatter)
-    h_direct = vec[:, :km].reshape(b, k, m).copy()
-    _add_scatter(h_direct, next(blocks), amp[:, L : L + k, None], (b, k, m))
-    if not p.has_ris:
-        return h_direct, None, None, None, None
-    n = p.num_elements
-    # UPA entries as products of per-axis factors, both gathered to full length first:
-    # one contiguous multiply instead of a broadcast with a 4-long inner loop
-    ris_resp = vec[:, p.ris_h_slot]
-    ris_resp *= vec[:, p.ris_v_slot]  # (b, N)
-    uav_factor = vec[:, p.uav_slot0 : p.uav_slot0 + m]
-    H = None
-    if p.uav_ris_scatter:  # a full matrix: LoS outer product plus its scatter
-        H = ris_resp[:, :, None] * uav_factor[:, None, :]
-        _add_scatter(H, next(blocks), amp[:, L + k, None, None], (b, n, m))
-    h_ru = vec[:, p.ru_h_slot]
-    h_ru *= vec[:, p.ru_v_slot]
-    h_ru = h_ru.reshape(b, k, n)
-    _add_scatter(h_ru, next(blocks), amp[:, L + k + 1 : 2 * L, None], (b, k, n))
-    return h_direct, ris_resp, uav_factor, H, h_ru
-
-
-def _add_scatter(dst, block, amp, shape):
-    """dst += amp * |z| (cos + j sin) for one scatter draw, in place (complex64).
-
-    block: (magnitude, cos, sin), each (B, n) float32 with n = prod(shape[1:]);
-    amp: the links' scatter amplitudes, broadcastable to shape.
-    """
-    mag, cos, sin = (x.reshape(shape) for x in block)
+    mag, cos, sin = (x.reshape(dst.shape) for x in block)
     bm = mag * amp
-    dst.real += bm * cos
-    dst.imag += bm * sin
+    cos = cos * bm
+    sin = sin * bm
+    if base is None:
+        dst.real += cos
+        dst.imag += sin
+    else:
+        np.add(base.real, cos, out=dst.real)
+        np.add(base.imag, sin, out=dst.imag)
+
+
+class LinkChannelsT(NamedTuple):
+    """The channels of a slot, batch innermost (the layout of the simulator's hot path)."""
+
+    h_direct: np.ndarray  # (K, M, B) complex64, rows h_{U,k}^H
+    h_ris_user: np.ndarray | None  # (K, N, B) complex64 (0 behind the RIS)
+    H_uav_ris: np.ndarray | None  # (N, M, B) complex64; None when rank one
+    los: np.ndarray  # (L, B) bool, per link (RIS-user: LoS, in front or not)
+    in_front: np.ndarray | None  # (K, B) bool, user in front of the RIS
+    ris_response: np.ndarray | None  # (N, B): H_uav_ris = ris_response (x) uav_factor
+    uav_factor: np.ndarray | None  # (M, B)   when the UAV-RIS link is pure LoS
 
 
 class LinkChannels(NamedTuple):
@@ -298,9 +285,23 @@ class LinkChannels(NamedTuple):
     uav_factor: np.ndarray | None  # (B, M)   the UAV-RIS link is pure LoS, else None
 
 
+def batch_first(x):
+    """(..., B) -> (B, ...) view (None passes)."""
+    return None if x is None else np.moveaxis(x, -1, 0)
+
+
+def row_flags(plan: LinkPlan, t: LinkChannelsT):
+    """(los_uav_user (B, K), los_uav_ris (B,), los_ris_user (B, K)) bool views of t's flags."""
+    k = plan.num_users
+    b = t.los.shape[1]
+    if not plan.has_ris:
+        return t.los.T, np.zeros(b, dtype=bool), np.zeros((b, k), dtype=bool)
+    return t.los[:k].T, t.los[k], (t.los[k + 1 :] & t.in_front).T
+
+
 def draw_links(plan: LinkPlan, uav_xy_m, user_xy_m, scatter, shadow_normal=None,
                los_uniform=None) -> LinkChannels:
-    """All link channels of one slot (eqs. (1)-(4), (7)-(8)).
+    """All link channels of one slot (eqs. (1)-(4), (7)-(8)), batch first.
 
     uav_xy_m: (B, 2) float64, m; user_xy_m: (B, K, 2) float64, m.
     scatter: one (magnitude, cos, sin) per scatter draw, in draw order (direct, UAV-RIS
@@ -308,78 +309,130 @@ def draw_links(plan: LinkPlan, uav_xy_m, user_xy_m, scatter, shadow_normal=None,
         the polar form of the CN(0, 1) draws (see :func:`.rng.polar_from_words`).
     shadow_normal: (B, K) float64 N(0, 1), when the plan has shadow fading.
     los_uniform: (B, K) float64 U(0, 1), when the LoS model is "3gpp".
+    The arrays are views of :func:`draw_links_t`'s (the same numbers).
+    """
+    t = draw_links_t(plan, np.asarray(uav_xy_m, dtype=np.float64).T,
+                     np.asarray(user_xy_m, dtype=np.float64).transpose(2, 1, 0),
+                     [tuple(x.T for x in blk) for blk in scatter],
+                     None if shadow_normal is None else np.asarray(shadow_normal).T,
+                     None if los_uniform is None else np.asarray(los_uniform).T)
+    uu, ur, ru = row_flags(plan, t)
+    return LinkChannels(batch_first(t.h_direct), batch_first(t.h_ris_user),
+                        batch_first(t.H_uav_ris), uu, ur, ru, batch_first(t.ris_response),
+                        batch_first(t.uav_factor))
+
+
+def draw_links_t(plan: LinkPlan, uav_xy_t, user_xy_t, scatter_t, shadow_t=None,
+                 los_uniform_t=None) -> LinkChannelsT:
+    """:func:`draw_links` batch innermost: every array is (..., B).
+
+    uav_xy_t (2, B), user_xy_t (2, K, B) float64 in m; scatter_t: per draw (magnitude,
+    cos, sin), each (size, B) float32; shadow_t, los_uniform_t: (K, B) float64 or None.
+    Every operation runs along the batch (rows of B numbers, no per-row small loops), and
+    gives each row the numbers it gets in any other batch.
     """
     p = plan
-    b = uav_xy_m.shape[0]
+    b = uav_xy_t.shape[1]
     k, m, L = p.num_users, p.num_antennas, p.num_links
-    s_t, e_t = p.segment_templates(b)
-    start = s_t.copy()
-    end = e_t.copy()
-    start[:, : k + 1, :2] = uav_xy_m[:, None, :]
-    end[:, :k, :2] = user_xy_m
+    start = np.empty((3, L, b))
+    end = np.empty((3, L, b))
+    start[2] = p.z_start_m[:, None]
+    end[2] = p.z_end_m[:, None]
+    start[:2, : k + 1] = uav_xy_t[:, None, :]
+    end[:2, :k] = user_xy_t
     if p.has_ris:
-        end[:, k + 1 :, :2] = user_xy_m
+        ris_xy = p.ris_position_m[:2, None]
+        start[:2, k + 1 :] = ris_xy[:, :, None]
+        end[:2, k] = ris_xy
+        end[:2, k + 1 :] = user_xy_t
     rel = end - start
     sq = rel * rel
-    dist = np.sqrt(sq[..., 0] + sq[..., 1] + sq[..., 2])  # (B, L); faster than sum(axis=2)
+    dist = np.sqrt(sq[0] + sq[1] + sq[2])  # (L, B)
     if p.ends_can_meet:
         np.maximum(dist, 1e-9, out=dist)  # coincident ends: finite, if meaningless, numbers
-    unit = rel / dist[..., None]
+    unit = rel / dist
 
     if p.los_model == "radiomap":
-        los = ~radiomap.blocked_unchecked(start.reshape(-1, 3), end.reshape(-1, 3),
-                                          p.buildings).reshape(b, L)
+        bm = p.buildings
+        maps = p.los_maps() if b * L * bm.num_buildings > _MAP_MIN_PAIRS else None
+        if maps is None:
+            los = ~radiomap.blocked_rows(start.reshape(3, -1), end.reshape(3, -1),
+                                         bm).reshape(L, b)
+        else:  # the same booleans from the precomputed maps (LinkPlan.los_maps)
+            los = np.empty((L, b), dtype=bool)
+            los[:k] = maps[0].blocked_rows(start[:, :k].reshape(3, -1),
+                                           end[:, :k].reshape(3, -1)).reshape(k, b)
+            if p.has_ris:
+                los[k] = maps[1].blocked_xy(uav_xy_t[0], uav_xy_t[1])
+                los[k + 1 :] = maps[2].blocked_xy(user_xy_t[0].ravel(),
+                                                  user_xy_t[1].ravel()).reshape(k, b)
+            np.logical_not(los, out=los)
     else:
-        los = np.ones((b, L), dtype=bool)
+        los = np.ones((L, b), dtype=bool)
         if p.los_model == "3gpp":  # TR 36.777 eq. (2), UAV-user links only
-            d2d = np.sqrt(sq[:, :k, 0] + sq[:, :k, 1])
+            d2d = np.sqrt(sq[0, :k] + sq[1, :k])
             ratio = p.los_d1_m / np.maximum(d2d, p.los_d1_m)
             far = ratio + np.exp(-d2d / p.los_p1_m) * (1.0 - ratio)
             p_los = np.where(d2d <= p.los_d1_m, 1.0, np.clip(far, 0.0, 1.0))
-            los[:, :k] = los_uniform < p_los
+            los[:k] = los_uniform_t < p_los
 
     # large-scale loss, then the amplitudes of the LoS and scatter parts per link:
-    # amp[:, 0] = 10^(-PL/20) sqrt(K/(K+1)), amp[:, 1] = 10^(-PL/20) sqrt(1/(K+1)), amp[:, 2, 0] = 1
+    # amp[0] = 10^(-PL/20) sqrt(K/(K+1)), amp[1] = 10^(-PL/20) sqrt(1/(K+1)), amp[2L] = 1
     log_d = np.log10(dist)
-    pl = p.pl_b * log_d
-    pl += p.pl_a
-    pl_n = p.pl_b_nlos * log_d
-    pl_n += p.pl_a_nlos
+    pl = p.pl_b[:, None] * log_d
+    pl += p.pl_a[:, None]
+    pl_n = p.pl_b_nlos[:, None] * log_d
+    pl_n += p.pl_a_nlos[:, None]
     np.maximum(pl, pl_n, out=pl_n)
     pl = np.where(los, pl, pl_n)
     if p.shadow_std_db is not None:
-        pl[:, :k] += np.where(los[:, :k], *p.shadow_std_db) * shadow_normal
+        pl[:k] += np.where(los[:k], *p.shadow_std_db) * shadow_t
     pl *= -_LN10_OVER_20
-    amp = np.empty((b, 2 * L + 1), dtype=np.float32)
-    amp[:, 2 * L] = 1.0
-    amp2 = amp[:, : 2 * L].reshape(b, 2, L)
-    np.multiply(np.exp(pl).astype(np.float32)[:, None, :],
-                np.where(los[:, None, :], p.w_when_los, p.w_when_nlos), out=amp2)
+    amp = np.empty((2 * L + 1, b), dtype=np.float32)
+    amp[2 * L] = 1.0
+    amp2 = amp[: 2 * L].reshape(2, L, b)
+    np.multiply(np.exp(pl).astype(np.float32)[None],
+                np.where(los[None], p.w_when_los[:, :, None], p.w_when_nlos[:, :, None]),
+                out=amp2)
+    in_front = None
     if p.has_ris:
         axis, sign = p.front_axis
-        in_front = unit[:, k + 1 :, axis] * sign > 0.0
-        amp2[:, :, k + 1 :] *= in_front[:, None, :]
+        in_front = unit[axis, k + 1 :] * sign > 0.0
+        amp2[:, k + 1 :] *= in_front[None]
 
-    # steering vectors and channels, in row blocks that keep the temporaries in cache
+    # steering entries exp(j 2 pi c), c in cycles (module doc), one row per slot
     frac = dist * p.inv_wavelength_per_m
     frac -= np.floor(frac)
-    unit_flat = unit.reshape(b, 3 * L)
-    if b <= _ROW_BLOCK:
-        h_direct, ris_resp, uav_factor, H, h_ru = _assemble(p, unit_flat, frac, amp, scatter)
-    else:
-        parts = [_assemble(p, unit_flat[r0 : r0 + _ROW_BLOCK], frac[r0 : r0 + _ROW_BLOCK],
-                           amp[r0 : r0 + _ROW_BLOCK],
-                           [tuple(x[r0 : r0 + _ROW_BLOCK] for x in blk) for blk in scatter])
-                 for r0 in range(0, b, _ROW_BLOCK)]
-        h_direct, ris_resp, uav_factor, H, h_ru = (
-            None if parts[0][i] is None else np.concatenate([q[i] for q in parts])
-            for i in range(5))
+    cyc = unit.reshape(3 * L, b).take(p.slot_a_row, axis=0)
+    cyc *= p.slot_a_coef[:, None]
+    cyc += frac.take(p.slot_f_col, axis=0) * p.slot_f_coef[:, None]
+    cyc -= np.rint(cyc)
+    ang = cyc.astype(np.float32)
+    ang *= _TWO_PI_F32
+    amp_slot = amp.take(p.slot_amp_col, axis=0)
+    vec = np.empty(ang.shape, dtype=np.complex64)
+    np.multiply(np.cos(ang), amp_slot, out=vec.real)
+    np.multiply(np.sin(ang), amp_slot, out=vec.imag)
+
+    km = k * m
+    blocks = iter(scatter_t)
+    h_direct = np.empty((k, m, b), dtype=np.complex64)
+    _scatter_into(h_direct, vec[:km].reshape(k, m, b), next(blocks), amp[L : L + k, None, :])
     if not p.has_ris:
-        none = np.zeros((b, k), dtype=bool)
-        return LinkChannels(h_direct, None, None, los, np.zeros(b, dtype=bool), none,
-                            None, None)
+        return LinkChannelsT(h_direct, None, None, los, None, None, None)
+    nh, nv = p.num_h, p.num_v
+    n = nh * nv
+    # UPA entries as products of the per-axis factors (n = ih nv + iv), along the batch
+    ris_resp = (vec[km : km + nh, None, :] * vec[km + nh : km + nh + nv][None]).reshape(n, b)
+    u0 = km + nh + nv
+    uav_factor = vec[u0 : u0 + m]
+    H = None
+    if p.uav_ris_scatter:  # a full matrix: LoS outer product plus its scatter
+        H = ris_resp[:, None, :] * uav_factor[None]
+        _scatter_into(H, None, next(blocks), amp[L + k, None, None, :])
+    ru = vec[u0 + m :].reshape(k, nh + nv, b)
+    h_ru = (ru[:, :nh, None, :] * ru[:, None, nh:, :]).reshape(k, n, b)
+    _scatter_into(h_ru, None, next(blocks), amp[L + k + 1 : 2 * L, None, :])
     rank_one = not p.uav_ris_scatter
-    return LinkChannels(
-        h_direct, h_ru, H, los[:, :k], los[:, k], los[:, k + 1 :] & in_front,
-        ris_resp if rank_one else None, uav_factor if rank_one else None,
-    )
+    return LinkChannelsT(h_direct, h_ru, H, los, in_front, ris_resp if rank_one else None,
+                         uav_factor if rank_one else None)

@@ -102,11 +102,18 @@ def walk_unchecked(position_m, heading_rad, speed_mps, slot_s, turn_std_rad, are
     x = position_m + step[..., None] * direction
     rel = x - area_min_m
     k = rel / (area_max_m - area_min_m)
-    if k.min() >= 0.0 and k.max() < 1.0:  # nobody reaches a wall: _reflect's k = 0 branch
-        position = np.minimum(np.maximum(area_min_m + rel, area_min_m), area_max_m)
-    else:
-        position, odd = _reflect(x, area_min_m, area_max_m)
-        np.negative(direction, out=direction, where=odd)  # specular bounce: flip that component
+    # everyone as if nobody reached a wall (_reflect's k = 0 branch: the same numbers) ...
+    position = np.minimum(np.maximum(area_min_m + rel, area_min_m), area_max_m)
+    if not (k.min() >= 0.0 and k.max() < 1.0):
+        # ... then _reflect on the few coordinates past a wall (elementwise: the same numbers
+        # as on the whole array, for a fraction of the work)
+        past = np.flatnonzero((k < 0.0) | (k >= 1.0))
+        axis = past % 2
+        folded, odd = _reflect(x.reshape(-1).take(past), area_min_m.take(axis),
+                               area_max_m.take(axis))
+        position.reshape(-1).put(past, folded)
+        flip = past.compress(odd)  # specular bounce: flip that component
+        direction.reshape(-1).put(flip, -direction.reshape(-1).take(flip))
     return position, np.arctan2(direction[..., 1], direction[..., 0])
 
 

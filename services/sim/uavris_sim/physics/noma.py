@@ -257,7 +257,9 @@ def _pairs(G, p, noise, bw, orders: _Orders, per_row: bool):
     np.subtract(r0 * m1, r1 * np.conj(c), out=u[0])
     np.subtract(r1 * m0, r0 * c, out=u[1])
     q = (u * np.conj(u)).real  # |U_lj|^2 ...
-    q *= (gain / (det * det))[:, None]  # ... times g_j / det^2 = |h_b,l w_j|^2
+    # ... times g_j / det^2 = |h_b,l w_j|^2 (0 for an unservable beam, also when det
+    # underflows to 0 on an all-zero channel: not 0/0)
+    q *= np.divide(gain, det * det, out=np.zeros_like(gain), where=gain > 0.0)[:, None]
     q4 = q.reshape((4,) + q.shape[2:])  # (j, l) = (0,0), (0,1), (1,0), (1,1)
     q_own = q4[::3]
     inter = q4[2:0:-1] * (pa + pb)[::-1]  # l = 0: q[l=0, j=1], l = 1: q[l=1, j=0]
@@ -296,32 +298,14 @@ def noma_rates_unchecked(H, p, clusters, noise, bw, rmin, strong_index=None) -> 
     perm = clusters.reshape(B, K)  # cluster order -> user
     gram = gram_matrix(H[rows, perm])  # (B, K, K) in cluster order, shared by every order
     pc = p[rows, perm]
+    if L == 2:  # the paper's two clusters: closed form, batch innermost
+        G = np.ascontiguousarray(gram.reshape(B, K * K).T)
+        return _two_clusters(G, pc.T, perm, noise, bw, rmin, strong_index)
     if not isinstance(noise, float):
         noise = np.broadcast_to(noise, (B, K))[rows, perm]
     if not isinstance(bw, float):
         bw = np.broadcast_to(bw, (B, K))[rows, perm]
-    if L == 2:  # the paper's two clusters: closed form, batch innermost
-        G = np.ascontiguousarray(gram.reshape(B, K * K).T)
-        nz = noise if isinstance(noise, float) else np.ascontiguousarray(noise.T)
-        bz = bw if isinstance(bw, float) else np.ascontiguousarray(bw.T)
-        if strong_index is not None:
-            order = strong_index.astype(np.int64)
-            rate, sinr, ok = _pairs(G, pc.T, nz, bz, _orders_rows(order, L), True)
-            best_rate, best_sinr, best_ok = rate[:, 0].T, sinr[:, 0].T, ok[:, 0].T
-        else:
-            t = _tables(L)
-            rate, sinr, ok = _pairs(G, pc.T, nz, bz, t, False)  # (K, C, B)
-            if not isinstance(rmin, float):
-                rmin = np.broadcast_to(rmin, (B, K))[rows, perm].T[:, None, :]
-            key = ok.sum(axis=0) * (K + 1) + (rate >= rmin).sum(axis=0)  # (C, B)
-            keep = key == key.max(axis=0)
-            best = np.argmax(np.where(keep, rate.sum(axis=0), -np.inf), axis=0)  # (B,)
-            flat = best * B + np.arange(B)  # (order, row) -> column of the (.., C B) views
-            best_rate = rate.reshape(K, -1).take(flat, axis=1).T
-            best_sinr = sinr.reshape(K, -1).take(flat, axis=1).T
-            best_ok = ok.reshape(L, -1).take(flat, axis=1).T
-            order = t.combos[best]
-    elif strong_index is not None:
+    if strong_index is not None:
         order = strong_index.astype(np.int64)
         rate, sinr, ok = _evaluate(gram, pc, noise, bw, _orders(order[:, None, :], L), True)
         best_rate, best_sinr, best_ok = rate[:, 0], sinr[:, 0], ok[:, 0]
@@ -337,12 +321,76 @@ def noma_rates_unchecked(H, p, clusters, noise, bw, rmin, strong_index=None) -> 
         r = np.arange(B)
         best_rate, best_sinr, best_ok = rate[r, best], sinr[r, best], ok[r, best]
         order = t.combos[best]
-    # back from cluster order to user order
+    return _to_user_order(best_rate, best_sinr, order, best_ok, perm)
+
+
+def _to_user_order(best_rate, best_sinr, order, best_ok, perm) -> NomaRates:
+    """NomaRates with rate and SINR moved from cluster order back to user order."""
+    B, K = perm.shape
+    rows = np.arange(B)[:, None]
     rate_bps = np.empty((B, K))
     rate_bps[rows, perm] = best_rate
     sinr_u = np.empty((B, K))
     sinr_u[rows, perm] = best_sinr
     return NomaRates(rate_bps, sinr_u, order, best_ok)
+
+
+def noma_rates_t(H_t, p, clusters, noise, bw, rmin, strong_index=None) -> NomaRates:
+    """:func:`noma_rates_unchecked` on batch-innermost rows H_t (K, M, B).
+
+    For two clusters and scalar noise and bandwidth, the Gram matrix is formed along the
+    batch (complex128 multiply-adds over the M antennas, in order), then gathered into
+    cluster order, without a per-row product; otherwise the batch-first kernel.
+    """
+    K, M, B = H_t.shape
+    if K != 4 or not (isinstance(noise, float) and isinstance(bw, float)):
+        return noma_rates_unchecked(np.moveaxis(H_t, -1, 0), p, clusters, noise, bw, rmin,
+                                    strong_index)
+    perm = clusters.reshape(B, K)
+    perm_t = perm.T
+    H = H_t.astype(np.complex128)
+    Hc = np.conj(H)
+    G = H[:, None, 0] * Hc[None, :, 0]  # (K, K, B): G[i, j] = sum_m H[i, m] conj(H[j, m])
+    for mm in range(1, M):
+        G += H[:, None, mm] * Hc[None, :, mm]
+    # cluster order (i, j) -> flat index of (user i, user j, row) in G, and of (user, row)
+    col = np.arange(B)
+    user_row = perm_t * B + col  # (K, B)
+    idx = (perm_t * (K * B))[:, None, :] + user_row[None, :, :]
+    Gc = G.reshape(-1).take(idx.reshape(K * K, B))
+    pc_t = np.asarray(p).T.ravel().take(user_row)
+    return _two_clusters(Gc, pc_t, perm, noise, bw, rmin, strong_index)
+
+
+def _two_clusters(G, pc_t, perm, noise, bw, rmin, strong_index) -> NomaRates:
+    """Two clusters from the cluster-order Gram G (K*K, B) and powers pc_t (K, B)."""
+    B, K = perm.shape
+    L = K // 2
+    rows = np.arange(B)[:, None]
+    if not isinstance(noise, float):
+        noise = np.broadcast_to(noise, (B, K))[rows, perm]
+    if not isinstance(bw, float):
+        bw = np.broadcast_to(bw, (B, K))[rows, perm]
+    nz = noise if isinstance(noise, float) else np.ascontiguousarray(noise.T)
+    bz = bw if isinstance(bw, float) else np.ascontiguousarray(bw.T)
+    if strong_index is not None:
+        order = strong_index.astype(np.int64)
+        rate, sinr, ok = _pairs(G, pc_t, nz, bz, _orders_rows(order, L), True)
+        best_rate, best_sinr, best_ok = rate[:, 0].T, sinr[:, 0].T, ok[:, 0].T
+    else:
+        t = _tables(L)
+        rate, sinr, ok = _pairs(G, pc_t, nz, bz, t, False)  # (K, C, B)
+        if not isinstance(rmin, float):
+            rmin = np.broadcast_to(rmin, (B, K))[rows, perm].T[:, None, :]
+        key = ok.sum(axis=0) * (K + 1) + (rate >= rmin).sum(axis=0)  # (C, B)
+        keep = key == key.max(axis=0)
+        best = np.argmax(np.where(keep, rate.sum(axis=0), -np.inf), axis=0)  # (B,)
+        flat = best * B + np.arange(B)  # (order, row) -> column of the (.., C B) views
+        best_rate = rate.reshape(K, -1).take(flat, axis=1).T
+        best_sinr = sinr.reshape(K, -1).take(flat, axis=1).T
+        best_ok = ok.reshape(L, -1).take(flat, axis=1).T
+        order = t.combos[best]
+    return _to_user_order(best_rate, best_sinr, order, best_ok, perm)
 
 
 def noma_rates_bps(

@@ -6,6 +6,10 @@ an axis-aligned box, and a segment is blocked iff it runs through the box
 interior over a positive length: grazing a face, an edge or a corner, or
 starting on a facade and leaving outward, is not blocked.
 
+Links with one fixed end (the RIS) or both ends on fixed planes (UAV altitude, handset
+height) can be answered from precomputed per-cell tables (:class:`FixedEndMap`,
+:class:`TwoPlaneMap`), which return exactly the booleans of the segment test.
+
 Synthetic cities follow ITU-R P.1410 (alpha = built-up land ratio, beta =
 buildings per km^2, gamma = Rayleigh height scale; urban 0.3 / 500 / 15 m as
 in Al-Hourani, Kandeepan, Lardner, IEEE WCL 2014), built on the usual regular
@@ -260,12 +264,22 @@ def blocked_unchecked(start_m, end_m, buildings: BuildingMap, chunk: int = 32768
     and the culling only drops pairs that cannot block, so they give the same answer.
     Returns (n,) bool.
     """
+    return _blocked(start_m, end_m, buildings, chunk, dtype, method, rows=False)
+
+
+def blocked_rows(start_m, end_m, buildings: BuildingMap, chunk: int = 32768,
+                 dtype=np.float32, method: str | None = None) -> np.ndarray:
+    """:func:`blocked_unchecked` on segment ends given as (3, n) float64 rows."""
+    return _blocked(start_m, end_m, buildings, chunk, dtype, method, rows=True)
+
+
+def _blocked(start_m, end_m, buildings, chunk, dtype, method, rows):
     dtype = np.dtype(dtype)
     nb = buildings.num_buildings
-    n = start_m.shape[0]
+    n = start_m.shape[1 if rows else 0]
     if nb == 0 or n == 0:
         return np.zeros(n, dtype=bool)
-    seg = _Segments(start_m, end_m, dtype)
+    seg = _Segments(start_m, end_m, dtype, rows)
     tol = dtype.type(_T_TOLERANCE[dtype])
     if method is None:
         method = "flat" if n * nb <= _FLAT_MAX_PAIRS else "culled"
@@ -294,9 +308,10 @@ class _Segments:
     columns of an (n, 3) array.)
     """
 
-    def __init__(self, s: np.ndarray, e: np.ndarray, dtype: np.dtype):
-        s64 = np.ascontiguousarray(s.T)
-        e64 = np.ascontiguousarray(e.T)
+    def __init__(self, s: np.ndarray, e: np.ndarray, dtype: np.dtype, rows: bool = False):
+        # rows: s, e given as (3, n) rows already (else (n, 3))
+        s64 = np.ascontiguousarray(s if rows else s.T)
+        e64 = np.ascontiguousarray(e if rows else e.T)
         self.s64, self.e64, self.dtype = s64, e64, dtype
         d = e64 - s64
         d += 0.0  # -0.0 -> +0.0: a zero component then has inverse +inf
@@ -653,3 +668,479 @@ def _cells(pa, pb, qa, qb, n_p: int, n_q: int, stride_p: int, stride_q: int, emp
             np.putmask(cells[0], invalid, empty)
             np.putmask(cells[1], invalid, empty)
             yield rows, cells.astype(np.intp)
+
+
+# --- links with one fixed end: a precomputed map over the other end's plane -------------
+
+# Cells per axis of a fixed-end map (at most; fewer when the area is small).
+_FIXED_END_CELLS = 128
+# Module-level cache of fixed-end maps, keyed by the geometry (maps are rebuilt for every
+# scenario object otherwise); a few entries: one simulator uses two.
+_FIXED_END_CACHE: dict = {}
+_FIXED_END_CACHE_SIZE = 16
+
+
+@dataclass(frozen=True, eq=False)
+class FixedEndMap:
+    """LoS of the segments from a fixed point to the points of a bounded horizontal plane.
+
+    For a RIS (fixed) and a user or the UAV (moving on a plane of fixed height), every
+    cell of a grid over the plane gets, once, a status: 0 = no building can block any
+    segment to a point of the cell, 1 = every such segment is blocked, 2 = test the
+    listed candidate buildings. :meth:`blocked` then runs the exact slab test only on
+    the (segment, candidate) pairs of status-2 cells, so it returns exactly the
+    booleans of :func:`blocked_unchecked` on the same segments (see :func:`build` for
+    why the decided cells agree with the float arithmetic).
+
+    fixed_m (3,) and plane_z_m: the fixed end and the height of the moving one;
+    fixed_is_start: the orientation of the segments (the float test is evaluated in it).
+    xy_min_m, xy_max_m (2,): the plane's bounds; points outside are tested in full.
+    """
+
+    buildings: BuildingMap
+    fixed_m: np.ndarray
+    plane_z_m: float
+    fixed_is_start: bool
+    xy_min_m: np.ndarray
+    xy_max_m: np.ndarray
+    shape: tuple[int, int]
+    inv_cell_per_m: np.ndarray  # (2,) 1 / cell size
+    status: np.ndarray  # (cells,) uint8
+    cand_start: np.ndarray  # (cells + 1,) intp: CSR offsets into cand_building
+    cand_building: np.ndarray  # (entries,) intp building indices
+    dtype: np.dtype
+
+    @property
+    def num_cells(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+    @classmethod
+    def get(cls, buildings: BuildingMap, fixed_m, plane_z_m: float, xy_min_m, xy_max_m,
+            fixed_is_start: bool, dtype=np.float32) -> "FixedEndMap":
+        """The map for this geometry, built once (cached on the map and per geometry)."""
+        fixed = tuple(float(v) for v in np.asarray(fixed_m, dtype=np.float64))
+        bounds = tuple(float(v) for v in np.concatenate([np.ravel(xy_min_m), np.ravel(xy_max_m)]))
+        dtype = np.dtype(dtype)
+        local = ("fixed_end", fixed, float(plane_z_m), bounds, bool(fixed_is_start), dtype.str)
+        m = buildings._cache.get(local)
+        if m is not None:
+            return m
+        key = (buildings.lo_m.tobytes(), buildings.hi_m.tobytes()) + local
+        m = _FIXED_END_CACHE.get(key)
+        if m is None:
+            m = cls.build(buildings, np.array(fixed), float(plane_z_m), np.array(bounds[:2]),
+                          np.array(bounds[2:]), bool(fixed_is_start), dtype)
+            if len(_FIXED_END_CACHE) >= _FIXED_END_CACHE_SIZE:
+                _FIXED_END_CACHE.pop(next(iter(_FIXED_END_CACHE)))
+            _FIXED_END_CACHE[key] = m
+        else:  # same geometry, another BuildingMap object: rebind (the arrays are equal)
+            m = FixedEndMap(**{**m.__dict__, "buildings": buildings})
+        buildings._cache[local] = m
+        return m
+
+    @classmethod
+    def build(cls, buildings: BuildingMap, fixed_m, plane_z_m: float, xy_min_m, xy_max_m,
+              fixed_is_start: bool, dtype=np.float32, cells: int = _FIXED_END_CELLS):
+        """Classify every cell, building by building (each pass is over all cells).
+
+        With F the fixed end, C a closed cell on the plane and P in C:
+        - a building is a candidate of C when its footprint grown by a margin ``g``
+          meets the 2D convex hull of F and C (separating-axis test on the axes x, y and
+          the normals of F -> each corner of C, a superset of the hull's edge normals)
+          and the segment's height over the footprint can lie in the box's height range
+          grown by ``g`` (bounds on t from the xy distances of F to the footprint and
+          the cell);
+        - C is blocked when, for some building, the four segments F -> corner cross the
+          box shrunk by ``g`` (float64, with a positive length). The set of P whose
+          segment from F meets a convex set's interior is convex, so then every P in C
+          crosses the shrunk box, i.e. runs through the box at least ``g`` inside it.
+        ``g`` = 1e-4 x the coordinate scale + 1 mm is ~150 times the largest error of
+        the float32 test (each computed slab time is the exact one of faces and ends
+        moved by < 1e-6 x the scale), so a cell decided either way gets the same answer
+        from the float test for every point in it, and so do points a rounding away
+        from it (cell lookup).
+        """
+        lo_b, hi_b = buildings.lo_m, buildings.hi_m
+        nb = lo_b.shape[0]
+        F = np.asarray(fixed_m, dtype=np.float64)
+        x0, y0 = (float(v) for v in xy_min_m)
+        x1, y1 = (float(v) for v in xy_max_m)
+        zp = float(plane_z_m)
+        scale = max(1.0, float(np.abs(np.concatenate([lo_b.ravel(), hi_b.ravel(), F,
+                                                      [x0, x1, y0, y1, zp]])).max()))
+        g = 1e-4 * scale + 1e-3
+        nx = max(1, min(cells, int(np.ceil((x1 - x0) / (4.0 * g)))))
+        ny = max(1, min(cells, int(np.ceil((y1 - y0) / (4.0 * g)))))
+        xs = x0 + (x1 - x0) * np.arange(nx + 1) / nx  # cell edges (corner lattice)
+        ys = y0 + (y1 - y0) * np.arange(ny + 1) / ny
+        xs[-1], ys[-1] = x1, y1
+        cx0, cx1 = xs[:-1, None], xs[1:, None]  # (nx, 1)
+        cy0, cy1 = ys[None, :-1], ys[None, 1:]  # (1, ny)
+        shape = (nx, ny)
+        # hull of F and the cell: x/y ranges, and its extent along the 4 oblique axes
+        hx0, hx1 = np.minimum(cx0, F[0]), np.maximum(cx1, F[0])
+        hy0, hy1 = np.minimum(cy0, F[1]), np.maximum(cy1, F[1])
+        corners = [(cx0, cy0), (cx1, cy0), (cx0, cy1), (cx1, cy1)]
+        axes = []
+        for kx, ky in corners:
+            nxv, nyv = -(ky - F[1]), kx - F[0]  # normal of F -> corner
+            nxv, nyv = np.broadcast_to(nxv, shape), np.broadcast_to(nyv, shape)
+            proj = [F[0] * nxv + F[1] * nyv] + [qx * nxv + qy * nyv for qx, qy in corners]
+            axes.append((nxv, nyv, np.minimum.reduce(proj), np.maximum.reduce(proj)))
+        # xy distances from F to the cell, min and max
+        ddx = np.maximum(np.maximum(cx0 - F[0], F[0] - cx1), 0.0)
+        ddy = np.maximum(np.maximum(cy0 - F[1], F[1] - cy1), 0.0)
+        d_cell_min = np.sqrt(ddx * ddx + ddy * ddy)
+        fx = np.maximum(np.abs(cx0 - F[0]), np.abs(cx1 - F[0]))
+        fy = np.maximum(np.abs(cy0 - F[1]), np.abs(cy1 - F[1]))
+        d_cell_max = np.sqrt(fx * fx + fy * fy)
+        # the corner lattice as segment ends, for the blocked test
+        kx, ky = np.meshgrid(xs, ys, indexing="ij")
+        kd = np.stack([kx - F[0], ky - F[1], np.full(kx.shape, zp - F[2])])  # (3, nx+1, ny+1)
+        with np.errstate(divide="ignore"):
+            kinv = 1.0 / (kd + 0.0)
+        cand = np.zeros((nb,) + shape, dtype=bool)
+        blocked = np.zeros(shape, dtype=bool)
+        dz = zp - F[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for b in range(nb):
+                rlo, rhi = lo_b[b] - g, hi_b[b] + g  # grown box
+                c = (hx0 <= rhi[0]) & (hx1 >= rlo[0]) & (hy0 <= rhi[1]) & (hy1 >= rlo[1])
+                if not c.any():
+                    continue
+                mx, my = 0.5 * (rlo[0] + rhi[0]), 0.5 * (rlo[1] + rhi[1])
+                rx, ry = 0.5 * (rhi[0] - rlo[0]), 0.5 * (rhi[1] - rlo[1])
+                for nxv, nyv, pmin, pmax in axes:
+                    centre = mx * nxv + my * nyv
+                    half = rx * np.abs(nxv) + ry * np.abs(nyv)
+                    c &= (centre - half <= pmax) & (centre + half >= pmin)
+                # height over the footprint: t in [t_lo, t_hi] (t = 0 at F, 1 on the plane)
+                ex = max(rlo[0] - F[0], F[0] - rhi[0], 0.0)
+                ey = max(rlo[1] - F[1], F[1] - rhi[1], 0.0)
+                r_min = np.hypot(ex, ey)
+                r_max = np.hypot(max(abs(rlo[0] - F[0]), abs(rhi[0] - F[0])),
+                                 max(abs(rlo[1] - F[1]), abs(rhi[1] - F[1])))
+                t_lo = np.minimum(np.where(d_cell_max > 0, r_min / d_cell_max, 0.0), 1.0)
+                t_hi = np.where(d_cell_min > 0, np.minimum(r_max / d_cell_min, 1.0), 1.0)
+                z_a, z_b = F[2] + t_lo * dz, F[2] + t_hi * dz
+                z_min, z_max = np.minimum(z_a, z_b), np.maximum(z_a, z_b)
+                c &= (z_min <= rhi[2]) & (z_max >= rlo[2])
+                if not c.any():
+                    continue
+                cand[b] = c
+                slo, shi = lo_b[b] + g, hi_b[b] - g  # shrunk box
+                if np.any(shi <= slo):
+                    continue
+                t_in = np.zeros(kx.shape)
+                t_out = np.ones(kx.shape)
+                for a in range(3):
+                    t1 = (slo[a] - F[a]) * kinv[a]
+                    t2 = (shi[a] - F[a]) * kinv[a]
+                    t_in = np.maximum(t_in, np.minimum(t1, t2))  # NaN (in a face plane) stays
+                    t_out = np.minimum(t_out, np.maximum(t1, t2))
+                k_hit = t_out > t_in + 1e-9
+                blocked |= (c & k_hit[:-1, :-1] & k_hit[1:, :-1] & k_hit[:-1, 1:]
+                            & k_hit[1:, 1:])
+        status = np.where(blocked, 1, np.where(cand.any(axis=0), 2, 0)).astype(np.uint8).ravel()
+        test = cand.reshape(nb, -1) & (status == 2)
+        counts = test.sum(axis=0)
+        start = np.zeros(nx * ny + 1, dtype=np.intp)
+        np.cumsum(counts, out=start[1:])
+        cand_building = np.nonzero(test.T)[1].astype(np.intp)  # cell-major
+        for a in (status, start, cand_building):
+            a.setflags(write=False)
+        return cls(buildings, F, zp, bool(fixed_is_start), np.array([x0, y0]),
+                   np.array([x1, y1]), shape,
+                   np.array([nx / (x1 - x0), ny / (y1 - y0)]), status, start, cand_building,
+                   np.dtype(dtype))
+
+    def blocked(self, moving_xy_m: np.ndarray) -> np.ndarray:
+        """(n,) bool for the segments between the fixed end and (x, y, plane_z) points.
+
+        moving_xy_m: (n, 2) float64. Equals :func:`blocked_unchecked` on the same
+        segments (same orientation, same dtype).
+        """
+        xy = np.asarray(moving_xy_m, dtype=np.float64)
+        return self.blocked_xy(np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]))
+
+    def blocked_xy(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        """:meth:`blocked` with the moving ends as two (n,) float64 rows."""
+        n = x_m.shape[0]
+        nx, ny = self.shape
+        (x0, y0), (x1, y1) = self.xy_min_m.tolist(), self.xy_max_m.tolist()
+        if n == 0:
+            return np.zeros(0, dtype=bool)
+        if min(x_m.min() - x0, y_m.min() - y0, x1 - x_m.max(), y1 - y_m.max()) < 0.0:
+            inside = (x_m >= x0) & (x_m <= x1) & (y_m >= y0) & (y_m <= y1)
+            out = np.zeros(n, dtype=bool)  # outside the plane's bounds: tested in full
+            out[inside] = self.blocked_xy(x_m[inside], y_m[inside])
+            rest = np.flatnonzero(~inside)
+            s, e = self._ends(np.stack([x_m[rest], y_m[rest]], axis=1))
+            out[rest] = blocked_unchecked(s, e, self.buildings, dtype=self.dtype)
+            return out
+        inv_x, inv_y = self.inv_cell_per_m.tolist()
+        ix = x_m - x0
+        ix *= inv_x
+        np.floor(ix, out=ix)
+        np.minimum(ix, nx - 1.0, out=ix)  # a point on the far edge
+        iy = y_m - y0
+        iy *= inv_y
+        np.floor(iy, out=iy)
+        np.minimum(iy, ny - 1.0, out=iy)
+        ix *= ny
+        ix += iy
+        idx = ix.astype(np.intp)
+        status = self.status.take(idx)
+        out = status == 1
+        rows = np.flatnonzero(status == 2)
+        if rows.size == 0:
+            return out
+        cells = idx.take(rows)
+        first = self.cand_start.take(cells)
+        counts = self.cand_start.take(cells + 1) - first
+        # pair j of row r: candidate first[r] + j
+        pair_row = np.repeat(np.arange(rows.size), counts)
+        offset = np.cumsum(counts) - counts
+        pair_entry = np.arange(pair_row.size) - np.repeat(offset - first, counts)
+        pair_b = self.cand_building.take(pair_entry)
+        moving = np.empty((3, rows.size))
+        moving[0] = x_m.take(rows)
+        moving[1] = y_m.take(rows)
+        moving[2] = self.plane_z_m
+        fixed = np.broadcast_to(self.fixed_m[:, None], moving.shape)
+        s, e = (fixed, moving) if self.fixed_is_start else (moving, fixed)
+        seg = _Segments(s, e, self.dtype, rows=True)
+        lo_f, hi_f = _box_faces(self.buildings, self.dtype)
+        plan = _axis_plan(seg, self.buildings)
+        with seg.quiet():
+            hit = _hits(seg.s.take(pair_row, axis=1), seg.inv.take(pair_row, axis=1),
+                        lo_f.take(pair_b, axis=1), hi_f.take(pair_b, axis=1), plan,
+                        self.dtype.type(_T_TOLERANCE[self.dtype]), self.dtype)
+        out[rows.take(pair_row.compress(hit))] = True  # repeated rows: still True
+        return out
+
+    def _ends(self, moving_xy_m):
+        """(start, end) (m, 3) float64 of the segments to these points, in the map's orientation."""
+        m = moving_xy_m.shape[0]
+        moving = np.empty((m, 3))
+        moving[:, :2] = moving_xy_m
+        moving[:, 2] = self.plane_z_m
+        fixed = np.broadcast_to(self.fixed_m, (m, 3))
+        return (fixed, moving) if self.fixed_is_start else (moving, fixed)
+
+
+# --- links between two planes (UAV and users): per-cell, per-direction candidate lists ----
+
+_TWO_PLANE_CELLS = 64
+_TWO_PLANE_BINS = 64
+_TWO_PLANE_CACHE: dict = {}
+# Candidates kept per (cell, direction) list; segments that need more take the full test.
+_TWO_PLANE_WIDTH = 15
+# kappa on a log scale in uint8 (a 4 MB table instead of 16 MB): level 24 log2(1 + kappa),
+# floored after a nudge of -1e-9 (entries) or +1e-9 (segments), so that kappa <= run implies
+# level(kappa) <= level(run) despite rounding; a shared level only adds candidates.
+_LEVEL_MAX = 254
+_LEVEL_NEVER = 255
+
+
+def _kappa_level(kappa: np.ndarray, nudge: float) -> np.ndarray:
+    lv = np.log2(np.minimum(kappa, 1e30) + 1.0)
+    lv *= 24.0
+    lv += nudge
+    np.floor(lv, out=lv)
+    np.clip(lv, 0.0, _LEVEL_MAX, out=lv)
+    return lv.astype(np.uint8)
+
+
+@dataclass(frozen=True, eq=False)
+class TwoPlaneMap:
+    """Candidate buildings of segments from a low plane (users) up to a high one (UAV).
+
+    A segment from P (low plane, height z_lo) to Q (high plane, z_hi) rises by
+    sigma = (z_hi - z_lo) / |Q - P|_xy per metre of ground track. A building can block it
+    only if (a) the track's direction phi lies in the building's angular interval seen from
+    P's cell, and (b) the track is still below the roof when it reaches the footprint:
+    z_lo + sigma r_min <= top, i.e. kappa = r_min / (top - z_lo) <= 1 / sigma, with r_min
+    the distance from the cell to the footprint. Footprints and tops are grown by the
+    margin of :meth:`FixedEndMap.build`, intervals padded, so both tests are conservative
+    for the float test. Per (cell, direction bin) the candidates are sorted by kappa and
+    the first few kept in a dense row of a table (kappa as a conservative uint8 level), so a
+    segment's candidates are a prefix of one row; only those pairs get the exact slab test,
+    and a segment that would need more than the row holds takes the full test: the answer
+    equals :func:`blocked_unchecked`'s. (Cells: 64 x 64 over the area, 64 direction bins;
+    built in ~1 s on first use, cached per geometry.)
+    """
+
+    buildings: BuildingMap
+    z_lo_m: float
+    z_hi_m: float
+    xy_min_m: np.ndarray
+    xy_max_m: np.ndarray
+    shape: tuple[int, int]
+    inv_cell_per_m: np.ndarray
+    bins: int
+    table_kappa: np.ndarray  # (lists, W + 1) uint8 level of kappa (_kappa_level), by list,
+    # ascending; _LEVEL_NEVER pads; column W: the level of the first entry beyond W
+    table_building: np.ndarray  # (lists, W) uint8 building of each entry (int32 if > 255)
+    dtype: np.dtype
+
+    @classmethod
+    def get(cls, buildings: BuildingMap, z_lo_m: float, z_hi_m: float, xy_min_m, xy_max_m,
+            dtype=np.float32) -> "TwoPlaneMap":
+        bounds = tuple(float(v) for v in np.concatenate([np.ravel(xy_min_m), np.ravel(xy_max_m)]))
+        dtype = np.dtype(dtype)
+        local = ("two_plane", float(z_lo_m), float(z_hi_m), bounds, dtype.str)
+        m = buildings._cache.get(local)
+        if m is not None:
+            return m
+        key = (buildings.lo_m.tobytes(), buildings.hi_m.tobytes()) + local
+        m = _TWO_PLANE_CACHE.get(key)
+        if m is None:
+            m = cls.build(buildings, float(z_lo_m), float(z_hi_m), np.array(bounds[:2]),
+                          np.array(bounds[2:]), dtype)
+            if len(_TWO_PLANE_CACHE) >= _FIXED_END_CACHE_SIZE:
+                _TWO_PLANE_CACHE.pop(next(iter(_TWO_PLANE_CACHE)))
+            _TWO_PLANE_CACHE[key] = m
+        else:
+            m = TwoPlaneMap(**{**m.__dict__, "buildings": buildings})
+        buildings._cache[local] = m
+        return m
+
+    @classmethod
+    def build(cls, buildings: BuildingMap, z_lo_m, z_hi_m, xy_min_m, xy_max_m,
+              dtype=np.float32, cells: int = _TWO_PLANE_CELLS, bins: int = _TWO_PLANE_BINS):
+        lo_b, hi_b = buildings.lo_m, buildings.hi_m
+        nb = lo_b.shape[0]
+        x0, y0 = (float(v) for v in xy_min_m)
+        x1, y1 = (float(v) for v in xy_max_m)
+        scale = max(1.0, float(np.abs(np.concatenate([lo_b.ravel(), hi_b.ravel(),
+                                                      [x0, x1, y0, y1, z_lo_m, z_hi_m]])).max()))
+        g = 1e-4 * scale + 1e-3  # the margin of FixedEndMap.build
+        nx, ny = cells, cells
+        xs = x0 + (x1 - x0) * np.arange(nx + 1) / nx
+        ys = y0 + (y1 - y0) * np.arange(ny + 1) / ny
+        xs[-1], ys[-1] = x1, y1
+        cx0, cx1 = np.repeat(xs[:-1], ny), np.repeat(xs[1:], ny)  # (cells,), cell = ix ny + iy
+        cy0, cy1 = np.tile(ys[:-1], nx), np.tile(ys[1:], nx)
+        n_cells = nx * ny
+        member = np.zeros((nb, n_cells, bins), dtype=bool)
+        kappa = np.full((n_cells, nb), np.inf)
+        width = 2.0 * np.pi / bins
+        pad = 1e-9  # rad, more than the rounding of atan2 and of the bin of a direction
+        bin_ids = np.arange(bins, dtype=np.int16)[None, :]
+        for b in range(nb):
+            top = hi_b[b, 2] + g - z_lo_m
+            if top <= 0.0:
+                continue  # the roof is below the low plane: the segment rises above it
+            # vectors from the cell to the grown footprint: the rectangle D = R - C
+            dx0, dx1 = lo_b[b, 0] - g - cx1, hi_b[b, 0] + g - cx0
+            dy0, dy1 = lo_b[b, 1] - g - cy1, hi_b[b, 1] + g - cy0
+            ex = np.maximum(np.maximum(dx0, -dx1), 0.0)
+            ey = np.maximum(np.maximum(dy0, -dy1), 0.0)
+            r_min = np.hypot(ex, ey)
+            kappa[:, b] = r_min / top
+            around = (dx0 <= 0.0) & (dx1 >= 0.0) & (dy0 <= 0.0) & (dy1 >= 0.0)
+            # angular interval of D (< pi wide when D misses the origin), around its centre
+            centre = np.arctan2(0.5 * (dy0 + dy1), 0.5 * (dx0 + dx1))
+            c, s = np.cos(centre), np.sin(centre)
+            rel = [np.arctan2(-s * qx + c * qy, c * qx + s * qy)
+                   for qx in (dx0, dx1) for qy in (dy0, dy1)]
+            a0 = centre + np.minimum.reduce(rel) - pad
+            a1 = centre + np.maximum.reduce(rel) + pad
+            b0 = np.floor((a0 + np.pi) / width).astype(np.intp)
+            b1 = np.floor((a1 + np.pi) / width).astype(np.intp)
+            span = np.where(around, bins, np.minimum(b1 - b0 + 1, bins))
+            # bins b0 .. b0 + span - 1, modulo the circle
+            first = (b0 % bins).astype(np.int16)[:, None]
+            stop = first + span.astype(np.int16)[:, None]
+            row = member[b]
+            np.greater_equal(bin_ids, first, out=row)
+            row &= bin_ids < stop
+            row |= bin_ids < stop - bins  # wrapped past the last bin
+        lst, bld = np.nonzero(member.reshape(nb, n_cells * bins).T)  # by list
+        kap = kappa[lst // bins, bld]
+        # per list, the entries by kappa; the first _TWO_PLANE_WIDTH in a dense row
+        order = np.lexsort((kap, lst))
+        lst, bld, kap = lst[order], bld[order], kap[order]
+        n_lists = n_cells * bins
+        counts = np.bincount(lst, minlength=n_lists)
+        start = np.zeros(n_lists + 1, dtype=np.intp)
+        np.cumsum(counts, out=start[1:])
+        rank = np.arange(lst.size) - start[lst]
+        width = max(1, min(_TWO_PLANE_WIDTH, int(counts.max()) if counts.size else 1))
+        table_kappa = np.full((n_lists, width + 1), _LEVEL_NEVER, dtype=np.uint8)
+        table_b = np.zeros((n_lists, width), dtype=np.uint8 if nb < 256 else np.int32)
+        fits = rank < width
+        level = _kappa_level(kap, -1e-9)  # rounded down: never fewer candidates
+        table_kappa[lst[fits], rank[fits]] = level[fits]
+        table_b[lst[fits], rank[fits]] = bld[fits]
+        nxt = rank == width  # the first entry that does not fit: its level in the last column
+        table_kappa[lst[nxt], width] = level[nxt]
+        for a in (table_kappa, table_b):
+            a.setflags(write=False)
+        return cls(buildings, float(z_lo_m), float(z_hi_m), np.array([x0, y0]),
+                   np.array([x1, y1]), (nx, ny), np.array([nx / (x1 - x0), ny / (y1 - y0)]),
+                   bins, table_kappa, table_b, np.dtype(dtype))
+
+    def blocked_rows(self, start_m: np.ndarray, end_m: np.ndarray, low_is_end: bool = True):
+        """(n,) bool for segments given as (3, n) rows, high end (UAV) first unless
+        ``low_is_end`` is False. Equals :func:`blocked_rows` on the same rows."""
+        high, low = (start_m, end_m) if low_is_end else (end_m, start_m)
+        n = start_m.shape[1]
+        (x0, y0), (x1, y1) = self.xy_min_m.tolist(), self.xy_max_m.tolist()
+        lx, ly = low[0], low[1]
+        if n == 0 or min(lx.min() - x0, ly.min() - y0, x1 - lx.max(), y1 - ly.max()) < 0.0:
+            return blocked_rows(start_m, end_m, self.buildings, dtype=self.dtype)
+        nx, ny = self.shape
+        inv_x, inv_y = self.inv_cell_per_m.tolist()
+        ix = lx - x0
+        ix *= inv_x
+        np.floor(ix, out=ix)
+        np.minimum(ix, nx - 1.0, out=ix)
+        iy = ly - y0
+        iy *= inv_y
+        np.floor(iy, out=iy)
+        np.minimum(iy, ny - 1.0, out=iy)
+        ix *= ny
+        ix += iy  # cell
+        dx = high[0] - lx
+        dy = high[1] - ly
+        phi = np.arctan2(dy, dx)
+        phi += np.pi
+        phi *= self.bins / (2.0 * np.pi)
+        np.floor(phi, out=phi)
+        np.minimum(phi, self.bins - 1.0, out=phi)  # phi = pi exactly
+        ix *= self.bins
+        ix += phi  # list index, exact in float64
+        # 1 / sigma = horizontal run per metre of rise, padded (conservative)
+        run = dx * dx
+        run += dy * dy
+        np.sqrt(run, out=run)
+        run *= (1.0 + 1e-9) / (self.z_hi_m - self.z_lo_m)
+        # the entries of the segment's list with kappa <= 1 / sigma: a prefix of its row
+        lst = ix.astype(np.intp)
+        kap = self.table_kappa.take(lst, axis=0)  # a quarter cache line per segment
+        keep = kap <= _kappa_level(run, 1e-9)[:, None]
+        width = self.table_building.shape[1]
+        more = keep[:, width]
+        out = np.zeros(n, dtype=bool)
+        if more.any():  # a longer prefix than the table holds: the full test for those
+            rest = np.flatnonzero(more)
+            out[rest] = blocked_rows(start_m.take(rest, axis=1), end_m.take(rest, axis=1),
+                                     self.buildings, dtype=self.dtype)
+            keep[rest] = False
+        flat = np.flatnonzero(keep)  # (row, column) of the table rows, flattened
+        if flat.size == 0:
+            return out
+        pair_row, pair_col = np.divmod(flat, width + 1)
+        pair_b = self.table_building.take(lst.take(pair_row) * width + pair_col)
+        seg = _Segments(start_m, end_m, self.dtype, rows=True)
+        lo_f, hi_f = _box_faces(self.buildings, self.dtype)
+        plan = _axis_plan(seg, self.buildings)
+        with seg.quiet():
+            hit = _hits(seg.s.take(pair_row, axis=1), seg.inv.take(pair_row, axis=1),
+                        lo_f.take(pair_b, axis=1), hi_f.take(pair_b, axis=1), plan,
+                        self.dtype.type(_T_TOLERANCE[self.dtype]), self.dtype)
+        out[pair_row.compress(hit)] = True
+        return out
+
