@@ -3,11 +3,13 @@
 Starts a router, a sim node, an agent node and the gateway as separate processes on
 127.0.0.1 (free ports, multicast scouting off), starts one D-DQN training run, warms it
 up, then alternates phases of ``--phase-s`` seconds: idle, load, idle, ... idle
-(``--load-phases`` load phases).
+(``--load-phases`` load phases; with ``--burn`` each is followed by idle and a control
+phase that runs a plain busy loop instead of the clients).
 In a load phase ``--clients`` concurrent clients each loop over
 ``GET /runs/{id}`` and ``GET /runs/{id}/episodes`` (at most ``--max-requests`` in all);
 p50/p99 latency and requests/s per endpoint are reported. The clients are raw
-keep-alive HTTP/1.1 connections (asyncio streams), at niceness ``--client-niceness``.
+keep-alive HTTP/1.1 connections (asyncio streams) in a child process at niceness
+``--client-niceness``, so the measuring process itself stays unloaded.
 
 Training throughput of a phase: env-steps/s from the simulator's own Status messages
 (subscribed to on Zenoh): ``(episode * slots + step) * num_envs`` against the node's
@@ -32,6 +34,7 @@ import platform
 import socket
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -220,7 +223,38 @@ async def _load(url: str, run_id: str, clients: int, duration_s: float,
     return out
 
 
+def _burn(duration_s: float, niceness: int) -> None:
+    """A busy loop in a child process for ``duration_s`` (the control phase)."""
+    code = (f"import os, time; os.setpriority(os.PRIO_PROCESS, 0, {niceness})\n"
+            f"end = time.perf_counter() + {duration_s}\n"
+            "while time.perf_counter() < end: pass")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=duration_s + 30)
+
+
+def _load_in_child(url: str, run_id: str, args) -> dict:
+    """One load phase in a child process at the clients' niceness: the measuring process
+    (its Zenoh subscriber time-stamps the run's progress) stays idle and unloaded."""
+    cmd = [sys.executable, __file__, "--load-child", url, run_id, str(args.clients),
+           str(args.phase_s), str(args.max_requests), str(args.client_niceness)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True,
+                         timeout=args.phase_s + 60)
+    return json.loads(out.stdout)
+
+
+def _load_child(url: str, run_id: str, clients: str, duration_s: str, max_requests: str,
+                niceness: str) -> int:
+    os.setpriority(os.PRIO_PROCESS, 0, max(int(niceness), os.getpriority(os.PRIO_PROCESS, 0)))
+    cpu0 = time.process_time()
+    out = asyncio.run(_load(url, run_id, int(clients), float(duration_s), int(max_requests)))
+    out["client_cpu_s"] = time.process_time() - cpu0
+    print(json.dumps(out))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--load-child"]:
+        return _load_child(*argv[1:])
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="paper-default")
     p.add_argument("--algorithm", default="ddqn")
@@ -231,6 +265,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-requests", type=int, default=200_000)
     p.add_argument("--load-phases", type=int, default=2,
                    help="load phases, each between two idle phases (default 2)")
+    p.add_argument("--burn", action="store_true",
+                   help="also run control phases: a busy loop on one core instead of the "
+                   "clients, to tell the gateway's cost from the machine's")
     p.add_argument("--api-niceness", type=int, default=None,
                    help="UAVRIS_API_NICENESS of the gateway (default: its setting, 10)")
     p.add_argument("--client-niceness", type=int, default=19,
@@ -249,9 +286,6 @@ def main(argv: list[str] | None = None) -> int:
         stack.start()
         if stack.pin:
             os.sched_setaffinity(0, {1})  # the load clients
-        # After the children are spawned (they would inherit it).
-        os.setpriority(os.PRIO_PROCESS, 0, max(args.client_niceness,
-                                                os.getpriority(os.PRIO_PROCESS, 0)))
         api_pid = next(c.proc.pid for c in stack.children if c.name == "api")
         api_niceness = os.getpriority(os.PRIO_PROCESS, api_pid)
         slots = httpx.get(f"{stack.url}/scenarios/{args.scenario}").json()[
@@ -268,18 +302,21 @@ def main(argv: list[str] | None = None) -> int:
 
         phases = []
         loads = []
-        for name in ["idle", "load"] * args.load_phases + ["idle"]:
+        kinds = ["load", "burn"] if args.burn else ["load"]
+        for name in [x for _ in range(args.load_phases) for k in kinds
+                     for x in ("idle", k)] + ["idle"]:
             t0 = time.time()
             if name == "load":
-                cpu0, client0 = _cpu_s(api_pid), time.process_time()
-                ld = asyncio.run(_load(stack.url, run_id, args.clients, args.phase_s,
-                                       args.max_requests))
+                cpu0 = _cpu_s(api_pid)
+                ld = _load_in_child(stack.url, run_id, args)
                 n = sum(ld[k]["requests"] for k in ("GET /runs/{id}", "GET /runs/{id}/episodes"))
                 ld["gateway_cpu_ms_per_request"] = round(1e3 * (_cpu_s(api_pid) - cpu0)
                                                          / max(n, 1), 2)
-                ld["client_cpu_ms_per_request"] = round(1e3 * (time.process_time() - client0)
+                ld["client_cpu_ms_per_request"] = round(1e3 * ld.pop("client_cpu_s")
                                                         / max(n, 1), 2)
                 loads.append(ld)
+            elif name == "burn":
+                _burn(args.phase_s, args.client_niceness)
             else:
                 time.sleep(args.phase_s)
             rate = progress.rate(t0, time.time())
@@ -293,15 +330,20 @@ def main(argv: list[str] | None = None) -> int:
         # Each load phase against the mean of the idle phases on either side of it: the
         # background load of a shared machine drifts, and neighbours see the same drift.
         rates = [ph["env_steps_per_s"] for ph in phases]
-        per_phase = [round(1 - rates[i] / statistics.mean((rates[i - 1], rates[i + 1])), 3)
-                     for i in range(1, len(rates) - 1, 2)
-                     if rates[i] and rates[i - 1] and rates[i + 1]]
+
+        def per_kind(kind: str) -> list[float]:
+            return [round(1 - rates[i] / statistics.mean((rates[i - 1], rates[i + 1])), 3)
+                    for i in range(1, len(rates) - 1, 2)
+                    if phases[i]["phase"] == kind and rates[i] and rates[i - 1]
+                    and rates[i + 1]]
+        per_phase = per_kind("load")
+        per_burn = per_kind("burn")
         result = {
             "benchmark": "api",
             "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                         "platform": platform.platform(), "pinned": stack.pin,
                         "gateway_niceness": api_niceness,
-                        "client_niceness": os.getpriority(os.PRIO_PROCESS, 0)},
+                        "client_niceness": args.client_niceness},
             "run": {"scenario": args.scenario, "algorithm": args.algorithm,
                     "num_envs": args.num_envs, "episode_slots": slots},
             "load": _merge_loads(loads),
@@ -313,7 +355,13 @@ def main(argv: list[str] | None = None) -> int:
                          "slowdown_fraction_per_load_phase": per_phase,
                          "slowdown_fraction_median": round(statistics.median(per_phase), 3)
                          if per_phase else None,
-                         "target_slowdown_fraction": 0.10},
+                         "target_slowdown_fraction": 0.10,
+                         # The control: a plain busy loop (one process, the clients'
+                         # niceness) instead of the HTTP load: what any work on the
+                         # other core costs the run on this machine.
+                         "burn_slowdown_fraction_per_phase": per_burn,
+                         "burn_slowdown_fraction_median": round(statistics.median(per_burn), 3)
+                         if per_burn else None},
         }
         httpx.post(f"{stack.url}/runs/{run_id}/stop", timeout=30)
         print(json.dumps(result, indent=2))

@@ -287,3 +287,27 @@ def test_node_options_refuse_bad_values_with_exit_2(monkeypatch, capsys, env, ar
     with pytest.raises(SystemExit) as exc:
         node_options("sim", argv)
     assert exc.value.code == 2 and needle in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("telemetry", [True, False])
+def test_watchers_get_telemetry_only_when_asked(net, telemetry):
+    from .test_messages import make_telemetry
+
+    ctl = RunController(InMemoryBus(net), ping_timeout_s=0.5, telemetry=telemetry)
+    got: list = []
+    ctl.watch(got.append)
+    pub = InMemoryBus(net)
+    try:
+        pub.publish(topics.telemetry("run1"), encode_json(make_telemetry()), reliable_block=False)
+        pub.publish(topics.status("run1"), encode_json(Status(
+            run_id="run1", node_kind="sim", node_id="s1", state="running")),
+            reliable_block=True)
+        deadline = time.monotonic() + 5
+        while not any(isinstance(m, Status) for m in got) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.1)  # the telemetry sample went first: it would be here by now
+        kinds = sorted(type(m).__name__ for m in got)
+        assert kinds == (["Status", "Telemetry"] if telemetry else ["Status"])
+    finally:
+        ctl.close()
+        pub.close()

@@ -96,7 +96,9 @@ class Gateway:
         from .dispatch import Dispatcher
 
         self.tracker = RunTracker(self.store, on_change=self._run_changed)
-        self.controller = RunController(self.bus)
+        # Status only: live telemetry is relayed per run while an SSE client listens
+        # (open_live), never taken off the network for nothing.
+        self.controller = RunController(self.bus, telemetry=False)
         self._handles.append(self.controller.watch(self._on_message))
         self._handles.append(self.controller.watch_nodes(self.tracker.on_node))
         # watch_nodes has no history: seed with the nodes the controller already knows.

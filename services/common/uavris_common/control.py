@@ -214,7 +214,10 @@ class RunController:
 
     def __init__(self, bus: Bus, *, ping_timeout_s: float = PING_TIMEOUT_S,
                  control_timeout_s: float = CONTROL_TIMEOUT_S,
-                 attempts: int = CONTROL_ATTEMPTS):
+                 attempts: int = CONTROL_ATTEMPTS, telemetry: bool = True):
+        """``telemetry=False``: watchers get Status only, and Telemetry is not even
+        subscribed to (a gateway that only tracks progress would otherwise take every
+        run's per-step samples off the network and decode them for nothing)."""
         self.bus = bus
         self.ping_timeout_s = ping_timeout_s
         self.control_timeout_s = control_timeout_s
@@ -233,8 +236,9 @@ class RunController:
         self._handles = [
             bus.watch_tokens(topics.NODES_ALL, self._on_token, history=True),
             bus.subscribe(topics.RUNS_ALL_STATUS, self._on_sample),
-            bus.subscribe(topics.RUNS_ALL_TELEMETRY, self._on_sample),
         ]
+        if telemetry:
+            self._handles.append(bus.subscribe(topics.RUNS_ALL_TELEMETRY, self._on_sample))
 
     # -- transport callbacks (quick: hand over to the dispatcher) --------------------------
     def _enqueue(self, item: tuple) -> None:
@@ -475,7 +479,8 @@ class RunController:
         return out
 
     def watch(self, callback: Callable[[Status | Telemetry], None]) -> Handle:
-        """``callback(msg)`` for every Status and Telemetry of every run."""
+        """``callback(msg)`` for every Status and (unless made with ``telemetry=False``)
+        Telemetry of every run."""
         return self._status_watchers.add(callback)
 
     def watch_nodes(self, callback: Callable[[str, str, bool], None]) -> Handle:
