@@ -175,7 +175,7 @@ class Twin:
             self.children.append(Child(kind, [*py, kind, "--node-id", f"bench-{kind}"], env,
                                        self.tmp / f"{kind}.log"))
         self.bus = ZenohBus(Settings(zenoh_mode="client", zenoh_connect=[ep]))
-        self.ctl = RunController(self.bus)
+        self.ctl = RunController(self.bus, telemetry=False)  # like the gateway: Status only
         self.ctl.wait_for_nodes(1, 1, 60)
         self.runs = 0
 

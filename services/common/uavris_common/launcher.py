@@ -250,7 +250,7 @@ def run_main(argv: list[str]) -> int:
     bus = controller = assignment = None
     try:
         bus = open_bus(settings, retry_s=5.0)
-        controller = RunController(bus)
+        controller = RunController(bus, telemetry=False)  # the bar reads Status only
         try:
             controller.wait_for_nodes(1, 1, args.wait_nodes)
             assignment = controller.start_run(request)
@@ -423,7 +423,7 @@ def up_main(argv: list[str]) -> int:
 
         bus = open_bus(Settings(zenoh_mode="client", zenoh_connect=[args.router],
                                 zenoh_listen=[]), retry_s=10.0)
-        controller = RunController(bus)
+        controller = RunController(bus, telemetry=False)  # the bar reads Status only
         deadline = time.monotonic() + 60.0
         while True:
             dead = [c for c in children if not c.alive]
