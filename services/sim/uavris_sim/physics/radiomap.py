@@ -680,6 +680,20 @@ _FIXED_END_CACHE: dict = {}
 _FIXED_END_CACHE_SIZE = 16
 
 
+def _pair_hits(start_m, end_m, pair_row: np.ndarray, pair_b: np.ndarray,
+               buildings: BuildingMap, dtype: np.dtype) -> np.ndarray:
+    """The exact slab test on chosen (segment, building) pairs only: segments given as
+    (3, S) start/end columns, pair ``i`` = segment ``pair_row[i]`` against building
+    ``pair_b[i]``; the same float expression as the every-pair test."""
+    seg = _Segments(start_m, end_m, dtype, rows=True)
+    lo_f, hi_f = _box_faces(buildings, dtype)
+    plan = _axis_plan(seg, buildings)
+    with seg.quiet():
+        return _hits(seg.s.take(pair_row, axis=1), seg.inv.take(pair_row, axis=1),
+                     lo_f.take(pair_b, axis=1), hi_f.take(pair_b, axis=1), plan,
+                     dtype.type(_T_TOLERANCE[dtype]), dtype)
+
+
 @dataclass(frozen=True, eq=False)
 class FixedEndMap:
     """LoS of the segments from a fixed point to the points of a bounded horizontal plane.
@@ -909,13 +923,7 @@ class FixedEndMap:
         moving[2] = self.plane_z_m
         fixed = np.broadcast_to(self.fixed_m[:, None], moving.shape)
         s, e = (fixed, moving) if self.fixed_is_start else (moving, fixed)
-        seg = _Segments(s, e, self.dtype, rows=True)
-        lo_f, hi_f = _box_faces(self.buildings, self.dtype)
-        plan = _axis_plan(seg, self.buildings)
-        with seg.quiet():
-            hit = _hits(seg.s.take(pair_row, axis=1), seg.inv.take(pair_row, axis=1),
-                        lo_f.take(pair_b, axis=1), hi_f.take(pair_b, axis=1), plan,
-                        self.dtype.type(_T_TOLERANCE[self.dtype]), self.dtype)
+        hit = _pair_hits(s, e, pair_row, pair_b, self.buildings, self.dtype)
         out[rows.take(pair_row.compress(hit))] = True  # repeated rows: still True
         return out
 
@@ -1134,13 +1142,7 @@ class TwoPlaneMap:
             return out
         pair_row, pair_col = np.divmod(flat, width + 1)
         pair_b = self.table_building.take(lst.take(pair_row) * width + pair_col)
-        seg = _Segments(start_m, end_m, self.dtype, rows=True)
-        lo_f, hi_f = _box_faces(self.buildings, self.dtype)
-        plan = _axis_plan(seg, self.buildings)
-        with seg.quiet():
-            hit = _hits(seg.s.take(pair_row, axis=1), seg.inv.take(pair_row, axis=1),
-                        lo_f.take(pair_b, axis=1), hi_f.take(pair_b, axis=1), plan,
-                        self.dtype.type(_T_TOLERANCE[self.dtype]), self.dtype)
+        hit = _pair_hits(start_m, end_m, pair_row, pair_b, self.buildings, self.dtype)
         out[pair_row.compress(hit)] = True
         return out
 
