@@ -34,7 +34,6 @@ import argparse
 import json
 import logging
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -137,14 +136,12 @@ class AgentRunWorker(RunWorker):
         self._noop: np.ndarray | None = None
         self._put_action = publisher_for(self.bus, self._action_key, reliable_block=True,
                                          express=True)
-        # Shared by the transport callback and the worker thread.
-        self._lock = threading.Lock()
-        self._hot = False  # States are answered in the callback (once running)
+        # Shared by the transport callback and the worker thread (under self._lock).
         self._closed = False
         self._done = False  # the run's last State was answered
         self._error: BaseException | None = None  # raised by the callback, for the worker
         self.subscribe(topics.spec(run_id), "spec")
-        self._handles.append(self.bus.subscribe(topics.state(run_id), self._on_state_sample))
+        self.subscribe_hot(topics.state(run_id), "state", self._handle_state_locked)
         self.subscribe(topics.status(run_id), "status")
         self.watch_peer()
 
@@ -308,18 +305,6 @@ class AgentRunWorker(RunWorker):
         self.metrics = {**row, "episodes_done": float(done)}
         self.publish_status()
         return last
-
-    def _on_state_sample(self, _key: str, payload: bytes) -> None:
-        """Transport callback of the state key: answer right here, unless the run is not
-        running yet or the lock is taken (then the worker answers). A callback never
-        waits for the lock, so it can never deadlock against a publisher."""
-        if not self._hot or not self._lock.acquire(blocking=False):
-            self.post(("state", payload))
-            return
-        try:
-            self._handle_state_locked(payload)
-        finally:
-            self._lock.release()
 
     def _handle_state(self, payload: bytes) -> None:
         """The worker thread's way in (it may wait for the lock)."""

@@ -598,6 +598,10 @@ class RunWorker:
         self._peer_seen = False
         self._peer_lost: str | None = None
         self._handles: list[Handle] = []
+        # Lockstep hot path (subscribe_hot): the run's state is shared by the transport
+        # callback and the worker thread under this lock; _hot once the run is running.
+        self._lock = threading.Lock()
+        self._hot = False
         self.thread = threading.Thread(target=self._main, daemon=True,
                                        name=f"{node.kind} run {run_id}")
 
@@ -614,6 +618,22 @@ class RunWorker:
 
     def subscribe(self, key: str, tag: str) -> None:
         self._handles.append(self.bus.subscribe(key, lambda _k, p: self.post((tag, p))))
+
+    def subscribe_hot(self, key: str, tag: str, handle_locked: Callable[[bytes], None]) -> None:
+        """Subscribe the lockstep key: once ``_hot``, ``handle_locked(payload)`` runs right
+        in the transport callback under ``_lock`` (no thread hop); before that, or when
+        the lock is taken (the worker holds it, or a synchronous bus delivers
+        re-entrantly), ``(tag, payload)`` goes to the worker instead. The callback never
+        waits for the lock, so it can never deadlock against a publisher."""
+        def on_sample(_key: str, payload: bytes) -> None:
+            if not self._hot or not self._lock.acquire(blocking=False):
+                self.post((tag, payload))
+                return
+            try:
+                handle_locked(payload)
+            finally:
+                self._lock.release()
+        self._handles.append(self.bus.subscribe(key, on_sample))
 
     def watch_peer(self) -> None:
         key = topics.node_token(self.peer_kind, self.peer_id)

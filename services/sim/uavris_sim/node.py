@@ -37,7 +37,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -215,9 +214,8 @@ class SimRunWorker(RunWorker):
         self._put_state = publisher_for(self.bus, self._state_key, reliable_block=True,
                                         express=True)
         self._put_tel = publisher_for(self.bus, self._tel_key, reliable_block=False)
-        # Lockstep state, shared by the transport callback and the worker thread.
-        self._lock = threading.Lock()
-        self._hot = False  # Actions are handled in the callback (after the handshake)
+        # Lockstep state, shared by the transport callback and the worker thread (under
+        # self._lock; Actions are handled in the callback once _hot, after the handshake).
         self._closed = False  # the run ended: callbacks do nothing
         self._pending: tuple[StepRecord, bytes] | None = None  # the State awaiting an Action
         self._deadline = 0.0  # re-request the pending State at this time
@@ -226,7 +224,7 @@ class SimRunWorker(RunWorker):
         self._error: BaseException | None = None  # raised by the callback, for the worker
         self._deferred_checkpoint: int | None = None
         # Subscribe now (before replying ok) so nothing the agent sends is missed.
-        self._handles.append(self.bus.subscribe(topics.action(run_id), self._on_action_sample))
+        self.subscribe_hot(topics.action(run_id), "action", self._handle_action_locked)
         self.subscribe(topics.status(run_id), "status")
         self.watch_peer()
 
@@ -305,19 +303,6 @@ class SimRunWorker(RunWorker):
         if self._deferred_checkpoint is not None:
             done, self._deferred_checkpoint = self._deferred_checkpoint, None
             self._save_checkpoint(done)
-
-    def _on_action_sample(self, _key: str, payload: bytes) -> None:
-        """Transport callback of the action key: handle the Action right here, unless the
-        run is not hot yet or the lock is taken (the worker re-requesting, or a
-        synchronous bus delivering re-entrantly): then the worker handles it. A callback
-        never waits for the lock, so it can never deadlock against a publisher."""
-        if not self._hot or not self._lock.acquire(blocking=False):
-            self.post(("action", payload))
-            return
-        try:
-            self._handle_action_locked(payload)
-        finally:
-            self._lock.release()
 
     def _handle_action(self, payload: bytes) -> None:
         """The worker thread's way in (it may wait for the lock)."""
