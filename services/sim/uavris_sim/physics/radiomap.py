@@ -18,7 +18,9 @@ grid of square buildings.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -674,10 +676,31 @@ def _cells(pa, pb, qa, qb, n_p: int, n_q: int, stride_p: int, stride_q: int, emp
 
 # Cells per axis of a fixed-end map (at most; fewer when the area is small).
 _FIXED_END_CELLS = 128
-# Module-level cache of fixed-end maps, keyed by the geometry (maps are rebuilt for every
-# scenario object otherwise); a few entries: one simulator uses two.
-_FIXED_END_CACHE: dict = {}
-_FIXED_END_CACHE_SIZE = 16
+# Module-level cache of the precomputed LoS maps (fixed-end and two-plane), keyed by the
+# geometry (maps are rebuilt for every scenario object otherwise); a few entries: one
+# simulator uses three.
+_MAP_CACHE: dict = {}
+_MAP_CACHE_SIZE = 32
+
+
+def _cached_map(buildings: BuildingMap, local: tuple, build: Callable[[], Any]):
+    """The map of geometry ``local`` on ``buildings``: from the map object's own cache,
+    else from the module cache (same boxes, another BuildingMap object: rebound to this
+    one, the arrays are equal), else ``build()``."""
+    m = buildings._cache.get(local)
+    if m is not None:
+        return m
+    key = (buildings.lo_m.tobytes(), buildings.hi_m.tobytes()) + local
+    m = _MAP_CACHE.get(key)
+    if m is None:
+        m = build()
+        if len(_MAP_CACHE) >= _MAP_CACHE_SIZE:
+            _MAP_CACHE.pop(next(iter(_MAP_CACHE)))
+        _MAP_CACHE[key] = m
+    else:
+        m = type(m)(**{**m.__dict__, "buildings": buildings})
+    buildings._cache[local] = m
+    return m
 
 
 def _pair_hits(start_m, end_m, pair_row: np.ndarray, pair_b: np.ndarray,
@@ -736,21 +759,9 @@ class FixedEndMap:
         bounds = tuple(float(v) for v in np.concatenate([np.ravel(xy_min_m), np.ravel(xy_max_m)]))
         dtype = np.dtype(dtype)
         local = ("fixed_end", fixed, float(plane_z_m), bounds, bool(fixed_is_start), dtype.str)
-        m = buildings._cache.get(local)
-        if m is not None:
-            return m
-        key = (buildings.lo_m.tobytes(), buildings.hi_m.tobytes()) + local
-        m = _FIXED_END_CACHE.get(key)
-        if m is None:
-            m = cls.build(buildings, np.array(fixed), float(plane_z_m), np.array(bounds[:2]),
-                          np.array(bounds[2:]), bool(fixed_is_start), dtype)
-            if len(_FIXED_END_CACHE) >= _FIXED_END_CACHE_SIZE:
-                _FIXED_END_CACHE.pop(next(iter(_FIXED_END_CACHE)))
-            _FIXED_END_CACHE[key] = m
-        else:  # same geometry, another BuildingMap object: rebind (the arrays are equal)
-            m = FixedEndMap(**{**m.__dict__, "buildings": buildings})
-        buildings._cache[local] = m
-        return m
+        return _cached_map(buildings, local, lambda: cls.build(
+            buildings, np.array(fixed), float(plane_z_m), np.array(bounds[:2]),
+            np.array(bounds[2:]), bool(fixed_is_start), dtype))
 
     @classmethod
     def build(cls, buildings: BuildingMap, fixed_m, plane_z_m: float, xy_min_m, xy_max_m,
@@ -941,7 +952,6 @@ class FixedEndMap:
 
 _TWO_PLANE_CELLS = 64
 _TWO_PLANE_BINS = 64
-_TWO_PLANE_CACHE: dict = {}
 # Candidates kept per (cell, direction) list; segments that need more take the full test.
 _TWO_PLANE_WIDTH = 15
 # kappa on a log scale in uint8 (a 4 MB table instead of 16 MB): level 24 log2(1 + kappa),
@@ -998,21 +1008,9 @@ class TwoPlaneMap:
         bounds = tuple(float(v) for v in np.concatenate([np.ravel(xy_min_m), np.ravel(xy_max_m)]))
         dtype = np.dtype(dtype)
         local = ("two_plane", float(z_lo_m), float(z_hi_m), bounds, dtype.str)
-        m = buildings._cache.get(local)
-        if m is not None:
-            return m
-        key = (buildings.lo_m.tobytes(), buildings.hi_m.tobytes()) + local
-        m = _TWO_PLANE_CACHE.get(key)
-        if m is None:
-            m = cls.build(buildings, float(z_lo_m), float(z_hi_m), np.array(bounds[:2]),
-                          np.array(bounds[2:]), dtype)
-            if len(_TWO_PLANE_CACHE) >= _FIXED_END_CACHE_SIZE:
-                _TWO_PLANE_CACHE.pop(next(iter(_TWO_PLANE_CACHE)))
-            _TWO_PLANE_CACHE[key] = m
-        else:
-            m = TwoPlaneMap(**{**m.__dict__, "buildings": buildings})
-        buildings._cache[local] = m
-        return m
+        return _cached_map(buildings, local, lambda: cls.build(
+            buildings, float(z_lo_m), float(z_hi_m), np.array(bounds[:2]),
+            np.array(bounds[2:]), dtype))
 
     @classmethod
     def build(cls, buildings: BuildingMap, z_lo_m, z_hi_m, xy_min_m, xy_max_m,
