@@ -105,23 +105,11 @@ class FakeSim:
 
 
 @pytest.fixture
-def net():
-    return InMemoryNetwork(threaded=True)
-
-
-@pytest.fixture
 def node(net, tmp_path):
     n = AgentNode(InMemoryBus(net), "a1", tmp_path, max_runs=2, status_period_s=0.1)
     n.start()
     yield n
     n.shutdown(timeout_s=5)
-
-
-@pytest.fixture
-def ctl(net):
-    c = RunController(InMemoryBus(net), control_timeout_s=5)
-    yield c
-    c.close()
 
 
 def request(run_id, **kw):

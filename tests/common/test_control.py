@@ -10,7 +10,7 @@ import time
 import pytest
 
 from uavris_common import topics
-from uavris_common.bus import InMemoryBus, InMemoryNetwork
+from uavris_common.bus import InMemoryBus
 from uavris_common.control import (
     NoIdleNodes,
     RunController,
@@ -47,11 +47,6 @@ def node_class(kind, refuse=None):
             return w
     Node.kind = kind
     return Node
-
-
-@pytest.fixture
-def net():
-    return InMemoryNetwork(threaded=True)
 
 
 def start_node(net, kind, node_id, *, max_runs=1, refuse=None, tmp="/nonexistent"):

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from uavris_common import topics
-from uavris_common.bus import InMemoryBus, InMemoryNetwork
+from uavris_common.bus import InMemoryBus
 from uavris_common.config import load_scenario
-from uavris_common.control import RunController, RunRequest
+from uavris_common.control import RunRequest
 from uavris_common.episode_log import iter_episode, read_episode, recover_truncated
 from uavris_common.messages import (
     Action,
@@ -103,23 +103,11 @@ class FakeAgent:
 
 
 @pytest.fixture
-def net():
-    return InMemoryNetwork(threaded=True)
-
-
-@pytest.fixture
 def node(net, tmp_path):
     n = SimNode(InMemoryBus(net), "s1", tmp_path, max_runs=2, status_period_s=0.1)
     n.start()
     yield n
     n.shutdown(timeout_s=5)
-
-
-@pytest.fixture
-def ctl(net):
-    c = RunController(InMemoryBus(net), control_timeout_s=5)
-    yield c
-    c.close()
 
 
 def request(run_id, **kw):
