@@ -325,7 +325,10 @@ class RunController:
         a ping; TimeoutError naming what is missing otherwise."""
         deadline = time.monotonic() + timeout_s
         while True:
-            replies = self.nodes()
+            live = set(self.live_nodes())
+            # Both, as promised: a ping can be answered before this controller's
+            # dispatcher has seen the node's liveliness token.
+            replies = [r for r in self.nodes() if (r.node_kind, r.node_id) in live]
             have = {k: sum(r.node_kind == k for r in replies) for k in NODE_KINDS}
             if have["sim"] >= sims and have["agent"] >= agents:
                 return
