@@ -19,7 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from uavris_common.config import ScenarioConfig, load_scenario
 
 from .physics.rng import BatchRng
-from .world import WorldParams, WorldState, reset_world, step_world
+from .world import WorldParams, WorldState, prepare_step, reset_world, step_world
 
 
 def _squeeze_info(info: dict[str, Any], row: int = 0) -> dict[str, Any]:
@@ -48,6 +48,9 @@ class BatchedSim:
         self.rng: BatchRng | None = None
         self.state: WorldState | None = None
         self.episode = -1
+        # Work drawn ahead by prepare(): (kind "step" | "reset", the state it follows,
+        # the RNG counters before it, the prepared StepPrep or (state, outcome)).
+        self._ahead: tuple | None = None
 
     # -- spaces ---------------------------------------------------------
     @property
@@ -74,30 +77,81 @@ class BatchedSim:
             seeds = np.asarray(seeds, dtype=np.int64)
             if seeds.shape != (self.num_envs,):
                 raise ValueError(f"seeds must have {self.num_envs} entries, got {seeds.shape}")
+            self._ahead = None  # the new streams replace whatever was drawn ahead
             self.rng = BatchRng.from_seeds(seeds)
         elif self.rng is None:
             entropy = np.random.SeedSequence().generate_state(self.num_envs, dtype=np.uint32)
             self.rng = BatchRng.from_seeds(entropy.astype(np.int64))
-        self.state, out = reset_world(self.params, self.rng)
+        ahead = self._ahead_for("reset")
+        self._ahead = None
+        self.state, out = ahead if ahead is not None else reset_world(self.params, self.rng)
         self.episode += 1
         return out.observation, out.info
 
     def step(self, actions):
         if self.state is None:
             raise RuntimeError("call reset() before step()")
-        self.state, out = step_world(self.state, actions, self.params, self.rng)
+        prep = self._ahead_for("step")
+        # a bad action raises before anything changes (the prep stays for the retry)
+        self.state, out = step_world(self.state, actions, self.params, self.rng, prep)
+        self._ahead = None
         terminated = np.zeros(self.num_envs, dtype=bool)
         return out.observation, out.reward, terminated, out.truncated, out.info
+
+    @property
+    def episode_over(self) -> bool:
+        """True when the current episode has reached its length (every row ends then)."""
+        return self.state is not None and bool(
+            self.state.slot[0] >= self.scenario.episode.length_slots)
+
+    def prepare(self) -> None:
+        """Do now the part of the next call that no action changes: the random numbers,
+        the users' move and the channels' polar form of the next ``step``, or the whole
+        next ``reset(None)`` once the episode is over. The next call then gives exactly
+        the numbers it would have given without this (the streams are counter based).
+        A networked simulator calls this while the agent picks the action; the
+        in-process loop does not need to."""
+        if self.state is None or self._ahead is not None:
+            return
+        counters = self.rng.counters.copy()
+        if self.episode_over:
+            self._ahead = ("reset", self.state, counters, reset_world(self.params, self.rng))
+        else:
+            self._ahead = ("step", self.state, counters,
+                           prepare_step(self.state, self.params, self.rng))
+
+    def _ahead_for(self, kind: str):
+        """The prepared work if it is for this call on this state; else undo its draws."""
+        ahead = self._ahead
+        if ahead is None:
+            return None
+        if ahead[0] == kind and ahead[1] is self.state:
+            return ahead[3]
+        self._drop_ahead()
+        return None
+
+    def _drop_ahead(self) -> None:
+        """Forget the prepared work and rewind the streams to before it."""
+        if self._ahead is not None:
+            self.rng.counters[...] = self._ahead[2]
+            self._ahead = None
 
     # -- checkpointing --------------------------------------------------
     def state_dict(self) -> dict:
         return {
             "episode": self.episode,
-            "rng": None if self.rng is None else self.rng.state(),
+            "rng": None if self.rng is None else self._rng_state(),
             "world": None if self.state is None else self.state.as_dict(),
         }
 
+    def _rng_state(self) -> dict:
+        state = self.rng.state()
+        if self._ahead is not None:  # as if nothing had been drawn ahead
+            state["counters"] = self._ahead[2].copy()
+        return state
+
     def load_state_dict(self, d: dict) -> None:
+        self._ahead = None
         self.episode = int(d["episode"])
         self.rng = None if d["rng"] is None else BatchRng.from_state(d["rng"])
         self.state = None if d["world"] is None else WorldState(**d["world"])

@@ -303,6 +303,8 @@ class SimRunWorker(RunWorker):
         if self._deferred_checkpoint is not None:
             done, self._deferred_checkpoint = self._deferred_checkpoint, None
             self._save_checkpoint(done)
+        # Still waiting: draw the next step's action-independent part (or the next reset).
+        self.sim.prepare()
 
     def _handle_action(self, payload: bytes) -> None:
         """The worker thread's way in (it may wait for the lock)."""

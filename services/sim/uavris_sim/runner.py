@@ -217,6 +217,13 @@ class SimRun:
         obs, info = self.sim.reset(None)
         return self._begin(obs, info)
 
+    def prepare(self) -> None:
+        """Draw ahead what the next ``advance`` or ``next_episode`` needs whatever the
+        actions are (``BatchedSim.prepare``): call it while the agent picks them. The
+        records are the same with or without it."""
+        if self._started and not self.done:
+            self.sim.prepare()
+
     def _begin(self, obs, info) -> StepRecord:
         self._started = True
         self._episode_over = False

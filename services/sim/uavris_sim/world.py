@@ -698,14 +698,65 @@ def _apply_power_deltas(power_w, delta, params: WorldParams):
     return new * params.power_step_w
 
 
+@dataclass(frozen=True, eq=False)
+class StepPrep:
+    """The part of the next slot that no action can change, drawn ahead of the action.
+
+    Every random number of the slot (one fused draw), the users' move and, for the
+    'random' RIS baseline, the fresh phases. :func:`step_world` with a prep gives the
+    same numbers as without one: the RNG is counter based, so drawing earlier draws the
+    same words. The simulator node computes it while the agent thinks.
+    """
+
+    state: WorldState  # the state it was prepared from
+    words: np.ndarray  # (words, B) uint64, the slot's fused draw (plan.step_draws)
+    polar: tuple  # _polar_t(words): normals and the scatter draws' polar form
+    random_phase_index: np.ndarray | None  # (B, N) int64, 'random' RIS mode only
+    user_xy_m: np.ndarray  # (B, K, 2) positions at the end of the slot
+    user_heading_rad: np.ndarray  # (B, K)
+
+
+def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng) -> StepPrep:
+    """The action-independent part of ``step_world(state, ...)``; advances ``rng`` as the
+    step would."""
+    s = params.scenario
+    plan = params.plan
+    sizes, columns, cols, n_normal, _ = plan.step_draws
+    # Every random number of the slot in one hash pass (same streams as separate draws).
+    words = rng.words_t(sizes, columns)  # (words, B): each draw a block of rows
+    random_phase = None
+    if s.ris.mode == "random":  # fresh random phases (the 'random' baseline)
+        u = uniform_from_words(words[cols["phases"]])
+        random_phase = np.ascontiguousarray(
+            np.floor(u * s.ris.phase_levels).astype(np.int64).T)
+    polar = _polar_t(words, n_normal, plan.links.scatter_sizes)
+    if params.trace is not None:
+        t_next = (state.slot + 1) * params.slot_s
+        user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])),
+                                  state.user_xy_m.shape).copy()
+        return StepPrep(state, words, polar, random_phase, user_xy, state.user_heading_rad)
+    user_xy, heading = mobility.walk_unchecked(
+        state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
+        s.users.turn_std_rad, params.area_min_m, params.area_max_m, polar[0][cols["walk"]].T,
+    )
+    return StepPrep(state, words, polar, random_phase, user_xy, heading)
+
+
 def step_world(
-    state: WorldState, actions: np.ndarray, params: WorldParams, rng: BatchRng
+    state: WorldState, actions: np.ndarray, params: WorldParams, rng: BatchRng,
+    prep: StepPrep | None = None,
 ) -> tuple[WorldState, SlotOutcome]:
+    """One slot of every row. ``prep``: :func:`prepare_step` of this ``state``, drawn
+    ahead (then ``rng`` is not used), or None to draw it here."""
     s = params.scenario
     plan = params.plan
     b = state.uav_xy_m.shape[0]
-    a = params.actions.validate(actions, b)
+    a = params.actions.validate(actions, b)  # before any draw: a bad action draws nothing
     lay = params.actions
+    if prep is None:
+        prep = prepare_step(state, params, rng)
+    elif prep.state is not state:
+        raise ValueError("prep was prepared from another state")
 
     # 1. UAV move (eq. 21d keeps it in the area); the speed is what was flown.
     if s.uav.mobility == "mobile":
@@ -717,39 +768,22 @@ def step_world(
         new_uav = state.uav_xy_m.copy()
         speed = np.zeros(b)
 
-    # Every random number of the slot in one hash pass (same streams as separate draws).
-    sizes, columns, cols, n_normal, n_polar = plan.step_draws
-    words = rng.words_t(sizes, columns)  # (words, B): each draw a block of rows
-
     # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
     phase_index = state.phase_index
     if s.ris.mode == "controlled":
         # theta_n + delta in [-1, levels]: wrap by a table (same as mod, cheaper for ints)
         phase_index = plan.phase_wrap.take(phase_index + a[:, lay.phase_slice])
     elif s.ris.mode == "random":
-        u = uniform_from_words(words[cols["phases"]])
-        phase_index = np.ascontiguousarray(np.floor(u * s.ris.phase_levels).astype(np.int64).T)
+        phase_index = prep.random_phase_index
 
     power_w = state.power_w
     if s.access.power_allocation == "agent":
         power_w = _apply_power_deltas(power_w, a[:, lay.power_slice] - 1, params)
 
-    # 2. Users move.
+    # 2. Users move (in the prep); 3. channels at the new positions.
     slot = state.slot + 1
-    if params.trace is not None:
-        t_next = slot * params.slot_s
-        user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])),
-                                  state.user_xy_m.shape).copy()
-        heading = state.user_heading_rad
-        ch = _channels(new_uav, user_xy, params, words, plan.step_draws)
-    else:
-        polar = _polar_t(words, n_normal, plan.links.scatter_sizes)
-        user_xy, heading = mobility.walk_unchecked(
-            state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
-            s.users.turn_std_rad, params.area_min_m, params.area_max_m, polar[0][cols["walk"]].T,
-        )
-        # 3. Channels at the new positions.
-        ch = _channels(new_uav, user_xy, params, words, plan.step_draws, polar)
+    user_xy, heading = prep.user_xy_m, prep.user_heading_rad
+    ch = _channels(new_uav, user_xy, params, prep.words, plan.step_draws, prep.polar)
 
     # 4-5. Rates, energy, reward.
     phase_index, target, info = _evaluate(
