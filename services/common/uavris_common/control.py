@@ -39,6 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, JsonValue, ValidationError, f
 
 from . import topics
 from .bus import Bus, Handle
+from .memory import keep_freed_memory
 from .messages import (
     Control,
     ControlReply,
@@ -950,6 +951,7 @@ def serve_node(node_cls: type[RunNode], argv: list[str] | None = None) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     parent = os.getppid()
+    keep_freed_memory()  # before the session's threads: see uavris_common.memory
     bus = open_bus(settings)
     try:
         node = node_cls(bus, node_id, settings.data_dir, max_runs=max_runs,
