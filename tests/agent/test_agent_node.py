@@ -323,8 +323,8 @@ def test_real_sim_and_agent_nodes_complete_a_run_on_any_bus(tmp_path, threaded):
                                     "duplicate_states": 0}
         assert agent_w.agent.env_steps == 3 * 20 * 3
         assert len(read_metrics(run_dir(tmp_path, "r1") / "metrics.csv")) == 3
-        # sim checkpoints: 2 (paired with the agent's, written before the State that
-        # completes it) and the latest, 3 (written after the State went out)
+        # sim checkpoints only where the agent's pair with them: 2 (a multiple of
+        # checkpoint_every) and 3 (the last episode), not 1
         assert sorted(p.name for p in (run_dir(tmp_path, "r1") / "sim").iterdir()) == \
             ["000002.npz", "000003.npz"]
         # the in-process reference: same episodes, same rewards

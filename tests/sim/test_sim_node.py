@@ -155,6 +155,28 @@ def test_lockstep_run_writes_episodes_and_checkpoints(net, node, ctl, tmp_path):
     assert w.metrics["episodes_done"] == 2
 
 
+def test_sim_checkpoints_only_where_the_agent_can_pair(net, node, ctl, tmp_path,
+                                                      monkeypatch):
+    # checkpoint_every = 2 over 5 episodes: the agent checkpoints after 2, 4 and 5, so
+    # the sim writes exactly those (1 and 3 would be useless for a resume)
+    import uavris_sim.node as node_module
+
+    written = []
+    real_save = node_module.save_sim_checkpoint
+
+    def save(path, state):
+        written.append(path.name)
+        real_save(path, state)
+
+    monkeypatch.setattr(node_module, "save_sim_checkpoint", save)
+    FakeAgent(net, "a1", "r1", "x1")
+    assert start(ctl, request("r1", episodes=5, checkpoint_every=2)).ok
+    w = finish(ctl, node, "r1")
+    assert w.state == "completed", w.reason
+    assert written == ["000002.npz", "000004.npz", "000005.npz"]
+    assert sorted(p.name for p in (run_dir(tmp_path, "r1") / "sim").iterdir()) == written
+
+
 def test_garbage_on_the_action_key_is_counted_never_fatal(net, node, ctl):
     def answer(fake, s):
         if s.step == 3 and s.episode == 0:

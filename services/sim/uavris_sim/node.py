@@ -11,9 +11,9 @@ A long-running process (``uavris sim``) that takes runs through the control prot
 
    Hot path: after the handshake the Action is handled in the transport callback
    itself (decode, check, step, publish the next State), under the run's lock, with
-   no thread hop; the MCAP records of the step, the telemetry sample and a checkpoint
-   that no agent checkpoint depends on are written *after* the next State went out,
-   while the agent computes. The worker thread only keeps time (re-requests,
+   no thread hop; the MCAP records of the step and the telemetry sample are written
+   *after* the next State went out, while the agent computes, and then the next
+   step's action-independent part is drawn ahead (``SimRun.prepare``). The worker thread only keeps time (re-requests,
    failure), watches stop/peer loss/peer statuses, and handles an Action itself when
    the callback found the lock taken (never waiting for it in a transport thread;
    e.g. a synchronous in-memory bus delivering re-entrantly) - same code, same counts;
@@ -28,8 +28,9 @@ A long-running process (``uavris sim``) that takes runs through the control prot
 
 Files, under ``{data_dir}/runs/{run_id}/``: ``episodes/{episode:06d}.mcap``
 (``uavris_sim.episode_sink``), ``sim/{n:06d}.npz`` (SimRun state after n finished
-episodes; boundaries at multiples of ``checkpoint_every`` are kept for two periods so
-the agent's checkpoint always has a partner, plus the latest), ``sim.json``.
+episodes, written at the boundaries the agent checkpoints at: multiples of
+``checkpoint_every`` and the last episode; the last two multiples are kept, so the
+agent's checkpoint always has a partner), ``sim.json``.
 """
 
 from __future__ import annotations
@@ -222,7 +223,6 @@ class SimRunWorker(RunWorker):
         self._in_a_row = 0  # re-requests of the pending State
         self._finished = False
         self._error: BaseException | None = None  # raised by the callback, for the worker
-        self._deferred_checkpoint: int | None = None
         # Subscribe now (before replying ok) so nothing the agent sends is missed.
         self.subscribe_hot(topics.action(run_id), "action", self._handle_action_locked)
         self.subscribe(topics.status(run_id), "status")
@@ -275,7 +275,8 @@ class SimRunWorker(RunWorker):
     # -- the lockstep hot path (runs under self._lock) ----------------------------------
     def _publish_record(self, rec: StepRecord) -> None:
         """Publish the State of ``rec`` and make it the pending one; then the step's
-        off-critical-path work: telemetry sample, MCAP records, deferred checkpoint."""
+        off-critical-path work: telemetry sample, MCAP records, and the next step's
+        action-independent part."""
         self.episode, self.step = rec.episode, rec.step
         if rec.step == 0:
             self._episode_t0 = time.monotonic()
@@ -300,9 +301,6 @@ class SimRunWorker(RunWorker):
             self._put_tel(encode_json(tel))
         if self._sink is not None:
             self._sink.flush()
-        if self._deferred_checkpoint is not None:
-            done, self._deferred_checkpoint = self._deferred_checkpoint, None
-            self._save_checkpoint(done)
         # Still waiting: draw the next step's action-independent part (or the next reset).
         self.sim.prepare()
 
@@ -379,7 +377,7 @@ class SimRunWorker(RunWorker):
 
     def _save_checkpoint(self, episodes_done: int) -> None:
         save_sim_checkpoint(sim_checkpoint_path(self.folder, episodes_done), self.sim.state_dict())
-        # Keep the latest and the last two multiples of checkpoint_every (the agent
+        # Keep this one and the last two multiples of checkpoint_every (the agent
         # checkpoints at those), drop the others.
         every = self.request.checkpoint_every
         keep = {episodes_done}
@@ -412,10 +410,9 @@ class SimRunWorker(RunWorker):
         done = rec.episode + 1
         if done % self.request.checkpoint_every == 0 or done >= self.request.episodes:
             # The agent checkpoints at this boundary once it has the episode's last
-            # State: our half must be on disk before that State goes out.
+            # State: our half must be on disk before that State goes out. Other
+            # boundaries get none: a run resumes where the agent's checkpoint is.
             self._save_checkpoint(done)
-        else:  # nobody resumes from here: written after the State went out
-            self._deferred_checkpoint = done
         self.metrics = {
             "episodes_done": float(done),
             "episode_reward": float(np.mean(self._reward_sum)) if self._reward_sum is not None
