@@ -356,3 +356,67 @@ def test_fast_decode_equals_validated_model():
     back_a = decode_action(encode_action(a))
     assert back_a == Action.model_validate({k: getattr(back_a, k) for k in Action.model_fields})
     assert back_a.actions.flags.writeable
+
+
+# --- the cached array layout: every message is still checked --------------------------
+
+
+def _info_state(b=3, **kw):
+    info = {"rates_bps": np.full((b, 2), 1e6), "satisfied": np.ones((b, 2), bool),
+            "decoding_order": np.zeros((b, 1), np.int64)}
+    return make_state(b=b, d=2, info_arrays=info, **kw)
+
+
+def _poke(payload: bytes, array_bytes: bytes, new: bytes) -> bytes:
+    """Replace the first occurrence of an array's bytes in the data region."""
+    i = payload.rindex(array_bytes)
+    return payload[:i] + new + payload[i + len(new):]
+
+
+def test_cached_layout_still_refuses_non_finite_values():
+    good = _info_state()
+    decode_state(encode_state(good))  # the layout is now known
+    rates = good.info_arrays["rates_bps"].copy()
+    bad = rates.copy()
+    bad[2, 1] = np.inf
+    payload = _poke(encode_state(good), rates.tobytes(), bad.tobytes())
+    with pytest.raises(MessageError, match=r"info_arrays\['rates_bps'\] contains NaN or inf"):
+        decode_state(payload)
+    obs = good.observations.copy()
+    obs[0, 0] = np.nan
+    payload = _poke(encode_state(good), good.observations.tobytes(), obs.tobytes())
+    with pytest.raises(MessageError, match="observations: array contains NaN"):
+        decode_state(payload)
+
+
+def test_cached_layout_still_refuses_non_boolean_bytes():
+    good = _info_state()
+    decode_state(encode_state(good))
+    sat = good.info_arrays["satisfied"]
+    payload = _poke(encode_state(good), sat.tobytes(), b"\x07" + sat.tobytes()[1:])
+    with pytest.raises(MessageError, match="satisfied holds non-boolean bytes"):
+        decode_state(payload)
+
+
+def test_layout_with_bad_shapes_is_refused_every_time():
+    # rows of an info array that do not match the batch: refused the first time and
+    # again once that layout is cached
+    s = _info_state()
+    object.__setattr__(s, "info_arrays", {**s.info_arrays, "rates_bps": np.ones((2, 2))})
+    payload = encode_state(s)
+    for _ in range(2):
+        with pytest.raises(MessageError, match=r"info_arrays\['rates_bps'\] must have 3 rows"):
+            decode_state(payload)
+
+
+def test_decoded_arrays_are_writable_copies_of_their_own():
+    payload = bytearray(encode_state(_info_state()))
+    a = decode_state(payload)
+    b = decode_state(payload)
+    for x in (a.observations, a.rewards, a.info_arrays["rates_bps"]):
+        assert x.flags.writeable and x.flags.owndata
+    a.observations[:] = 0.5
+    a.info_arrays["rates_bps"][:] = 7.0
+    np.testing.assert_array_equal(b.observations, _info_state().observations)
+    payload[:] = bytes(len(payload))  # the transport buffer is reused
+    assert (a.info_arrays["rates_bps"] == 7.0).all()

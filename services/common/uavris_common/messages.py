@@ -657,6 +657,129 @@ def _check_action_arrays(arrays: dict[str, np.ndarray], extra: dict[str, np.ndar
                            f"got shape {actions.shape}")
 
 
+class _Layout:
+    """Where each array of a State/Action payload lies, checked once per layout.
+
+    A run's messages all share one layout (names, dtypes, shapes); only the header's
+    scalars change. So the array list is validated the first time it is seen and the
+    result is kept (:func:`_layout`); every message still gets its size, boolean and
+    finite checks.
+    """
+
+    __slots__ = ("entries", "nbytes", "bool_ranges", "_names", "missing_error", "shapes_ok",
+                 "_finite")
+
+    def __init__(self, model: type[_Message], specs: list):
+        name = model.__name__
+        expected = model._array_fields
+        dict_field = model._array_dict_field
+        prefix = f"{dict_field}." if dict_field else None
+        entries, seen, info_count, offset = [], set(), 0, 0
+        for spec in specs:
+            if not isinstance(spec, list) or len(spec) != 3 or not isinstance(spec[0], str):
+                raise MessageError(f"{name} payload: bad array entry {spec!r:.80}")
+            aname, dtype_str, shape = spec
+            if prefix is not None and aname.startswith(prefix):
+                key = aname[len(prefix):]
+                if _INFO_NAME_RE.fullmatch(key) is None or aname in seen \
+                        or info_count >= MAX_INFO_ARRAYS:
+                    raise MessageError(f"{name} payload: bad or repeated array entry "
+                                       f"{spec!r:.80}")
+                dtype = _INFO_DTYPES_BY_STR.get(dtype_str) if isinstance(dtype_str, str) \
+                    else None
+                if dtype is None:
+                    raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r:.40} is "
+                                       f"not one of {sorted(_INFO_DTYPES_BY_STR)}")
+                info_count += 1
+                is_info = True
+            else:
+                if aname not in expected or aname in seen:
+                    raise MessageError(f"{name} payload: bad or repeated array entry "
+                                       f"{spec!r:.80}")
+                dtype = expected[aname]
+                if dtype_str != dtype.str:
+                    raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r:.40}, "
+                                       f"expected {dtype.str!r}")
+                key, is_info = aname, False
+            if (not isinstance(shape, list) or not 1 <= len(shape) <= 4
+                    or not all(type(d) is int and d >= 0 for d in shape)):
+                raise MessageError(f"{name} payload: {aname} shape {shape!r:.80} is not a "
+                                   f"list of 1-4 non-negative ints")
+            seen.add(aname)
+            count = 1
+            for d in shape:
+                count *= d
+            nbytes = count * dtype.itemsize
+            entries.append((key, is_info, dtype, tuple(shape), offset, offset + nbytes, aname))
+            offset += nbytes + _pad(nbytes)
+        # reported after a short payload, as the array-by-array reading would
+        self.missing_error = None
+        if set(expected) - seen:
+            present = sorted(e[0] for e in entries if not e[1])
+            self.missing_error = (f"{name} payload: arrays {present}, expected "
+                                  f"{sorted(expected)}")
+        self.shapes_ok, self._finite = False, ()
+        if model is State and self.missing_error is None:
+            self._plan_state_checks(entries)
+        self.entries = tuple(e[:6] for e in entries)
+        self._names = tuple(e[6] for e in entries)
+        self.nbytes = offset
+        self.bool_ranges = tuple((e[4], e[5]) for e in entries if e[2].kind == "b" and e[5] > e[4])
+
+    def _plan_state_checks(self, entries) -> None:
+        """The shape rules of :func:`_check_state_arrays` (the shapes are the layout's),
+        and where the floats that must be finite lie, as element indices per dtype."""
+        shape = {e[0]: e[3] for e in entries if not e[1]}
+        obs = shape["observations"]
+        ok = len(obs) == 2 and obs[0] >= 1 and obs[1] >= 1
+        b = obs[0] if ok else -1
+        ok = ok and all(shape[n] == (b,) for n in ("rewards", "terminated", "truncated"))
+        ok = ok and all(e[3][0] == b for e in entries if e[1])
+        self.shapes_ok = ok
+        where: dict[np.dtype, list[np.ndarray]] = {}
+        for key, is_info, dtype, _, lo, hi, _ in entries:
+            if hi > lo and dtype.kind == "f" and (is_info or key in ("observations", "rewards")):
+                size = dtype.itemsize
+                where.setdefault(dtype, []).append(np.arange(lo // size, hi // size))
+        self._finite = tuple((dtype, np.concatenate(parts)) for dtype, parts in where.items())
+
+    def all_finite(self, raw: np.ndarray) -> bool:
+        """Every float that must be finite is (one check per dtype, not per array)."""
+        return all(np.isfinite(raw.view(dtype).take(idx)).all() for dtype, idx in self._finite)
+
+    def name_at(self, lo: int) -> str:
+        return next(n for e, n in zip(self.entries, self._names) if e[4] == lo)
+
+    def size_error(self, name: str, data: int, size: int) -> str:
+        """The message for a payload too short for this layout (the first array that
+        does not fit)."""
+        for (_, _, _, shape, lo, hi), aname in zip(self.entries, self._names):
+            if data + hi + _pad(hi - lo) > size:
+                return (f"{name} payload: {aname} {shape} needs {hi - lo} bytes at offset "
+                        f"{data + lo}, payload has {size}")
+        raise AssertionError("size_error called on a payload that fits")
+
+
+_LAYOUTS: dict[tuple, _Layout] = {}
+_MAX_LAYOUTS = 256
+
+
+def _layout(model: type[_Message], specs: list) -> _Layout:
+    """The checked :class:`_Layout` of an array list (cached; raises MessageError)."""
+    try:
+        key = (model, tuple((a, d, tuple(sh)) for a, d, sh in specs))
+        hash(key)
+    except (TypeError, ValueError):  # not the [name, dtype, [dims]] form: report it
+        return _Layout(model, specs)
+    layout = _LAYOUTS.get(key)
+    if layout is None:
+        layout = _Layout(model, specs)  # raises on a bad list: nothing is cached
+        if len(_LAYOUTS) >= _MAX_LAYOUTS:
+            _LAYOUTS.clear()
+        _LAYOUTS[key] = layout
+    return layout
+
+
 def _decode_binary(payload: Any, model: type[M]) -> M:
     name = model.__name__
     if not isinstance(payload, (bytes, bytearray, memoryview)):
@@ -685,57 +808,27 @@ def _decode_binary(payload: Any, model: type[M]) -> M:
     clash = set(fields) & (set(expected) | ({dict_field} if dict_field else set()))
     if clash:
         raise MessageError(f"{name} payload: array fields {sorted(clash)} given as scalars")
+    layout = _layout(model, header["arrays"])
+    data = _PREFIX + hlen
+    if data + layout.nbytes > len(buf):
+        raise MessageError(layout.size_error(name, data, len(buf)))
+    if layout.missing_error is not None:
+        raise MessageError(layout.missing_error)
+    if data + layout.nbytes < len(buf):
+        raise MessageError(f"{name} payload: {len(buf) - data - layout.nbytes} trailing bytes")
+    raw = np.frombuffer(buf, dtype=np.uint8, offset=data)
+    for lo, hi in layout.bool_ranges:
+        if raw[lo:hi].max() > 1:
+            raise MessageError(f"{name} payload: {layout.name_at(lo)} holds non-boolean bytes")
     arrays: dict[str, np.ndarray] = {}
     extra: dict[str, np.ndarray] = {}
-    offset = _PREFIX + hlen
-    for spec in header["arrays"]:
-        if not isinstance(spec, list) or len(spec) != 3 or not isinstance(spec[0], str):
-            raise MessageError(f"{name} payload: bad array entry {spec!r:.80}")
-        aname, dtype_str, shape = spec
-        if prefix is not None and aname.startswith(prefix):
-            key = aname[len(prefix):]
-            if _INFO_NAME_RE.fullmatch(key) is None or key in extra \
-                    or len(extra) >= MAX_INFO_ARRAYS:
-                raise MessageError(f"{name} payload: bad or repeated array entry {spec!r:.80}")
-            dtype = _INFO_DTYPES_BY_STR.get(dtype_str) if isinstance(dtype_str, str) else None
-            if dtype is None:
-                raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r:.40} is not "
-                                   f"one of {sorted(_INFO_DTYPES_BY_STR)}")
-            target = extra
-        else:
-            if aname not in expected or aname in arrays:
-                raise MessageError(f"{name} payload: bad or repeated array entry {spec!r:.80}")
-            dtype = expected[aname]
-            if dtype_str != dtype.str:
-                raise MessageError(f"{name} payload: {aname} dtype {dtype_str!r:.40}, "
-                                   f"expected {dtype.str!r}")
-            key, target = aname, arrays
-        if (not isinstance(shape, list) or not 1 <= len(shape) <= 4
-                or not all(type(d) is int and d >= 0 for d in shape)):
-            raise MessageError(f"{name} payload: {aname} shape {shape!r:.80} is not a "
-                               f"list of 1-4 non-negative ints")
-        count = 1
-        for d in shape:
-            count *= d
-        nbytes = count * dtype.itemsize
-        end = offset + nbytes
-        if end + _pad(nbytes) > len(buf):
-            raise MessageError(f"{name} payload: {aname} {tuple(shape)} needs {nbytes} bytes "
-                               f"at offset {offset}, payload has {len(buf)}")
-        raw = np.frombuffer(buf, dtype=np.uint8, count=nbytes, offset=offset)
-        if dtype.kind == "b" and nbytes and raw.max() > 1:
-            raise MessageError(f"{name} payload: {aname} holds non-boolean bytes")
+    for key, is_info, dtype, shape, lo, hi in layout.entries:
         # Copy: the result must not pin (or alias) the transport buffer, and must be writable.
-        target[key] = raw.view(dtype).reshape(shape).copy()
-        offset = end + _pad(nbytes)
-    if len(arrays) != len(expected):
-        raise MessageError(f"{name} payload: arrays {sorted(arrays)}, expected "
-                           f"{sorted(expected)}")
-    if offset != len(buf):
-        raise MessageError(f"{name} payload: {len(buf) - offset} trailing bytes")
+        (extra if is_info else arrays)[key] = raw[lo:hi].view(dtype).reshape(shape).copy()
     values = _check_header_fields(model, fields)
     if model is State:
-        _check_state_arrays(arrays, extra)
+        if not (layout.shapes_ok and layout.all_finite(raw)):
+            _check_state_arrays(arrays, extra)  # names the first array at fault
         values["info_arrays"] = extra
     else:
         _check_action_arrays(arrays, extra)
