@@ -5,7 +5,8 @@ Figures (all in one run, same machine state):
 - batched core at B = 1, 64, 1024: env-steps/s (B x batched steps per second);
 - the ceiling: a bare numpy kernel of the per-step math only (cascade channel,
   ZF and rates on pre-drawn channels, no geometry, fading, radio map or
-  bookkeeping) at B = 1024;
+  bookkeeping) at B = 1024, and the same kernel at B = 1 (the most a one-row
+  numpy step that also does the rest could reach);
 - ratios: batched(1024) / ceiling, batched(1024) / single.
 
 Each figure is the median of ``--repeats`` timed blocks, after 0.3 s of warm-up. Usage:
@@ -120,6 +121,10 @@ def main(argv=None) -> int:
     for b in (1, 64, 1024):
         out["batched_env_steps_per_s"][str(b)] = bench_batched(args.scenario, b, args.repeats)
     out["bare_kernel_env_steps_per_s_b1024"] = bench_kernel(sim, 1024, args.repeats)
+    # The same kernel on one row: what numpy's per-call cost leaves for a single env
+    # that does nothing but this part of the step.
+    out["bare_kernel_env_steps_per_s_b1"] = bench_kernel(BatchedSim(args.scenario, 1), 1,
+                                                         args.repeats)
     b1024 = out["batched_env_steps_per_s"]["1024"]
     out["ratio_batched1024_to_kernel"] = b1024 / out["bare_kernel_env_steps_per_s_b1024"]
     out["ratio_batched1024_to_single"] = b1024 / out["single_env_steps_per_s"]

@@ -13,12 +13,15 @@ Figures:
   telemetry and no checkpoints, so the like-for-like Zenoh figure is the one without
   telemetry (``*_no_telemetry`` ratios); the nodes' per-episode sim checkpoint is
   written off the critical path (``checkpoint_every`` = 10000 here);
-- each figure is the best of 2 interleaved repeats (``--quick``: 1, fewer episodes);
+- each figure is the best of ``--repeats`` interleaved repeats (default 3; ``--quick``:
+  1, fewer episodes); the machine's speed drifts by tens of percent within minutes, so
+  the ratios are also given as the median over repeats of the ratio within a repeat
+  (in-process and Zenoh measured back to back): ``*_paired_median``;
 - ratios: at B = 1 the transport overhead per step (1/zenoh - 1/in-process) over the
   raw RTT through the router (target <= 1.5), at B = 1024 zenoh / in-process
   (target >= 0.8).
 
-Usage: python benchmarks/bench_transport.py [--quick]
+Usage: python benchmarks/bench_transport.py [--quick] [--repeats N]
 """
 
 from __future__ import annotations
@@ -199,29 +202,41 @@ class Twin:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer episodes, one repeat")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="interleaved repeats of every figure (default 3)")
     parser.add_argument("--pong", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.pong:
         pong_main(*args.pong)
         return
-    scale, repeats = (0.3, 1) if args.quick else (1.0, 2)
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    scale, repeats = (0.3, 1) if args.quick else (1.0, args.repeats)
     configs = [(1, max(5, int(100 * scale))), (64, max(5, int(40 * scale))),
                (1024, max(3, int(15 * scale)))]
     t0 = time.perf_counter()
     rtt_router = ping_pong("client", via_router=True)
     rtt_peer = ping_pong("peer", via_router=False)
-    best: dict[str, dict[int, float]] = {"in_process": {}, "zenoh": {}, "zenoh_no_telemetry": {}}
+    names = ("in_process", "zenoh", "zenoh_no_telemetry")
+    runs: dict[str, dict[int, list[float]]] = {n: {b: [] for b, _ in configs} for n in names}
     twin = Twin()
     try:
-        # Interleaved and repeated (best of): the machine is shared, its load drifts.
+        # Interleaved and repeated: the machine is shared, its load drifts.
         for _ in range(repeats):
             for b, episodes in configs:
                 for name, run in (("in_process", lambda: in_process(b, episodes)),
                                   ("zenoh", lambda: twin.loop(b, episodes, True)),
                                   ("zenoh_no_telemetry", lambda: twin.loop(b, episodes, False))):
-                    best[name][b] = max(best[name].get(b, 0.0), run())
+                    runs[name][b].append(run())
     finally:
         twin.close()
+    best = {n: {b: max(v) for b, v in per_b.items()} for n, per_b in runs.items()}
+
+    def paired(fn, b: int, name: str = "zenoh") -> float:
+        return float(np.median([fn(z, i) for z, i in zip(runs[name][b], runs["in_process"][b])]))
+
+    def overhead_over_rtt(z: float, i: float) -> float:
+        return (1 / z - 1 / i) * 1e6 / rtt_router["median_us"]
     inproc, zenoh_sps = best["in_process"], best["zenoh"]
     overhead_us = (1 / zenoh_sps[1] - 1 / inproc[1]) * 1e6
     overhead_nt_us = (1 / best["zenoh_no_telemetry"][1] - 1 / inproc[1]) * 1e6
@@ -235,7 +250,7 @@ def main() -> None:
         "lockstep_env_steps_per_s": {name: {str(b): round(v, 1) for b, v in rates.items()}
                                      for name, rates in best.items()},
         "episodes": {str(b): n for b, n in configs},
-        "repeats_best_of": repeats,
+        "repeats": repeats,
         "ratios": {
             "b1_step_us_zenoh": 1e6 / zenoh_sps[1],
             "b1_step_us_in_process": 1e6 / inproc[1],
@@ -249,7 +264,16 @@ def main() -> None:
             "b1024_no_telemetry_over_in_process":
                 best["zenoh_no_telemetry"][1024] / inproc[1024],
             "b1024_target": 0.8,
+            "b1_overhead_over_rtt_paired_median": paired(overhead_over_rtt, 1),
+            "b1_no_telemetry_overhead_over_rtt_paired_median":
+                paired(overhead_over_rtt, 1, "zenoh_no_telemetry"),
+            "b1024_zenoh_over_in_process_paired_median": paired(lambda z, i: z / i, 1024),
+            "b1024_no_telemetry_over_in_process_paired_median":
+                paired(lambda z, i: z / i, 1024, "zenoh_no_telemetry"),
         },
+        "lockstep_env_steps_per_s_all_repeats": {
+            name: {str(b): [round(v, 1) for v in vals] for b, vals in per_b.items()}
+            for name, per_b in runs.items()},
         "wall_s": time.perf_counter() - t0,
     }
     print(json.dumps(result, indent=2))
