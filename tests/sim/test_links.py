@@ -161,3 +161,29 @@ def test_rank_one_combined_channel_equals_the_matrix_product():
     full = ris.combined_channel(ch.h_direct, ch.h_ris_user, ch.H_uav_ris, phi)
     got = combined(ch, idx, params)
     np.testing.assert_allclose(got, full, rtol=1e-5, atol=1e-6 * np.abs(full).max())
+
+
+@pytest.mark.parametrize("b", [1, 9, 700])  # 700: every group takes the radio-map lookups
+@pytest.mark.parametrize("overrides", [{}, {"channel": {"mode": "3gpp"}},
+                                       {"channel": {"uav_ris_rician_k_db": 10.0}}])
+def test_ris_user_links_drawn_ahead_give_the_same_channels(b, overrides):
+    # The simulator draws the RIS->user links before the UAV's move is known
+    # (draw_ris_user_t) and then the UAV's links alone: bit for bit what one pass gives.
+    p = _params(**overrides).plan.links
+    rng = np.random.default_rng(b)
+    uav = rng.uniform(-200, 200, size=(2, b))
+    user = rng.uniform(-200, 200, size=(2, p.num_users, b))
+    scatter = [tuple(rng.random((n, b), dtype=np.float32) for _ in range(3))
+               for n in p.scatter_sizes]
+    k = p.num_users
+    shadow = rng.normal(size=(k, b)) if p.shadow_std_db is not None else None
+    los_u = rng.random((k, b)) if p.los_model == "3gpp" else None
+    one = links.draw_links_t(p, uav, user, scatter, shadow, los_u)
+    ahead = links.draw_ris_user_t(p, user, scatter[-1])
+    two = links.draw_links_t(p, uav, user, scatter, shadow, los_u, ris_user=ahead)
+    for name in one._fields:
+        x, y = getattr(one, name), getattr(two, name)
+        assert (x is None) == (y is None), name
+        if x is not None:
+            np.testing.assert_array_equal(x, y, err_msg=name)
+    assert not one.los.all() or p.los_model != "radiomap"  # the buildings block something

@@ -377,8 +377,10 @@ def _polar_t(words_t: np.ndarray, n_normal: int, sizes) -> tuple:
     return _SQRT2 * normals.astype(np.float64), blocks
 
 
-def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=None) -> Channels:
-    """Channels from the words of a fused batch-innermost draw laid out by ``layout``."""
+def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=None,
+              ris_user: links.RisUserLinks | None = None) -> Channels:
+    """Channels from the words of a fused batch-innermost draw laid out by ``layout``
+    (``ris_user``: the RIS->user links, drawn ahead from the same words, or None)."""
     _, _, cols, n_normal, n_polar = layout
     lp = params.plan.links
     normals, scatter = polar if polar is not None else _polar_t(words_t, n_normal,
@@ -387,7 +389,7 @@ def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=N
     los_u = uniform_from_words(words_t[cols["los"]]) if "los" in cols else None
     t = links.draw_links_t(lp, np.ascontiguousarray(uav_xy_m.T),
                            np.ascontiguousarray(user_xy_m.transpose(2, 1, 0)), scatter, shadow,
-                           los_u)
+                           los_u, ris_user)
     return Channels(t, lp)
 
 
@@ -714,11 +716,16 @@ class StepPrep:
     random_phase_index: np.ndarray | None  # (B, N) int64, 'random' RIS mode only
     user_xy_m: np.ndarray  # (B, K, 2) positions at the end of the slot
     user_heading_rad: np.ndarray  # (B, K)
+    ris_user: links.RisUserLinks | None = None  # the RIS->user links at those positions
 
 
-def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng) -> StepPrep:
+def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
+                 ris_links: bool = True) -> StepPrep:
     """The action-independent part of ``step_world(state, ...)``; advances ``rng`` as the
-    step would."""
+    step would. ``ris_links``: also draw the RIS->user links (they depend on the users
+    only); the step then computes the UAV's links alone (the same numbers; worth it when
+    this runs while the agent acts, not when the step calls it: two passes over the links
+    cost more numpy calls than one)."""
     s = params.scenario
     plan = params.plan
     sizes, columns, cols, n_normal, _ = plan.step_draws
@@ -734,12 +741,19 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng) -> StepP
         t_next = (state.slot + 1) * params.slot_s
         user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])),
                                   state.user_xy_m.shape).copy()
-        return StepPrep(state, words, polar, random_phase, user_xy, state.user_heading_rad)
-    user_xy, heading = mobility.walk_unchecked(
-        state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
-        s.users.turn_std_rad, params.area_min_m, params.area_max_m, polar[0][cols["walk"]].T,
-    )
-    return StepPrep(state, words, polar, random_phase, user_xy, heading)
+        heading = state.user_heading_rad
+    else:
+        user_xy, heading = mobility.walk_unchecked(
+            state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
+            s.users.turn_std_rad, params.area_min_m, params.area_max_m,
+            polar[0][cols["walk"]].T,
+        )
+    ris_user = None
+    if ris_links and params.has_ris:
+        ris_user = links.draw_ris_user_t(plan.links,
+                                         np.ascontiguousarray(user_xy.transpose(2, 1, 0)),
+                                         polar[1][-1])  # the RIS-user scatter: the last draw
+    return StepPrep(state, words, polar, random_phase, user_xy, heading, ris_user)
 
 
 def step_world(
@@ -754,7 +768,7 @@ def step_world(
     a = params.actions.validate(actions, b)  # before any draw: a bad action draws nothing
     lay = params.actions
     if prep is None:
-        prep = prepare_step(state, params, rng)
+        prep = prepare_step(state, params, rng, ris_links=False)
     elif prep.state is not state:
         raise ValueError("prep was prepared from another state")
 
@@ -783,7 +797,8 @@ def step_world(
     # 2. Users move (in the prep); 3. channels at the new positions.
     slot = state.slot + 1
     user_xy, heading = prep.user_xy_m, prep.user_heading_rad
-    ch = _channels(new_uav, user_xy, params, prep.words, plan.step_draws, prep.polar)
+    ch = _channels(new_uav, user_xy, params, prep.words, plan.step_draws, prep.polar,
+                   prep.ris_user)
 
     # 4-5. Rates, energy, reward.
     phase_index, target, info = _evaluate(

@@ -322,54 +322,112 @@ def draw_links(plan: LinkPlan, uav_xy_m, user_xy_m, scatter, shadow_normal=None,
                         batch_first(t.uav_factor))
 
 
-def draw_links_t(plan: LinkPlan, uav_xy_t, user_xy_t, scatter_t, shadow_t=None,
-                 los_uniform_t=None) -> LinkChannelsT:
-    """:func:`draw_links` batch innermost: every array is (..., B).
+class LinkRows(NamedTuple):
+    """The per-link constants of a subset of a plan's links, in local row order
+    (:meth:`LinkPlan.rows`): the simulator computes the RIS->user links, which no action
+    changes, ahead of the UAV's links."""
 
-    uav_xy_t (2, B), user_xy_t (2, K, B) float64 in m; scatter_t: per draw (magnitude,
-    cos, sin), each (size, B) float32; shadow_t, los_uniform_t: (K, B) float64 or None.
-    Every operation runs along the batch (rows of B numbers, no per-row small loops), and
-    gives each row the numbers it gets in any other batch.
+    links: np.ndarray  # (n,) the plan's link indices
+    num_uu: int  # rows 0..num_uu-1 are UAV->user links
+    ur: int | None  # local row of the UAV->RIS link, if in the group
+    ru: slice  # local rows of the RIS->user links
+    z_start_m: np.ndarray
+    z_end_m: np.ndarray
+    pl_a: np.ndarray
+    pl_b: np.ndarray
+    pl_a_nlos: np.ndarray
+    pl_b_nlos: np.ndarray
+    w_when_los: np.ndarray  # (2, n) float32
+    w_when_nlos: np.ndarray
+    slot_a_row: np.ndarray  # rows of the group's (3 n, B) unit vectors
+    slot_a_coef: np.ndarray
+    slot_f_col: np.ndarray
+    slot_f_coef: np.ndarray
+    slot_amp_col: np.ndarray  # rows of the group's (2 n + 1, B) amplitudes
+
+
+def _link_rows(p: LinkPlan, which: str) -> LinkRows:
+    """The constants of the links "all", "uav" (UAV->user and UAV->RIS) or "ris_user"."""
+    key = ("rows", which)
+    rows = p._templates.get(key)
+    if rows is not None:
+        return rows
+    k, L = p.num_users, p.num_links
+    links = {"all": np.arange(L), "uav": np.arange(min(k + 1, L)),
+             "ris_user": np.arange(k + 1, L)}[which]
+    n = links.size
+    local = np.full(L, -1)
+    local[links] = np.arange(n)
+    slots = np.flatnonzero(local[p.slot_f_col] >= 0)  # every slot belongs to one link
+    link_of = p.slot_f_col[slots]
+    axis = p.slot_a_row[slots] // L
+    amp = p.slot_amp_col[slots]
+    uu = int(np.sum(links < k))
+    rows = LinkRows(
+        links=links, num_uu=uu, ur=(int(local[k]) if p.has_ris and local[k] >= 0 else None),
+        ru=slice(int(np.sum(links <= k)), n),
+        z_start_m=p.z_start_m[links], z_end_m=p.z_end_m[links], pl_a=p.pl_a[links],
+        pl_b=p.pl_b[links], pl_a_nlos=p.pl_a_nlos[links], pl_b_nlos=p.pl_b_nlos[links],
+        w_when_los=p.w_when_los[:, links], w_when_nlos=p.w_when_nlos[:, links],
+        slot_a_row=axis * n + local[link_of], slot_a_coef=p.slot_a_coef[slots],
+        slot_f_col=local[link_of], slot_f_coef=p.slot_f_coef[slots],
+        slot_amp_col=np.where(amp == 2 * L, 2 * n, local[np.minimum(amp, L - 1)]),
+    )
+    p._templates[key] = rows
+    return rows
+
+
+def _rows_t(p: LinkPlan, g: LinkRows, uav_xy_t, user_xy_t, shadow_t, los_uniform_t):
+    """Geometry, LoS, amplitudes and steering entries of the links of ``g``.
+
+    Returns (los (n, B) bool, in_front (K, B) bool or None, amp (2n+1, B) float32: LoS
+    parts, scatter parts, 1; vec (slots, B) complex64: amplitude x steering entry).
+    Elementwise along the batch and the links, so a link's numbers do not depend on the
+    other links of its group.
     """
-    p = plan
-    b = uav_xy_t.shape[1]
-    k, m, L = p.num_users, p.num_antennas, p.num_links
-    start = np.empty((3, L, b))
-    end = np.empty((3, L, b))
-    start[2] = p.z_start_m[:, None]
-    end[2] = p.z_end_m[:, None]
-    start[:2, : k + 1] = uav_xy_t[:, None, :]
-    end[:2, :k] = user_xy_t
-    if p.has_ris:
-        ris_xy = p.ris_position_m[:2, None]
-        start[:2, k + 1 :] = ris_xy[:, :, None]
-        end[:2, k] = ris_xy
-        end[:2, k + 1 :] = user_xy_t
+    b = (uav_xy_t if uav_xy_t is not None else user_xy_t).shape[-1]
+    k, n, uu, ru = p.num_users, g.links.size, g.num_uu, g.ru
+    start = np.empty((3, n, b))
+    end = np.empty((3, n, b))
+    start[2] = g.z_start_m[:, None]
+    end[2] = g.z_end_m[:, None]
+    if uu:
+        start[:2, :uu] = uav_xy_t[:, None, :]
+        end[:2, :uu] = user_xy_t
+    ris_xy = p.ris_position_m[:2, None]
+    if g.ur is not None:
+        start[:2, g.ur] = uav_xy_t
+        end[:2, g.ur] = ris_xy
+    if ru.stop > ru.start:
+        start[:2, ru] = ris_xy[:, :, None]
+        end[:2, ru] = user_xy_t
     rel = end - start
     sq = rel * rel
-    dist = np.sqrt(sq[0] + sq[1] + sq[2])  # (L, B)
+    dist = np.sqrt(sq[0] + sq[1] + sq[2])  # (n, B)
     if p.ends_can_meet:
         np.maximum(dist, 1e-9, out=dist)  # coincident ends: finite, if meaningless, numbers
     unit = rel / dist
 
     if p.los_model == "radiomap":
         bm = p.buildings
-        maps = p.los_maps() if b * L * bm.num_buildings > _MAP_MIN_PAIRS else None
+        maps = p.los_maps() if b * n * bm.num_buildings > _MAP_MIN_PAIRS else None
         if maps is None:
             los = ~radiomap.blocked_rows(start.reshape(3, -1), end.reshape(3, -1),
-                                         bm).reshape(L, b)
+                                         bm).reshape(n, b)
         else:  # the same booleans from the precomputed maps (LinkPlan.los_maps)
-            los = np.empty((L, b), dtype=bool)
-            los[:k] = maps[0].blocked_rows(start[:, :k].reshape(3, -1),
-                                           end[:, :k].reshape(3, -1)).reshape(k, b)
-            if p.has_ris:
-                los[k] = maps[1].blocked_xy(uav_xy_t[0], uav_xy_t[1])
-                los[k + 1 :] = maps[2].blocked_xy(user_xy_t[0].ravel(),
-                                                  user_xy_t[1].ravel()).reshape(k, b)
+            los = np.empty((n, b), dtype=bool)
+            if uu:
+                los[:uu] = maps[0].blocked_rows(start[:, :uu].reshape(3, -1),
+                                                end[:, :uu].reshape(3, -1)).reshape(uu, b)
+            if g.ur is not None:
+                los[g.ur] = maps[1].blocked_xy(uav_xy_t[0], uav_xy_t[1])
+            if ru.stop > ru.start:
+                los[ru] = maps[2].blocked_xy(user_xy_t[0].ravel(),
+                                             user_xy_t[1].ravel()).reshape(k, b)
             np.logical_not(los, out=los)
     else:
-        los = np.ones((L, b), dtype=bool)
-        if p.los_model == "3gpp":  # TR 36.777 eq. (2), UAV-user links only
+        los = np.ones((n, b), dtype=bool)
+        if p.los_model == "3gpp" and uu:  # TR 36.777 eq. (2), UAV-user links only
             d2d = np.sqrt(sq[0, :k] + sq[1, :k])
             ratio = p.los_d1_m / np.maximum(d2d, p.los_d1_m)
             far = ratio + np.exp(-d2d / p.los_p1_m) * (1.0 - ratio)
@@ -377,62 +435,114 @@ def draw_links_t(plan: LinkPlan, uav_xy_t, user_xy_t, scatter_t, shadow_t=None,
             los[:k] = los_uniform_t < p_los
 
     # large-scale loss, then the amplitudes of the LoS and scatter parts per link:
-    # amp[0] = 10^(-PL/20) sqrt(K/(K+1)), amp[1] = 10^(-PL/20) sqrt(1/(K+1)), amp[2L] = 1
+    # amp[0] = 10^(-PL/20) sqrt(K/(K+1)), amp[1] = 10^(-PL/20) sqrt(1/(K+1)), amp[2n] = 1
     log_d = np.log10(dist)
-    pl = p.pl_b[:, None] * log_d
-    pl += p.pl_a[:, None]
-    pl_n = p.pl_b_nlos[:, None] * log_d
-    pl_n += p.pl_a_nlos[:, None]
+    pl = g.pl_b[:, None] * log_d
+    pl += g.pl_a[:, None]
+    pl_n = g.pl_b_nlos[:, None] * log_d
+    pl_n += g.pl_a_nlos[:, None]
     np.maximum(pl, pl_n, out=pl_n)
     pl = np.where(los, pl, pl_n)
-    if p.shadow_std_db is not None:
+    if p.shadow_std_db is not None and uu:
         pl[:k] += np.where(los[:k], *p.shadow_std_db) * shadow_t
     pl *= -_LN10_OVER_20
-    amp = np.empty((2 * L + 1, b), dtype=np.float32)
-    amp[2 * L] = 1.0
-    amp2 = amp[: 2 * L].reshape(2, L, b)
+    amp = np.empty((2 * n + 1, b), dtype=np.float32)
+    amp[2 * n] = 1.0
+    amp2 = amp[: 2 * n].reshape(2, n, b)
     np.multiply(np.exp(pl).astype(np.float32)[None],
-                np.where(los[None], p.w_when_los[:, :, None], p.w_when_nlos[:, :, None]),
+                np.where(los[None], g.w_when_los[:, :, None], g.w_when_nlos[:, :, None]),
                 out=amp2)
     in_front = None
-    if p.has_ris:
+    if ru.stop > ru.start:
         axis, sign = p.front_axis
-        in_front = unit[axis, k + 1 :] * sign > 0.0
-        amp2[:, k + 1 :] *= in_front[None]
+        in_front = unit[axis, ru] * sign > 0.0
+        amp2[:, ru] *= in_front[None]
 
     # steering entries exp(j 2 pi c), c in cycles (module doc), one row per slot
     frac = dist * p.inv_wavelength_per_m
     frac -= np.floor(frac)
-    cyc = unit.reshape(3 * L, b).take(p.slot_a_row, axis=0)
-    cyc *= p.slot_a_coef[:, None]
-    cyc += frac.take(p.slot_f_col, axis=0) * p.slot_f_coef[:, None]
+    cyc = unit.reshape(3 * n, b).take(g.slot_a_row, axis=0)
+    cyc *= g.slot_a_coef[:, None]
+    cyc += frac.take(g.slot_f_col, axis=0) * g.slot_f_coef[:, None]
     cyc -= np.rint(cyc)
     ang = cyc.astype(np.float32)
     ang *= _TWO_PI_F32
-    amp_slot = amp.take(p.slot_amp_col, axis=0)
+    amp_slot = amp.take(g.slot_amp_col, axis=0)
     vec = np.empty(ang.shape, dtype=np.complex64)
     np.multiply(np.cos(ang), amp_slot, out=vec.real)
     np.multiply(np.sin(ang), amp_slot, out=vec.imag)
+    return los, in_front, amp, vec
+
+
+class RisUserLinks(NamedTuple):
+    """The RIS->user links of a slot, batch innermost (:func:`draw_ris_user_t`)."""
+
+    los: np.ndarray  # (K, B) bool
+    in_front: np.ndarray  # (K, B) bool
+    h_ris_user: np.ndarray  # (K, N, B) complex64 (0 behind the RIS)
+
+
+def _ris_user_channels(p: LinkPlan, vec_ru, scatter_block, amp_scatter):
+    """h_ris_user (K, N, B) from the RIS->user steering slots (K (nh + nv) rows)."""
+    k, nh, nv = p.num_users, p.num_h, p.num_v
+    b = vec_ru.shape[-1]
+    ru = vec_ru.reshape(k, nh + nv, b)
+    h_ru = (ru[:, :nh, None, :] * ru[:, None, nh:, :]).reshape(k, nh * nv, b)
+    _scatter_into(h_ru, None, scatter_block, amp_scatter)
+    return h_ru
+
+
+def draw_ris_user_t(plan: LinkPlan, user_xy_t, scatter_block) -> RisUserLinks:
+    """The RIS->user links alone: they depend on the users only (the RIS is fixed), so
+    they can be drawn before the UAV's move is known. ``scatter_block``: the RIS-user
+    scatter draw's (magnitude, cos, sin), each (K N, B) float32. The same numbers as the
+    corresponding part of :func:`draw_links_t`."""
+    g = _link_rows(plan, "ris_user")
+    los, in_front, amp, vec = _rows_t(plan, g, None, user_xy_t, None, None)
+    n = g.links.size
+    h_ru = _ris_user_channels(plan, vec, scatter_block, amp[n : 2 * n, None, :])
+    return RisUserLinks(los, in_front, h_ru)
+
+
+def draw_links_t(plan: LinkPlan, uav_xy_t, user_xy_t, scatter_t, shadow_t=None,
+                 los_uniform_t=None, ris_user: RisUserLinks | None = None) -> LinkChannelsT:
+    """:func:`draw_links` batch innermost: every array is (..., B).
+
+    uav_xy_t (2, B), user_xy_t (2, K, B) float64 in m; scatter_t: per draw (magnitude,
+    cos, sin), each (size, B) float32, in draw order (the RIS-user one may be left out
+    when ``ris_user`` is given); shadow_t, los_uniform_t: (K, B) float64 or None;
+    ris_user: the slot's :func:`draw_ris_user_t`, drawn ahead, or None to draw them here.
+    Every operation runs along the batch (rows of B numbers, no per-row small loops), and
+    gives each row the numbers it gets in any other batch.
+    """
+    p = plan
+    k, m = p.num_users, p.num_antennas
+    g = _link_rows(p, "all" if ris_user is None else "uav")
+    los, in_front, amp, vec = _rows_t(p, g, uav_xy_t, user_xy_t, shadow_t, los_uniform_t)
+    n = g.links.size
 
     km = k * m
     blocks = iter(scatter_t)
-    h_direct = np.empty((k, m, b), dtype=np.complex64)
-    _scatter_into(h_direct, vec[:km].reshape(k, m, b), next(blocks), amp[L : L + k, None, :])
+    h_direct = np.empty((k, m, vec.shape[-1]), dtype=np.complex64)
+    _scatter_into(h_direct, vec[:km].reshape(k, m, -1), next(blocks), amp[n : n + k, None, :])
     if not p.has_ris:
         return LinkChannelsT(h_direct, None, None, los, None, None, None)
     nh, nv = p.num_h, p.num_v
-    n = nh * nv
+    b = vec.shape[-1]
     # UPA entries as products of the per-axis factors (n = ih nv + iv), along the batch
-    ris_resp = (vec[km : km + nh, None, :] * vec[km + nh : km + nh + nv][None]).reshape(n, b)
+    ris_resp = (vec[km : km + nh, None, :] * vec[km + nh : km + nh + nv][None]).reshape(
+        nh * nv, b)
     u0 = km + nh + nv
     uav_factor = vec[u0 : u0 + m]
     H = None
     if p.uav_ris_scatter:  # a full matrix: LoS outer product plus its scatter
         H = ris_resp[:, None, :] * uav_factor[None]
-        _scatter_into(H, None, next(blocks), amp[L + k, None, None, :])
-    ru = vec[u0 + m :].reshape(k, nh + nv, b)
-    h_ru = (ru[:, :nh, None, :] * ru[:, None, nh:, :]).reshape(k, n, b)
-    _scatter_into(h_ru, None, next(blocks), amp[L + k + 1 : 2 * L, None, :])
+        _scatter_into(H, None, next(blocks), amp[n + k, None, None, :])
+    if ris_user is None:
+        h_ru = _ris_user_channels(p, vec[u0 + m :], next(blocks), amp[n + k + 1 : 2 * n, None, :])
+    else:
+        h_ru, in_front = ris_user.h_ris_user, ris_user.in_front
+        los = np.concatenate([los, ris_user.los])
     rank_one = not p.uav_ris_scatter
     return LinkChannelsT(h_direct, h_ru, H, los, in_front, ris_resp if rank_one else None,
                          uav_factor if rank_one else None)
