@@ -5,8 +5,9 @@ Figures (all in one run, same machine state):
 - batched core at B = 1, 64, 1024: env-steps/s (B x batched steps per second);
 - the ceiling: a bare numpy kernel of the per-step math only (cascade channel,
   ZF and rates on pre-drawn channels, no geometry, fading, radio map or
-  bookkeeping) at B = 1024, and the same kernel at B = 1 (the most a one-row
-  numpy step that also does the rest could reach);
+  bookkeeping; the simulator's own batch-innermost code) at B = 1024, and the same
+  kernel at B = 1 (the share of a single env's step it takes); also the earlier
+  ceiling (the checked batch-first functions), to compare with older figures;
 - ratios: batched(1024) / ceiling, batched(1024) / single.
 
 Each figure is the median of ``--repeats`` timed blocks, after 0.3 s of warm-up. Usage:
@@ -21,7 +22,7 @@ import platform
 import time
 
 import numpy as np
-from uavris_sim import BatchedSim, make_env
+from uavris_sim import BatchedSim, make_env, world
 from uavris_sim.physics import noma, oma, ris
 from uavris_sim.physics.rng import BatchRng
 
@@ -79,8 +80,23 @@ def bench_batched(scenario: str, b: int, repeats: int) -> float:
     return _median_rate(step, b, 0.5 if b < 1024 else 1.0, repeats)
 
 
-def bench_kernel(sim: BatchedSim, b: int, repeats: int) -> float:
-    """Cascade + ZF + rates on fixed random channels: the floor of any step."""
+def bench_kernel(scenario: str, b: int, repeats: int) -> float:
+    """The ceiling: the simulator's own cascade + ZF + rates code (batch innermost, the
+    decoding order chosen among all orders, as in a step) on channels drawn once."""
+    sim = BatchedSim(scenario, b)
+    sim.reset(0)
+    p, st = sim.params, sim.state
+    ch = world.draw_channels(st.uav_xy_m, st.user_xy_m, p, sim.rng)
+
+    def kernel():
+        world.compute_rates(world.combined(ch, st.phase_index, p), st, p)
+
+    return _median_rate(kernel, b, 1.0, repeats)
+
+
+def bench_kernel_batch_first(sim: BatchedSim, b: int, repeats: int) -> float:
+    """The earlier ceiling: the checked batch-first functions on random CN(0, 1)
+    channels (slower than the simulator's own code; kept to compare with old figures)."""
     p = sim.params
     k, m, n = p.num_users, p.num_antennas, p.num_elements
     rng = BatchRng.from_seeds(np.arange(b))
@@ -90,7 +106,8 @@ def bench_kernel(sim: BatchedSim, b: int, repeats: int) -> float:
     theta = ris.phase_from_index(np.zeros((b, n), dtype=np.int64), 20)
     phi = ris.reflection_coefficients(theta, 1.0)
     power = np.full((b, k), p.max_tx_power_w / k)
-    clusters = np.tile(np.array([[0, 3], [1, 2]]), (b, 1, 1))
+    # strongest index with weakest: (0, K-1), (1, K-2), ... ([[0, 3], [1, 2]] for K = 4)
+    clusters = np.tile(np.array([[i, k - 1 - i] for i in range(k // 2)]), (b, 1, 1))
 
     def kernel():
         Hh = ris.combined_channel(h_d, h_r, H, phi)
@@ -120,11 +137,12 @@ def main(argv=None) -> int:
     }
     for b in (1, 64, 1024):
         out["batched_env_steps_per_s"][str(b)] = bench_batched(args.scenario, b, args.repeats)
-    out["bare_kernel_env_steps_per_s_b1024"] = bench_kernel(sim, 1024, args.repeats)
-    # The same kernel on one row: what numpy's per-call cost leaves for a single env
-    # that does nothing but this part of the step.
-    out["bare_kernel_env_steps_per_s_b1"] = bench_kernel(BatchedSim(args.scenario, 1), 1,
-                                                         args.repeats)
+    out["bare_kernel_env_steps_per_s_b1024"] = bench_kernel(args.scenario, 1024, args.repeats)
+    # The same kernel on one row: the share of a single env's step budget it takes.
+    out["bare_kernel_env_steps_per_s_b1"] = bench_kernel(args.scenario, 1, args.repeats)
+    if sim.params.has_ris:  # the earlier ceiling needs the RIS matrices
+        out["bare_kernel_batch_first_env_steps_per_s_b1024"] = bench_kernel_batch_first(
+            sim, 1024, args.repeats)
     b1024 = out["batched_env_steps_per_s"]["1024"]
     out["ratio_batched1024_to_kernel"] = b1024 / out["bare_kernel_env_steps_per_s_b1024"]
     out["ratio_batched1024_to_single"] = b1024 / out["single_env_steps_per_s"]
