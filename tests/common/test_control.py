@@ -154,13 +154,15 @@ def test_sim_refusal_rolls_the_agent_back(net, ctl):
 
 
 def test_stop_run_stops_both_sides(net, ctl):
-    start_node(net, "sim", "s1")
-    start_node(net, "agent", "a1")
+    nodes = [start_node(net, "sim", "s1"), start_node(net, "agent", "a1")]
     ctl.wait_for_nodes()
     ctl.start_run(request("r1"))
     assert ctl.stop_run("r1") == {"sim/s1": True, "agent/a1": True}
     out = ctl.wait_run("r1", timeout_s=5)
     assert out.state == "stopped" and out.reason == "stopped by request"
+    # the outcome is known from the first node that reports; the other may still be
+    # winding down (a busy machine): once both have, a second stop finds nothing
+    wait_for(lambda: not any(n.runs["r1"].active for n in nodes), what="both runs ended")
     assert ctl.stop_run("r1") == {"sim/s1": False, "agent/a1": False}
     ctl.start_run(request("r2"))  # the slots are free again
 

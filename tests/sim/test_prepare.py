@@ -73,36 +73,36 @@ def test_prepare_draws_the_next_step_ahead():
     np.testing.assert_array_equal(sim.rng.counters, drawn)  # the step drew nothing more
 
 
-def test_prepare_twice_draws_once():
-    plain, _ = _rollout("small", 2, set(), 6)
+def _steps_with(before_step, steps):
+    """The records of ``_rollout("small", 2, set(), steps)``, calling
+    ``before_step(sim, nvec)`` before every step."""
     sim = BatchedSim("small", 2)
     obs, info = sim.reset(4)
     records = [_flat(obs, np.zeros(2), info)]
     nvec = np.asarray(sim.action_nvec)
     rng = np.random.default_rng(9)
-    for _ in range(6):
-        sim.prepare()
-        sim.prepare()
+    for _ in range(steps):
+        before_step(sim, nvec)
         obs, reward, _, _, info = sim.step(rng.integers(0, nvec, size=(2, len(nvec))))
         records.append(_flat(obs, reward, info))
-    _assert_same(plain, records)
+    return records
+
+
+def test_prepare_twice_draws_once():
+    def twice(sim, _nvec):
+        sim.prepare()
+        sim.prepare()
+
+    _assert_same(_rollout("small", 2, set(), 6)[0], _steps_with(twice, 6))
 
 
 def test_bad_action_after_prepare_keeps_the_prep():
-    plain, _ = _rollout("small", 2, set(), 3)
-    sim = BatchedSim("small", 2)
-    obs, info = sim.reset(4)
-    records = [_flat(obs, np.zeros(2), info)]
-    nvec = np.asarray(sim.action_nvec)
-    rng = np.random.default_rng(9)
-    for _ in range(3):
+    def bad_first(sim, nvec):
         sim.prepare()
-        bad = np.full((2, len(nvec)), 99)
         with pytest.raises(ValueError, match="action"):
-            sim.step(bad)
-        obs, reward, _, _, info = sim.step(rng.integers(0, nvec, size=(2, len(nvec))))
-        records.append(_flat(obs, reward, info))
-    _assert_same(plain, records)
+            sim.step(np.full((2, len(nvec)), 99))
+
+    _assert_same(_rollout("small", 2, set(), 3)[0], _steps_with(bad_first, 3))
 
 
 def test_state_dict_ignores_work_drawn_ahead():
