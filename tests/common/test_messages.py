@@ -420,3 +420,20 @@ def test_decoded_arrays_are_writable_copies_of_their_own():
     np.testing.assert_array_equal(b.observations, _info_state().observations)
     payload[:] = bytes(len(payload))  # the transport buffer is reused
     assert (a.info_arrays["rates_bps"] == 7.0).all()
+
+
+def test_cached_layout_does_not_admit_look_alike_dimensions():
+    # [1, 2] is cached; [True, 2] and [1.0, 2] compare equal to it in Python but are not
+    # integer dimensions: still refused
+    good = make_state(b=1, d=2)
+    decode_state(encode_state(good))
+    header_len = struct.unpack_from("<I", encode_state(good), 4)[0]
+    raw = encode_state(good)
+    header = json.loads(raw[8:8 + header_len])
+    for fake in (True, 1.0):
+        header["arrays"][0][2] = [fake, 2]
+        h = json.dumps(header).encode()
+        h += b" " * (-(8 + len(h)) % 8)
+        payload = raw[:4] + struct.pack("<I", len(h)) + h + raw[8 + header_len:]
+        with pytest.raises(MessageError, match="shape"):
+            decode_state(payload)

@@ -766,11 +766,9 @@ _MAX_LAYOUTS = 256
 
 def _layout(model: type[_Message], specs: list) -> _Layout:
     """The checked :class:`_Layout` of an array list (cached; raises MessageError)."""
-    try:
-        key = (model, tuple((a, d, tuple(sh)) for a, d, sh in specs))
-        hash(key)
-    except (TypeError, ValueError):  # not the [name, dtype, [dims]] form: report it
-        return _Layout(model, specs)
+    # repr, not a tuple of the values: 1, 1.0 and True are equal keys, but only the
+    # first is a valid dimension (JSON values of different types have different reprs)
+    key = (model, repr(specs))
     layout = _LAYOUTS.get(key)
     if layout is None:
         layout = _Layout(model, specs)  # raises on a bad list: nothing is cached

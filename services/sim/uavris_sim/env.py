@@ -10,7 +10,7 @@ length and are never terminated early).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -36,6 +36,15 @@ def _squeeze_info(info: dict[str, Any], row: int = 0) -> dict[str, Any]:
     return out
 
 
+class _Ahead(NamedTuple):
+    """Work drawn ahead by :meth:`BatchedSim.prepare`."""
+
+    kind: str  # "step" or "reset": the call it is for
+    after: WorldState  # the state it was drawn from (it is for that state only)
+    counters: np.ndarray  # the RNG counters before it (to rewind or to checkpoint)
+    work: Any  # a world.StepPrep, or the (state, outcome) of reset_world
+
+
 class BatchedSim:
     """B worlds stepped together. ``reset(seeds)`` then ``step(actions)``."""
 
@@ -48,9 +57,7 @@ class BatchedSim:
         self.rng: BatchRng | None = None
         self.state: WorldState | None = None
         self.episode = -1
-        # Work drawn ahead by prepare(): (kind "step" | "reset", the state it follows,
-        # the RNG counters before it, the prepared StepPrep or (state, outcome)).
-        self._ahead: tuple | None = None
+        self._ahead: _Ahead | None = None  # see prepare()
 
     # -- spaces ---------------------------------------------------------
     @property
@@ -105,9 +112,9 @@ class BatchedSim:
             self.state.slot[0] >= self.scenario.episode.length_slots)
 
     def prepare(self) -> None:
-        """Do now the part of the next call that no action changes: the random numbers,
-        the users' move and the channels' polar form of the next ``step``, or the whole
-        next ``reset(None)`` once the episode is over. The next call then gives exactly
+        """Do now the part of the next call that no action changes: the random numbers
+        (and their polar form), the users' move and the RIS->user links of the next
+        ``step``, or the whole next ``reset(None)`` once the episode is over. The next call then gives exactly
         the numbers it would have given without this (the streams are counter based).
         A networked simulator calls this while the agent picks the action; the
         in-process loop does not need to."""
@@ -115,25 +122,26 @@ class BatchedSim:
             return
         counters = self.rng.counters.copy()
         if self.episode_over:
-            self._ahead = ("reset", self.state, counters, reset_world(self.params, self.rng))
+            self._ahead = _Ahead("reset", self.state, counters,
+                                 reset_world(self.params, self.rng))
         else:
-            self._ahead = ("step", self.state, counters,
-                           prepare_step(self.state, self.params, self.rng))
+            self._ahead = _Ahead("step", self.state, counters,
+                                 prepare_step(self.state, self.params, self.rng))
 
     def _ahead_for(self, kind: str):
         """The prepared work if it is for this call on this state; else undo its draws."""
         ahead = self._ahead
         if ahead is None:
             return None
-        if ahead[0] == kind and ahead[1] is self.state:
-            return ahead[3]
+        if ahead.kind == kind and ahead.after is self.state:
+            return ahead.work
         self._drop_ahead()
         return None
 
     def _drop_ahead(self) -> None:
         """Forget the prepared work and rewind the streams to before it."""
         if self._ahead is not None:
-            self.rng.counters[...] = self._ahead[2]
+            self.rng.counters[...] = self._ahead.counters
             self._ahead = None
 
     # -- checkpointing --------------------------------------------------
@@ -147,7 +155,7 @@ class BatchedSim:
     def _rng_state(self) -> dict:
         state = self.rng.state()
         if self._ahead is not None:  # as if nothing had been drawn ahead
-            state["counters"] = self._ahead[2].copy()
+            state["counters"] = self._ahead.counters.copy()
         return state
 
     def load_state_dict(self, d: dict) -> None:

@@ -13,8 +13,9 @@ A long-running process (``uavris sim``) that takes runs through the control prot
    itself (decode, check, step, publish the next State), under the run's lock, with
    no thread hop; the MCAP records of the step and the telemetry sample are written
    *after* the next State went out, while the agent computes, and then the next
-   step's action-independent part is drawn ahead (``SimRun.prepare``). The worker thread only keeps time (re-requests,
-   failure), watches stop/peer loss/peer statuses, and handles an Action itself when
+   step's action-independent part is drawn ahead (``SimRun.prepare``). The worker
+   thread only keeps time (re-requests, failure), watches stop/peer loss/peer
+   statuses, and handles an Action itself when
    the callback found the lock taken (never waiting for it in a transport thread;
    e.g. a synchronous in-memory bus delivering re-entrantly) - same code, same counts;
 3. answers nothing else: Actions for another episode/step are counted

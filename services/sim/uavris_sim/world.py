@@ -704,8 +704,9 @@ def _apply_power_deltas(power_w, delta, params: WorldParams):
 class StepPrep:
     """The part of the next slot that no action can change, drawn ahead of the action.
 
-    Every random number of the slot (one fused draw), the users' move and, for the
-    'random' RIS baseline, the fresh phases. :func:`step_world` with a prep gives the
+    Every random number of the slot (one fused draw), the users' move, the RIS->user
+    links at the new positions and, for the 'random' RIS baseline, the fresh phases.
+    :func:`step_world` with a prep gives the
     same numbers as without one: the RNG is counter based, so drawing earlier draws the
     same words. The simulator node computes it while the agent thinks.
     """
