@@ -727,15 +727,17 @@ class _Layout:
         self.bool_ranges = tuple((e[4], e[5]) for e in entries if e[2].kind == "b" and e[5] > e[4])
 
     def _plan_state_checks(self, entries) -> None:
-        """The shape rules of :func:`_check_state_arrays` (the shapes are the layout's),
-        and where the floats that must be finite lie, as element indices per dtype."""
-        shape = {e[0]: e[3] for e in entries if not e[1]}
-        obs = shape["observations"]
-        ok = len(obs) == 2 and obs[0] >= 1 and obs[1] >= 1
-        b = obs[0] if ok else -1
-        ok = ok and all(shape[n] == (b,) for n in ("rewards", "terminated", "truncated"))
-        ok = ok and all(e[3][0] == b for e in entries if e[1])
-        self.shapes_ok = ok
+        """Whether the layout's shapes pass :func:`_check_state_arrays` (tried once on
+        zeros, which are finite), and where the floats that must be finite lie, as
+        element indices per dtype."""
+        zeros = ({}, {})
+        for key, is_info, dtype, shape, *_ in entries:
+            zeros[is_info][key] = np.zeros(shape, dtype)
+        try:
+            _check_state_arrays(*zeros)
+            self.shapes_ok = True
+        except MessageError:
+            self.shapes_ok = False
         where: dict[np.dtype, list[np.ndarray]] = {}
         for key, is_info, dtype, _, lo, hi, _ in entries:
             if hi > lo and dtype.kind == "f" and (is_info or key in ("observations", "rewards")):
@@ -801,7 +803,6 @@ def _decode_binary(payload: Any, model: type[M]) -> M:
                            f"'arrays': [...]}}")
     expected = model._array_fields
     dict_field = model._array_dict_field
-    prefix = f"{dict_field}." if dict_field else None
     fields: dict[str, Any] = header["fields"]
     clash = set(fields) & (set(expected) | ({dict_field} if dict_field else set()))
     if clash:

@@ -114,8 +114,9 @@ class BatchedSim:
     def prepare(self) -> None:
         """Do now the part of the next call that no action changes: the random numbers
         (and their polar form), the users' move and the RIS->user links of the next
-        ``step``, or the whole next ``reset(None)`` once the episode is over. The next call then gives exactly
-        the numbers it would have given without this (the streams are counter based).
+        ``step``, or the whole next ``reset(None)`` once the episode is over. The next
+        call then gives exactly the numbers it would have given without this (the
+        streams are counter based).
         A networked simulator calls this while the agent picks the action; the
         in-process loop does not need to."""
         if self.state is None or self._ahead is not None:

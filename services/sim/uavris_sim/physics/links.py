@@ -519,16 +519,15 @@ def draw_links_t(plan: LinkPlan, uav_xy_t, user_xy_t, scatter_t, shadow_t=None,
     k, m = p.num_users, p.num_antennas
     g = _link_rows(p, "all" if ris_user is None else "uav")
     los, in_front, amp, vec = _rows_t(p, g, uav_xy_t, user_xy_t, shadow_t, los_uniform_t)
-    n = g.links.size
+    n, b = g.links.size, vec.shape[-1]
 
     km = k * m
     blocks = iter(scatter_t)
-    h_direct = np.empty((k, m, vec.shape[-1]), dtype=np.complex64)
-    _scatter_into(h_direct, vec[:km].reshape(k, m, -1), next(blocks), amp[n : n + k, None, :])
+    h_direct = np.empty((k, m, b), dtype=np.complex64)
+    _scatter_into(h_direct, vec[:km].reshape(k, m, b), next(blocks), amp[n : n + k, None, :])
     if not p.has_ris:
         return LinkChannelsT(h_direct, None, None, los, None, None, None)
     nh, nv = p.num_h, p.num_v
-    b = vec.shape[-1]
     # UPA entries as products of the per-axis factors (n = ih nv + iv), along the batch
     ris_resp = (vec[km : km + nh, None, :] * vec[km + nh : km + nh + nv][None]).reshape(
         nh * nv, b)
