@@ -18,6 +18,8 @@ from uavris_common.messages import (
     State,
     Status,
     Telemetry,
+    construct_action,
+    construct_state,
     decode_action,
     decode_json,
     decode_state,
@@ -25,6 +27,8 @@ from uavris_common.messages import (
     encode_json,
     encode_state,
 )
+
+from .frames import frame, join, split
 
 
 def make_state(b=4, d=3, seed=0, **kw):
@@ -89,9 +93,11 @@ def test_action_binary_roundtrip(acts):
 def test_binary_layout_is_aligned_and_little_endian():
     p = encode_state(make_state(b=3, d=5))
     assert p[:4] == BINARY_MAGIC
-    (hlen,) = struct.unpack_from("<I", p, 4)
-    assert (8 + hlen) % 8 == 0
-    header = json.loads(p[8:8 + hlen])
+    flen, llen = struct.unpack_from("<II", p, 4)
+    assert p[12:12 + flen].startswith(b"{") and p[12 + flen:12 + flen + llen].startswith(b"[")
+    header, data = split(p)
+    assert len(p) - len(data) == 12 + flen + llen + (-(12 + flen + llen) % 8)
+    assert p[12 + flen + llen:len(p) - len(data)] == bytes(len(p) - len(data) - 12 - flen - llen)
     assert [a[:2] for a in header["arrays"]] == [["observations", "<f4"], ["rewards", "<f8"],
                                                  ["terminated", "|b1"], ["truncated", "|b1"]]
     assert header["fields"]["kind"] == "state" and header["fields"]["schema_version"] == 1
@@ -140,13 +146,12 @@ def test_corrupted_valid_payloads_raise_message_error_or_decode(data):
 
 
 def _payload(header, arrays=b""):
-    h = json.dumps(header).encode()
-    h += b" " * (-(8 + len(h)) % 8)
-    return BINARY_MAGIC + struct.pack("<I", len(h)) + h + arrays
+    return join(header, arrays)
 
 
 @pytest.mark.parametrize("header,arrays,match", [
-    ([], b"", "header must be"),
+    ({"fields": [], "arrays": []}, b"", "fields must be a JSON object"),
+    ({"fields": {}, "arrays": {}}, b"", "layout must be a JSON list"),
     ({"fields": {}, "arrays": []}, b"", "arrays"),
     ({"fields": {}, "arrays": [["observations", "<f8", [1, 1]]]}, b"\0" * 8, "dtype"),
     ({"fields": {}, "arrays": [["observations", "<f4", [2**40, 2**40]]]}, b"", "needs"),
@@ -162,11 +167,8 @@ def test_crafted_headers(header, arrays, match):
 
 
 def _state_payload_with(fields_patch=None, bool_byte=0):
-    p = bytearray(encode_state(make_state(b=1, d=1)))
-    (hlen,) = struct.unpack_from("<I", p, 4)
-    header = json.loads(p[8:8 + hlen])
+    header, body = split(encode_state(make_state(b=1, d=1)))
     header["fields"].update(fields_patch or {})
-    body = bytes(p[8 + hlen:])
     if bool_byte:
         body = body[:16] + bytes([bool_byte]) + body[17:]  # first byte of "terminated"
     return _payload(header, body)
@@ -318,11 +320,10 @@ def test_header_field_checks_name_the_field(patch, match):
 
 def test_header_without_a_run_id_is_refused():
     p = bytearray(encode_state(make_state(b=1, d=1)))
-    (hlen,) = struct.unpack_from("<I", p, 4)
-    header = json.loads(p[8:8 + hlen])
+    header, data = split(p)
     del header["fields"]["run_id"]
     with pytest.raises(MessageError, match="run_id"):
-        decode_state(_payload(header, bytes(p[8 + hlen:])))
+        decode_state(_payload(header, data))
 
 
 @pytest.mark.parametrize("token", [b"NaN", b"Infinity", b"-Infinity"])
@@ -334,15 +335,26 @@ def test_non_finite_constants_in_a_header_are_refused(token):
 
 
 def test_deeply_nested_header_is_a_message_error():
-    deep = {"fields": {"info": {"a": [[[[[[[[[[0]]]]]]]]]]}}, "arrays": []}
-    payload = _payload({"fields": {}, "arrays": []})
     nested = b"[" * 100_000 + b"]" * 100_000
-    raw = json.dumps(deep).encode().replace(b"[[[[[[[[[[0]]]]]]]]]]", nested)
-    raw += b" " * (-(8 + len(raw)) % 8)
     with pytest.raises(MessageError):
-        decode_state(BINARY_MAGIC + struct.pack("<I", len(raw)) + raw)
+        decode_state(frame(b'{"info":{"a":' + nested + b"}}", b"[]"))
     with pytest.raises(MessageError):
-        decode_state(payload)
+        decode_state(frame(b"{}", nested))
+    with pytest.raises(MessageError):
+        decode_state(_payload({"fields": {}, "arrays": []}))
+
+
+def test_v1_payloads_are_refused_with_a_clear_error():
+    v1 = b"UVRB" + struct.pack("<I", 2) + b"{}" + b"\0" * 6
+    with pytest.raises(MessageError, match="framing v1"):
+        decode_state(v1)
+
+
+def test_segment_lengths_that_do_not_fit_are_refused():
+    good = encode_state(make_state(b=1, d=1))
+    for flen, llen in ((2**31, 0), (0, 2**31), (len(good), 0), (0, len(good))):
+        with pytest.raises(MessageError, match="header lengths"):
+            decode_state(good[:4] + struct.pack("<II", flen, llen) + good[12:])
 
 
 def test_fast_decode_equals_validated_model():
@@ -352,6 +364,10 @@ def test_fast_decode_equals_validated_model():
     back = decode_state(encode_state(s))
     again = State.model_validate({k: getattr(back, k) for k in State.model_fields})
     assert back == again == s
+    # the same model: field order (what model_dump writes), fields set, JSON
+    assert list(back.__dict__) == list(again.__dict__) == list(State.model_fields)
+    assert back.model_fields_set == s.model_fields_set - {"schema_version", "kind"} | {"info"}
+    assert back.model_dump_json() == s.model_dump_json()
     a = make_action()
     back_a = decode_action(encode_action(a))
     assert back_a == Action.model_validate({k: getattr(back_a, k) for k in Action.model_fields})
@@ -414,7 +430,8 @@ def test_decoded_arrays_are_writable_copies_of_their_own():
     a = decode_state(payload)
     b = decode_state(payload)
     for x in (a.observations, a.rewards, a.info_arrays["rates_bps"]):
-        assert x.flags.writeable and x.flags.owndata
+        assert x.flags.writeable and not np.shares_memory(x, np.frombuffer(payload, np.uint8))
+        assert not np.shares_memory(x, b.observations)
     a.observations[:] = 0.5
     a.info_arrays["rates_bps"][:] = 7.0
     np.testing.assert_array_equal(b.observations, _info_state().observations)
@@ -427,13 +444,26 @@ def test_cached_layout_does_not_admit_look_alike_dimensions():
     # integer dimensions: still refused
     good = make_state(b=1, d=2)
     decode_state(encode_state(good))
-    header_len = struct.unpack_from("<I", encode_state(good), 4)[0]
-    raw = encode_state(good)
-    header = json.loads(raw[8:8 + header_len])
+    header, data = split(encode_state(good))
     for fake in (True, 1.0):
         header["arrays"][0][2] = [fake, 2]
-        h = json.dumps(header).encode()
-        h += b" " * (-(8 + len(h)) % 8)
-        payload = raw[:4] + struct.pack("<I", len(h)) + h + raw[8 + header_len:]
         with pytest.raises(MessageError, match="shape"):
-            decode_state(payload)
+            decode_state(join(header, data))
+
+
+def test_trusted_constructors_match_model_construct():
+    s = make_state(b=2, d=3, info_arrays={"energy_j": np.arange(2.0)})
+    values = {k: getattr(s, k) for k in ("run_id", "episode", "step", "observations",
+                                         "rewards", "terminated", "truncated", "info_arrays")}
+    fast, slow = construct_state(**values), State.model_construct(**values)
+    assert fast == slow == State.model_validate({**values, "info": None})
+    assert list(fast.__dict__) == list(slow.__dict__)
+    assert fast.model_fields_set == slow.model_fields_set
+    assert fast.info is None and encode_state(fast) == encode_state(slow)
+    a = make_action()
+    av = {k: getattr(a, k) for k in ("run_id", "episode", "step", "actions")}
+    assert construct_action(**av) == Action.model_construct(**av) == a
+    assert construct_state(**{k: v for k, v in values.items() if k != "info_arrays"}) \
+        .info_arrays == {}  # the default factory, a fresh dict each time
+    with pytest.raises(TypeError, match="observations is required"):
+        construct_state(run_id="r", episode=0, step=0)

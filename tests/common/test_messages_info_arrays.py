@@ -17,6 +17,8 @@ from uavris_common.messages import (
     encode_state,
 )
 
+from .frames import join, split
+
 DTYPES = ["<f8", "<f4", "<i8", "|b1"]
 
 
@@ -79,13 +81,10 @@ def test_bad_info_arrays_are_refused(info, match):
 
 
 def _tamper(payload: bytes, edit) -> bytes:
-    """Rewrite the JSON header of a binary payload (keeping the 8-byte alignment)."""
-    n = int.from_bytes(payload[4:8], "little")
-    header = json.loads(payload[8:8 + n])
+    """Rewrite the header of a binary payload (keeping the 8-byte alignment)."""
+    header, data = split(payload)
     edit(header)
-    raw = json.dumps(header).encode()
-    raw += b" " * (-(8 + len(raw)) % 8)
-    return payload[:4] + len(raw).to_bytes(4, "little") + raw + payload[8 + n:]
+    return join(header, data)
 
 
 @pytest.mark.parametrize("edit", [

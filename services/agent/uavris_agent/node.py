@@ -57,6 +57,7 @@ from uavris_common.messages import (
     EnvSpec,
     MessageError,
     Status,
+    construct_action,
     decode_json,
     decode_state,
     encode_action,
@@ -253,8 +254,8 @@ class AgentRunWorker(RunWorker):
         arr = np.asarray(actions)
         if arr.dtype == np.int64 and arr.ndim == 2 and arr.shape[0] >= 1 and arr.shape[1] >= 1:
             # AgentRun's own (B, nb) int64 choices: no pydantic pass on the hot path
-            action = Action.model_construct(run_id=self.run_id, episode=episode, step=step,
-                                            actions=arr)
+            action = construct_action(run_id=self.run_id, episode=episode, step=step,
+                                      actions=arr)
         else:
             action = Action(run_id=self.run_id, episode=episode, step=step, actions=arr)
         payload = encode_action(action)

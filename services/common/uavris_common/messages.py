@@ -2,15 +2,18 @@
 
 Two encodings:
 
-* **binary** for the lockstep hot path (:class:`State`, :class:`Action`):
-  ``MAGIC | u32 header_len | JSON header | arrays``. The header (UTF-8 JSON, padded
-  with spaces so the first array starts on an 8-byte boundary) holds the scalar
-  fields and, for each array, ``[name, dtype, shape]`` in payload order. Arrays are
-  raw little-endian C-order bytes, each padded with zeros to 8 bytes. Nothing is
+* **binary** for the lockstep hot path (:class:`State`, :class:`Action`), framing v2:
+  ``MAGIC "UVR2" | u32 fields_len | u32 layout_len | fields | layout | zeros | arrays``
+  (lengths little-endian). ``fields`` is a UTF-8 JSON object of the scalar fields;
+  ``layout`` a UTF-8 JSON list of ``[name, dtype, shape]``, one per array in payload
+  order; zero bytes then align the first array to 8 bytes. Arrays are raw
+  little-endian C-order bytes, each padded with zeros to 8 bytes. The layout is the
+  same for every message of a run, so a decoder checks it once and keeps the result
+  keyed on its bytes; only the small fields object is parsed per message. Nothing is
   trusted: magic, lengths, dtypes, shapes and total size are checked before numpy
   touches the bytes; the header fields and array rules of the models are then checked
   by hand (no pydantic pass: this is the hot path of every lockstep step) and the
-  model is built with ``model_construct``.
+  model is built without a second validation.
 * **JSON** (``model_dump_json``) for everything else, and for logging States and
   Actions to MCAP.
 
@@ -48,13 +51,17 @@ from pydantic import (
     model_validator,
 )
 
+from pydantic_core import PydanticUndefined
+
 from .topics import ID_PATTERN, validate_id
 
 SCHEMA_VERSION = 1
-BINARY_MAGIC = b"UVRB"
-_LEN = struct.Struct("<I")
-_PREFIX = len(BINARY_MAGIC) + _LEN.size
-MAX_HEADER_BYTES = 1 << 20  # a header is a few hundred bytes; refuse absurd lengths early
+#: framing v2: the fields and the array layout are separate segments (v1 was b"UVRB")
+BINARY_MAGIC = b"UVR2"
+_V1_MAGIC = b"UVRB"
+_LENS = struct.Struct("<II")  # fields length, layout length
+_PREFIX = len(BINARY_MAGIC) + _LENS.size
+MAX_HEADER_BYTES = 1 << 20  # a segment is a few hundred bytes; refuse absurd lengths early
 _ALIGN = 8
 #: dtypes an ``info_arrays`` entry may have (JSON input: bool, int -> int64, float -> float64).
 INFO_ARRAY_DTYPES = (np.dtype("<f8"), np.dtype("<f4"), np.dtype("<i8"), np.dtype("|b1"))
@@ -472,6 +479,13 @@ _HEADER_FIELDS: dict[type, frozenset[str]] = {
     Action: frozenset({"schema_version", "kind", "run_id", "episode", "step"}),
 }
 _RUN_ID_RE = re.compile(ID_PATTERN)
+_FACTORY = object()
+#: per binary model, every field in declaration order with its default (_FACTORY: call
+#: the field's default_factory); _construct fills the model's __dict__ in this order
+_CONSTRUCT_DEFAULTS: dict[type, tuple[tuple[str, Any], ...]] = {
+    model: tuple((name, _FACTORY if f.default_factory is not None else f.default)
+                 for name, f in model.model_fields.items())
+    for model in (State, Action)}
 _INFO_DTYPES_BY_STR = {d.str: d for d in INFO_ARRAY_DTYPES}
 
 MODELS: dict[str, type[_Message]] = {
@@ -552,29 +566,43 @@ def _header_fields(msg: _Message) -> dict[str, Any]:
     return fields
 
 
+#: encoder side: (model, names/dtypes/shapes) -> the layout segment's bytes
+_LAYOUT_BYTES: dict[tuple, bytes] = {}
+
+
+def _layout_bytes(model: type[_Message], key: tuple, specs: Any) -> bytes:
+    data = _LAYOUT_BYTES.get((model, key))
+    if data is None:
+        data = json.dumps(specs(), separators=(",", ":")).encode()
+        if len(_LAYOUT_BYTES) >= _MAX_LAYOUTS:
+            _LAYOUT_BYTES.clear()
+        _LAYOUT_BYTES[(model, key)] = data
+    return data
+
+
 def _encode_binary(msg: _Message) -> bytes:
-    arrays = type(msg)._array_fields
-    dict_field = type(msg)._array_dict_field
-    if isinstance(msg, (State, Action)):
-        fields = _header_fields(msg)
-    else:  # pragma: no cover - only State and Action are binary
-        exclude = set(arrays) | ({dict_field} if dict_field else set())
-        fields = msg.model_dump(mode="json", exclude=exclude)
-    parts: list[Any] = []
-    specs = []
+    model = type(msg)
+    arrays = model._array_fields
+    dict_field = model._array_dict_field
+    parts: list[np.ndarray] = []
+    key: list[Any] = []
     for name, dtype in arrays.items():
         arr = np.ascontiguousarray(getattr(msg, name), dtype=dtype)
-        specs.append([name, dtype.str, list(arr.shape)])
         parts.append(arr)
+        key.append(arr.shape)
+    names: list[str] = list(arrays)
     if dict_field:
         for name, value in getattr(msg, dict_field).items():
             arr = np.ascontiguousarray(value)
-            specs.append([f"{dict_field}.{name}", arr.dtype.str, list(arr.shape)])
             parts.append(arr)
-    header = json.dumps({"fields": fields, "arrays": specs}, separators=(",", ":"),
-                        allow_nan=False).encode()
-    header += b" " * _pad(_PREFIX + len(header))
-    out = [BINARY_MAGIC, _LEN.pack(len(header)), header]
+            key.append((name, arr.dtype.str, arr.shape))
+            names.append(f"{dict_field}.{name}")
+    layout = _layout_bytes(model, tuple(key), lambda: [
+        [n, a.dtype.str, list(a.shape)] for n, a in zip(names, parts)])
+    fields = json.dumps(_header_fields(msg), separators=(",", ":"), allow_nan=False).encode()
+    head = _PREFIX + len(fields) + len(layout)
+    out = [BINARY_MAGIC, _LENS.pack(len(fields), len(layout)), fields, layout,
+           b"\0" * _pad(head)]
     for arr in parts:
         out.append(memoryview(arr).cast("B") if arr.size else b"")  # cast refuses 0-size
         pad = _pad(arr.nbytes)
@@ -585,6 +613,9 @@ def _encode_binary(msg: _Message) -> bytes:
 
 def _no_constants(token: str) -> Any:
     raise MessageError(f"header holds {token}: only finite numbers are allowed")
+
+
+_SEGMENT_JSON = json.JSONDecoder(parse_constant=_no_constants)  # built once: ~4 µs a call
 
 
 def _uint(fields: dict[str, Any], name: str, what: str) -> int:
@@ -602,14 +633,14 @@ def _check_header_fields(model: type[_Message], fields: dict[str, Any]) -> dict[
     """
     what = model.__name__
     allowed = _HEADER_FIELDS[model]
-    unknown = set(fields) - allowed
-    if unknown:
-        raise MessageError(f"invalid {what}: extra fields not permitted: {sorted(unknown)}")
+    if not fields.keys() <= allowed:
+        raise MessageError(f"invalid {what}: extra fields not permitted: "
+                           f"{sorted(set(fields) - allowed)}")
     version = fields.get("schema_version", SCHEMA_VERSION)
     if type(version) is not int or version != SCHEMA_VERSION:
         raise MessageError(f"invalid {what}: schema_version must be {SCHEMA_VERSION}, "
                            f"got {version!r:.40}")
-    kind = model.model_fields["kind"].default
+    kind = _CONSTRUCT_DEFAULTS[model][1][1]  # ("kind", default)
     if fields.get("kind", kind) != kind:
         raise MessageError(f"invalid {what}: kind must be {kind!r}, "
                            f"got {fields.get('kind')!r:.40}")
@@ -666,8 +697,8 @@ class _Layout:
     finite checks.
     """
 
-    __slots__ = ("entries", "nbytes", "bool_ranges", "_names", "missing_error", "shapes_ok",
-                 "_finite")
+    __slots__ = ("entries", "nbytes", "bool_bytes", "_names", "missing_error", "shapes_ok",
+                 "_finite", "fixed", "info")
 
     def __init__(self, model: type[_Message], specs: list):
         name = model.__name__
@@ -724,7 +755,11 @@ class _Layout:
         self.entries = tuple(e[:6] for e in entries)
         self._names = tuple(e[6] for e in entries)
         self.nbytes = offset
-        self.bool_ranges = tuple((e[4], e[5]) for e in entries if e[2].kind == "b" and e[5] > e[4])
+        # what the decoder builds: (key, dtype, shape, offset) per array
+        self.fixed = tuple((e[0], e[2], e[3], e[4]) for e in entries if not e[1])
+        self.info = tuple((e[0], e[2], e[3], e[4]) for e in entries if e[1])
+        bools = [np.arange(e[4], e[5]) for e in entries if e[2].kind == "b" and e[5] > e[4]]
+        self.bool_bytes = np.concatenate(bools) if bools else np.zeros(0, np.intp)
 
     def _plan_state_checks(self, entries) -> None:
         """Whether the layout's shapes pass :func:`_check_state_arrays` (tried once on
@@ -749,8 +784,10 @@ class _Layout:
         """Every float that must be finite is (one check per dtype, not per array)."""
         return all(np.isfinite(raw.view(dtype).take(idx)).all() for dtype, idx in self._finite)
 
-    def name_at(self, lo: int) -> str:
-        return next(n for e, n in zip(self.entries, self._names) if e[4] == lo)
+    def non_boolean(self, block: np.ndarray) -> str:
+        """The name of the first boolean array of ``block`` holding a byte > 1."""
+        return next(n for (_, _, dtype, _, lo, hi), n in zip(self.entries, self._names)
+                    if dtype.kind == "b" and hi > lo and block[lo:hi].max() > 1)
 
     def size_error(self, name: str, data: int, size: int) -> str:
         """The message for a payload too short for this layout (the first array that
@@ -762,17 +799,61 @@ class _Layout:
         raise AssertionError("size_error called on a payload that fits")
 
 
+#: decoder side: (model, the layout segment's bytes) -> its checked _Layout
 _LAYOUTS: dict[tuple, _Layout] = {}
 _MAX_LAYOUTS = 256
 
 
-def _layout(model: type[_Message], specs: list) -> _Layout:
-    """The checked :class:`_Layout` of an array list (cached; raises MessageError)."""
-    # repr, not a tuple of the values: 1, 1.0 and True are equal keys, but only the
-    # first is a valid dimension (JSON values of different types have different reprs)
-    key = (model, repr(specs))
+def _construct(model: type[M], values: dict[str, Any]) -> M:
+    """``model.model_construct(**values)`` for State/Action in a few µs (pydantic's
+    generic one takes ~40): no validation, the model's defaults for what is missing.
+    Only for values already checked (the decoder's, or the simulator's own arrays)."""
+    msg = model.__new__(model)
+    data = {}
+    for name, default in _CONSTRUCT_DEFAULTS[model]:
+        if name in values:
+            data[name] = values[name]
+        elif default is PydanticUndefined:
+            raise TypeError(f"{model.__name__}: {name} is required")
+        elif default is _FACTORY:
+            data[name] = model.model_fields[name].default_factory()
+        else:
+            data[name] = default
+    object.__setattr__(msg, "__dict__", data)
+    object.__setattr__(msg, "__pydantic_fields_set__", set(values))
+    object.__setattr__(msg, "__pydantic_extra__", None)
+    object.__setattr__(msg, "__pydantic_private__", None)
+    return msg
+
+
+def construct_state(**values: Any) -> State:
+    """A State from values that are known to be valid (the simulator's own arrays, with
+    their dtypes and shapes): the hot path's ``State.model_construct``, fast."""
+    return _construct(State, values)
+
+
+def construct_action(**values: Any) -> Action:
+    """An Action from known-valid values (an agent's own ``(B, n)`` int64 choices)."""
+    return _construct(Action, values)
+
+
+def _segment(buf: memoryview, lo: int, hi: int, what: str) -> Any:
+    try:
+        return _SEGMENT_JSON.decode(bytes(buf[lo:hi]).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise MessageError(f"{what} is not UTF-8 JSON ({exc})") from None
+
+
+def _layout_of(model: type[_Message], buf: memoryview, lo: int, hi: int) -> _Layout:
+    """The checked layout of the segment ``buf[lo:hi]``, cached on its bytes (a run's
+    messages all send the same ones)."""
+    key = (model, bytes(buf[lo:hi]))
     layout = _LAYOUTS.get(key)
     if layout is None:
+        specs = _segment(buf, lo, hi, f"{model.__name__} payload: array layout")
+        if not isinstance(specs, list):
+            raise MessageError(f"{model.__name__} payload: the array layout must be a JSON "
+                               f"list of [name, dtype, shape]")
         layout = _Layout(model, specs)  # raises on a bad list: nothing is cached
         if len(_LAYOUTS) >= _MAX_LAYOUTS:
             _LAYOUTS.clear()
@@ -785,54 +866,54 @@ def _decode_binary(payload: Any, model: type[M]) -> M:
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise MessageError(f"{name} payload must be bytes, got {type(payload).__name__}")
     buf = memoryview(payload).cast("B")
-    if len(buf) < _PREFIX or bytes(buf[:len(BINARY_MAGIC)]) != BINARY_MAGIC:
+    size = len(buf)
+    if size < _PREFIX or buf[:4] != BINARY_MAGIC:
+        if bytes(buf[:4]) == _V1_MAGIC:
+            raise MessageError(f"{name} payload: binary framing v1 ({_V1_MAGIC!r}) is no "
+                               f"longer read; the sender needs uavris with framing v2 "
+                               f"({BINARY_MAGIC!r})")
         raise MessageError(f"{name} payload: missing binary magic {BINARY_MAGIC!r} "
-                           f"(got {bytes(buf[:8])!r}, {len(buf)} bytes)")
-    (hlen,) = _LEN.unpack_from(buf, len(BINARY_MAGIC))
-    if hlen > MAX_HEADER_BYTES or _PREFIX + hlen > len(buf):
-        raise MessageError(f"{name} payload: header length {hlen} does not fit "
-                           f"{len(buf)} bytes")
-    try:
-        header = json.loads(bytes(buf[_PREFIX:_PREFIX + hlen]).decode("utf-8"),
-                            parse_constant=_no_constants)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise MessageError(f"{name} payload: header is not UTF-8 JSON ({exc})") from None
-    if (not isinstance(header, dict) or set(header) != {"fields", "arrays"}
-            or not isinstance(header["fields"], dict) or not isinstance(header["arrays"], list)):
-        raise MessageError(f"{name} payload: header must be {{'fields': {{...}}, "
-                           f"'arrays': [...]}}")
-    expected = model._array_fields
-    dict_field = model._array_dict_field
-    fields: dict[str, Any] = header["fields"]
-    clash = set(fields) & (set(expected) | ({dict_field} if dict_field else set()))
-    if clash:
-        raise MessageError(f"{name} payload: array fields {sorted(clash)} given as scalars")
-    layout = _layout(model, header["arrays"])
-    data = _PREFIX + hlen
-    if data + layout.nbytes > len(buf):
-        raise MessageError(layout.size_error(name, data, len(buf)))
+                           f"(got {bytes(buf[:8])!r}, {size} bytes)")
+    flen, llen = _LENS.unpack_from(buf, 4)
+    if flen > MAX_HEADER_BYTES or llen > MAX_HEADER_BYTES or _PREFIX + flen + llen > size:
+        raise MessageError(f"{name} payload: header lengths {flen} + {llen} do not fit "
+                           f"{size} bytes")
+    fields = _segment(buf, _PREFIX, _PREFIX + flen, f"{name} payload: header")
+    if not isinstance(fields, dict):
+        raise MessageError(f"{name} payload: header fields must be a JSON object")
+    if not fields.keys() <= _HEADER_FIELDS[model]:
+        clash = set(fields) & (set(model._array_fields) | {model._array_dict_field})
+        if clash:
+            raise MessageError(f"{name} payload: array fields {sorted(clash)} given as scalars")
+    layout = _layout_of(model, buf, _PREFIX + flen, _PREFIX + flen + llen)
+    data = _PREFIX + flen + llen
+    data += _pad(data)
+    if data + layout.nbytes > size:
+        raise MessageError(layout.size_error(name, data, size))
     if layout.missing_error is not None:
         raise MessageError(layout.missing_error)
-    if data + layout.nbytes < len(buf):
-        raise MessageError(f"{name} payload: {len(buf) - data - layout.nbytes} trailing bytes")
-    raw = np.frombuffer(buf, dtype=np.uint8, offset=data)
-    for lo, hi in layout.bool_ranges:
-        if raw[lo:hi].max() > 1:
-            raise MessageError(f"{name} payload: {layout.name_at(lo)} holds non-boolean bytes")
-    arrays: dict[str, np.ndarray] = {}
-    extra: dict[str, np.ndarray] = {}
-    for key, is_info, dtype, shape, lo, hi in layout.entries:
-        # Copy: the result must not pin (or alias) the transport buffer, and must be writable.
-        (extra if is_info else arrays)[key] = raw[lo:hi].view(dtype).reshape(shape).copy()
+    if data + layout.nbytes < size:
+        raise MessageError(f"{name} payload: {size - data - layout.nbytes} trailing bytes")
+    # One copy: the arrays must not pin (or alias) the transport buffer, and must be
+    # writable; they are views into this private block.
+    block = np.frombuffer(buf, dtype=np.uint8, count=layout.nbytes, offset=data).copy()
+    if layout.bool_bytes.size and block[layout.bool_bytes].max() > 1:
+        raise MessageError(f"{name} payload: {layout.non_boolean(block)} holds non-boolean "
+                           f"bytes")
     values = _check_header_fields(model, fields)
+    arrays = {key: np.ndarray(shape, dtype, block, lo)
+              for key, dtype, shape, lo in layout.fixed}
     if model is State:
-        if not (layout.shapes_ok and layout.all_finite(raw)):
+        extra = {key: np.ndarray(shape, dtype, block, lo)
+                 for key, dtype, shape, lo in layout.info}
+        if not (layout.shapes_ok and layout.all_finite(block)):
             _check_state_arrays(arrays, extra)  # names the first array at fault
         values["info_arrays"] = extra
     else:
-        _check_action_arrays(arrays, extra)
+        _check_action_arrays(arrays, {})
+    values.update(arrays)
     # Everything the model validators check was checked above: no second pass.
-    return model.model_construct(**values, **arrays)
+    return _construct(model, values)
 
 
 def _decode_guarded(payload: Any, model: type[M]) -> M:

@@ -61,8 +61,8 @@ from uavris_common.episode_log import package_versions
 from uavris_common.messages import (
     EnvSpec,
     MessageError,
-    State,
     Status,
+    construct_state,
     decode_action,
     decode_json,
     encode_json,
@@ -285,10 +285,10 @@ class SimRunWorker(RunWorker):
             self._reward_sum = np.zeros(self.sim.num_envs)
         # Our own SimRun's arrays (dtypes fixed by the runner): no second validation on
         # the hot path; the agent's decoder checks everything anyway.
-        state = State.model_construct(run_id=self.run_id, episode=rec.episode, step=rec.step,
-                                      observations=rec.observations, rewards=rec.rewards,
-                                      terminated=rec.terminated, truncated=rec.truncated,
-                                      info_arrays=rec.info)
+        state = construct_state(run_id=self.run_id, episode=rec.episode, step=rec.step,
+                                observations=rec.observations, rewards=rec.rewards,
+                                terminated=rec.terminated, truncated=rec.truncated,
+                                info_arrays=rec.info)
         payload = encode_state(state)
         self._put_state(payload)
         self._pending = (rec, payload)
