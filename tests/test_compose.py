@@ -24,11 +24,16 @@ BUILT = {"sim": "uavris_sim.node:main", "agent": "uavris_agent.node:main",
 EXTRAS = {"sim": "sim", "agent": "agent", "api": "api"}
 
 
+def _interpolate(value: str) -> str:
+    """Compose's ``${VAR:-default}`` as it reads with VAR unset: the default."""
+    return re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", value)
+
+
 def _env(service: dict) -> dict[str, str]:
     env = service.get("environment", {})
     if isinstance(env, list):
         env = dict(item.split("=", 1) for item in env)
-    return {str(k): str(v) for k, v in env.items()}
+    return {str(k): _interpolate(str(v)) for k, v in env.items()}
 
 
 def test_expected_services():
@@ -66,6 +71,14 @@ def test_nodes_connect_to_the_router_service(name):
     assert env["UAVRIS_ZENOH_CONNECT"] == "tcp/router:7447"
     assert env["UAVRIS_DATA_DIR"] == "/data"
     assert "uavris-data:/data" in SERVICES[name]["volumes"]
+
+
+def test_cpu_spinners_are_opt_in_and_only_on_the_sim():
+    raw = {str(k): str(v) for k, v in SERVICES["sim"]["environment"].items()}
+    assert raw["UAVRIS_SPIN_CPUS"] == "${UAVRIS_SPIN_CPUS:-0}"  # the host's value, or off
+    assert _env(SERVICES["sim"])["UAVRIS_SPIN_CPUS"] == "0"
+    for name in ("agent", "api"):  # one set of spinners per host
+        assert "UAVRIS_SPIN_CPUS" not in _env(SERVICES[name])
 
 
 def test_host_ports_are_bound_to_localhost():

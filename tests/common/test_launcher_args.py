@@ -10,7 +10,9 @@ from uavris_common.launcher import (
     _endpoint_port,
     _saved_request,
     build_request,
+    node_env,
     port_free,
+    up_main,
 )
 from uavris_common.settings import run_dir
 
@@ -75,3 +77,26 @@ def test_endpoints():
     with pytest.raises(SystemExit):
         _endpoint_port("udp/127.0.0.1:7447")
     assert isinstance(port_free("127.0.0.1", 0), bool)
+
+
+@pytest.mark.parametrize("env, argv, needle", [
+    ({}, ["--spin-cpus", "-1"], "--spin-cpus must be in [0, 256], got -1"),
+    ({}, ["--spin-cpus", "1000"], "--spin-cpus"),
+    ({}, ["--spin-cpus", "two"], "--spin-cpus"),
+    ({"UAVRIS_SPIN_CPUS": "-1"}, [], "spin_cpus"),
+])
+def test_up_refuses_bad_spin_cpus_with_exit_2(monkeypatch, capsys, env, argv, needle):
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    with pytest.raises(SystemExit) as exc:  # before any process is started
+        up_main([*argv, "--no-run"])
+    assert exc.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_up_gives_the_spinners_to_the_sim_node_only():
+    env = {"UAVRIS_SPIN_CPUS": "5", "OTHER": "x"}
+    sim, agent = node_env(env, "sim", 2), node_env(env, "agent", 2)
+    assert (sim["UAVRIS_SPIN_CPUS"], agent["UAVRIS_SPIN_CPUS"]) == ("2", "0")
+    assert (sim["UAVRIS_NODE_ID"], agent["UAVRIS_NODE_ID"]) == ("sim-local", "agent-local")
+    assert sim["OTHER"] == agent["OTHER"] == "x"
+    assert env == {"UAVRIS_SPIN_CPUS": "5", "OTHER": "x"}  # not changed in place

@@ -112,3 +112,51 @@ def test_run_reports_success_and_failure_with_exit_codes(twin, tmp_path):
                            "--scenario", "no-such-scenario"],
                           env=env, capture_output=True, text=True, timeout=30)
     assert proc.returncode != 0 and "scenario" in proc.stderr
+
+
+def _children(pid):
+    """Pids whose parent is ``pid`` (from /proc), with their command lines."""
+    out = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            if ppid == pid:
+                with open(f"/proc/{entry}/cmdline", "rb") as f:
+                    out[int(entry)] = f.read().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_up_spin_cpus_gives_the_sim_node_a_spinner_during_the_run(tmp_path):
+    ep = free_endpoint()
+    env = {**env_for(tmp_path), "UAVRIS_SPIN_CPUS": "2"}  # the flag wins over the setting
+    proc = subprocess.Popen(
+        [*UAVRIS, "up", "--router", ep, "--scenario", "small", "--episodes", "6",
+         "--num-envs", "2", "--no-api", "--no-progress", "--exit-when-done",
+         "--spin-cpus", "1"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = {}  # spinner pid -> the command line of its parent (a node)
+    try:
+        def spinner_seen():
+            for node, node_cmd in _children(proc.pid).items():
+                for pid, cmd in _children(node).items():
+                    if "uavris_common.cpu_awake" in cmd:
+                        seen[pid] = node_cmd
+            return bool(seen)
+        wait_for(spinner_seen, 60, "a CPU spinner under a node", poll=0.005)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert len(seen) == 1 and all(" sim " in cmd for cmd in seen.values()), seen
+    assert all(gone(pid) for pid in [*seen, *child_pids(err)])
+    logs = tmp_path / "data" / "logs"
+    assert "1 CPU spinner(s) during runs" in (logs / "sim.log").read_text()
+    assert "spinner" not in (logs / "agent.log").read_text()
