@@ -11,7 +11,11 @@
 name: uavris-twin
 
 x-node-env: &node-env
-  UAVRIS_ZENOH_MODE: client
+  # sim and agent are peers: they meet through the router, then exchange States and
+  # Actions over a direct link, each listening on its own service name (the address the
+  # other can reach); the router still carries everything else, and forwards between
+  # them if the direct link cannot be made (docs/performance.md)
+  UAVRIS_ZENOH_MODE: peer
   UAVRIS_ZENOH_CONNECT: tcp/router:7447
   UAVRIS_DATA_DIR: /data
   UAVRIS_LOG_LEVEL: INFO
@@ -49,6 +53,7 @@ services:
     environment:
       <<: *node-env
       UAVRIS_NODE_ID: sim-1
+      UAVRIS_ZENOH_LISTEN: tcp/sim:7448
       # lowest-priority busy loops during a run, so idle vCPUs do not halt between
       # lockstep messages (docs/performance.md); the sim's set serves the whole host
       UAVRIS_SPIN_CPUS: "${UAVRIS_SPIN_CPUS:-0}"
@@ -69,6 +74,7 @@ services:
     environment:
       <<: *node-env
       UAVRIS_NODE_ID: agent-1
+      UAVRIS_ZENOH_LISTEN: tcp/agent:7448
     volumes: ["uavris-data:/data"]
     ipc: "service:router"
     depends_on:
@@ -83,6 +89,7 @@ services:
     command: ["uavris", "api"]
     environment:
       <<: *node-env
+      UAVRIS_ZENOH_MODE: client  # the gateway only needs the router
       UAVRIS_NODE_ID: api-1
       UAVRIS_API_HOST: 0.0.0.0  # inside the container; the host side is 127.0.0.1 only
       UAVRIS_API_PORT: "8000"

@@ -1,13 +1,18 @@
 """Transport cost of the networked twin, printed as JSON (one run, same machine state).
 
 Figures:
-- raw Zenoh pub/sub ping-pong between two processes (64 B, client sessions through an
-  embedded router on 127.0.0.1 = the twin's topology; and peer to peer): median and
-  p99 round-trip time;
+- raw Zenoh pub/sub ping-pong between two processes (64 B): peer to peer (the path
+  States and Actions take: the twin's nodes are peers with a direct link, see
+  ``launcher.peer_env``) and, for reference, client sessions through an embedded
+  router: median and p99 round-trip time;
+- the same peer-to-peer ping-pong when each side busy-works ``WORK_US`` per message
+  before sending (the pong's work subtracted): the cost of waking processes whose CPUs
+  went idle meanwhile;
 - the lockstep loop over Zenoh: router + ``uavris sim`` + ``uavris agent`` as separate
-  processes, algorithm ``random`` (no learning), no MCAP files, telemetry on, scenario
-  ``small``: env-steps/s at B = 1, 64, 1024 (the sim's ``run_env_steps_per_s``:
-  resets and end-of-episode acks included, handshake excluded);
+  processes, the nodes as peers (as ``uavris up`` starts them), algorithm ``random``
+  (no learning), no MCAP files, telemetry on, scenario ``small``: env-steps/s at
+  B = 1, 64, 1024 (the sim's ``run_env_steps_per_s``: resets and end-of-episode acks
+  included, handshake excluded);
 - the same loop without Telemetry samples (``telemetry_every=0``);
 - the same loop in-process (``SimRun`` + ``AgentRun`` joined by ``train.drive``): no
   telemetry and no checkpoints, so the like-for-like Zenoh figure is the one without
@@ -18,15 +23,20 @@ Figures:
   the ratios are also given as the median over repeats of the ratio within a repeat
   (in-process and Zenoh measured back to back): ``*_paired_median``;
 - ratios: at B = 1 the transport overhead per step (1/zenoh - 1/in-process) over the
-  raw RTT through the router (target <= 1.5), at B = 1024 zenoh / in-process
-  (target >= 0.8).
+  raw peer-to-peer RTT (target <= 1.5), at B = 1024 zenoh / in-process
+  (target >= 0.8);
+- ``*_spin``: the same figures (RTT, in-process, Zenoh) measured while one
+  ``SCHED_IDLE`` busy loop per CPU keeps the CPUs from halting (what a node does with
+  ``UAVRIS_SPIN_CPUS``; uavris_common.cpu_awake), each compared with its own spin
+  baseline (``--no-spin`` skips them).
 
-Usage: python benchmarks/bench_transport.py [--quick] [--repeats N]
+Usage: python benchmarks/bench_transport.py [--quick] [--repeats N] [--no-spin]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -41,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 ROUNDTRIPS = 2000
+WORK_US = 300.0  # per side and message in the "with work" ping-pong (a B = 1 step's scale)
 PING_KEY, PONG_KEY = "bench/ping", "bench/pong"
 
 
@@ -64,19 +75,37 @@ def _session(mode: str, listen: list[str], connect: list[str]):
     return zenoh.open(cfg)
 
 
-def pong_main(mode: str, listen: str, connect: str) -> None:
-    """Child process: echo every ping back (from the callback: the rawest path)."""
+def _busy(us: float) -> None:
+    """Keep this CPU busy for ``us`` µs (stands for a node's work on a message)."""
+    end = time.perf_counter() + us * 1e-6
+    while time.perf_counter() < end:
+        pass
+
+
+def pong_main(mode: str, listen: str, connect: str, work_us: str = "0") -> None:
+    """Child process: echo every ping back (from the callback: the rawest path), after
+    ``work_us`` µs of busy work."""
     import zenoh
 
+    work = float(work_us)
     s = _session(mode, [listen] if listen else [], [connect] if connect else [])
     pub = s.declare_publisher(PONG_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
-    s.declare_subscriber(PING_KEY, lambda sample: pub.put(sample.payload))
+
+    def on_ping(sample) -> None:
+        if work:
+            _busy(work)
+        pub.put(sample.payload)
+    s.declare_subscriber(PING_KEY, on_ping)
     print("ready", flush=True)
     sys.stdin.read()  # until the parent closes stdin
     s.close()
 
 
-def ping_pong(mode: str, via_router: bool) -> dict[str, float]:
+def ping_pong(mode: str, via_router: bool, work_us: float = 0.0) -> dict[str, float]:
+    """Median and p99 round trip in µs. With ``work_us`` > 0 each side busy-works that
+    long per message (the pong before answering, the ping before the next ping), like
+    the sim and agent nodes, and the pong's work is subtracted: what is left is the
+    transport, including any cost of waking a process whose CPU went idle meanwhile."""
     import zenoh
 
     router = None
@@ -88,7 +117,7 @@ def ping_pong(mode: str, via_router: bool) -> dict[str, float]:
         child_args, mine = (mode, "", ep), ([], [ep])
     else:
         child_args, mine = (mode, ep, ""), ([], [ep])
-    child = subprocess.Popen([sys.executable, __file__, "--pong", *child_args],
+    child = subprocess.Popen([sys.executable, __file__, "--pong", *child_args, str(work_us)],
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout.readline().strip() == "ready"
@@ -115,7 +144,9 @@ def ping_pong(mode: str, via_router: bool) -> dict[str, float]:
             pub.put(payload)
             got.get(timeout=5)
             if i >= 200:  # warm-up
-                rtts.append(time.perf_counter() - t0)
+                rtts.append(time.perf_counter() - t0 - work_us * 1e-6)
+            if work_us:
+                _busy(work_us)
         s.close()
     finally:
         child.stdin.close()
@@ -127,7 +158,7 @@ def ping_pong(mode: str, via_router: bool) -> dict[str, float]:
             router.close()
     us = np.asarray(rtts) * 1e6
     return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
-            "roundtrips": ROUNDTRIPS}
+            "roundtrips": ROUNDTRIPS, "work_us_per_side": work_us}
 
 
 # --- lockstep loop ---------------------------------------------------------------------
@@ -161,7 +192,7 @@ class Twin:
     def __init__(self):
         from uavris_common.bus import ZenohBus
         from uavris_common.control import RunController
-        from uavris_common.launcher import Child, wait_port
+        from uavris_common.launcher import Child, peer_env, wait_port
         from uavris_common.settings import Settings
 
         ep = free_endpoint()
@@ -175,8 +206,8 @@ class Twin:
                                self.tmp / "router.log")]
         wait_port(host, int(port), self.children[0], 15)
         for kind in ("sim", "agent"):
-            self.children.append(Child(kind, [*py, kind, "--node-id", f"bench-{kind}"], env,
-                                       self.tmp / f"{kind}.log"))
+            self.children.append(Child(kind, [*py, kind, "--node-id", f"bench-{kind}"],
+                                       peer_env(env), self.tmp / f"{kind}.log"))
         self.bus = ZenohBus(Settings(zenoh_mode="client", zenoh_connect=[ep]))
         self.ctl = RunController(self.bus, telemetry=False)  # like the gateway: Status only
         self.ctl.wait_for_nodes(1, 1, 60)
@@ -199,12 +230,29 @@ class Twin:
         stop_children(self.children, 5)
 
 
+@contextlib.contextmanager
+def _spinning(spinners):
+    spinners.acquire()
+    try:
+        time.sleep(0.2)  # let the spinners start and lower their priority
+        yield
+    finally:
+        spinners.release()
+
+
+@contextlib.contextmanager
+def _nothing():
+    yield
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer episodes, one repeat")
     parser.add_argument("--repeats", type=int, default=3,
                         help="interleaved repeats of every figure (default 3)")
-    parser.add_argument("--pong", nargs=3, help=argparse.SUPPRESS)
+    parser.add_argument("--no-spin", action="store_true",
+                        help="skip the figures taken with CPU spinners on")
+    parser.add_argument("--pong", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.pong:
         pong_main(*args.pong)
@@ -215,31 +263,77 @@ def main() -> None:
     configs = [(1, max(5, int(100 * scale))), (64, max(5, int(40 * scale))),
                (1024, max(3, int(15 * scale)))]
     t0 = time.perf_counter()
+    from uavris_common.cpu_awake import CpuKeepAwake
+
+    spinners = CpuKeepAwake(0 if args.no_spin else os.cpu_count() or 1)
     rtt_router = ping_pong("client", via_router=True)
     rtt_peer = ping_pong("peer", via_router=False)
-    names = ("in_process", "zenoh", "zenoh_no_telemetry")
+    rtt_work = ping_pong("peer", via_router=False, work_us=WORK_US)
+    rtt_peer_spin = rtt_work_spin = None
+    if spinners.cpus:
+        with _spinning(spinners):
+            rtt_peer_spin = ping_pong("peer", via_router=False)
+            rtt_work_spin = ping_pong("peer", via_router=False, work_us=WORK_US)
+    names = ["in_process", "zenoh", "zenoh_no_telemetry"]
+    if spinners.cpus:
+        names += [f"{n}_spin" for n in names]
     runs: dict[str, dict[int, list[float]]] = {n: {b: [] for b, _ in configs} for n in names}
     twin = Twin()
     try:
         # Interleaved and repeated: the machine is shared, its load drifts.
         for _ in range(repeats):
             for b, episodes in configs:
-                for name, run in (("in_process", lambda: in_process(b, episodes)),
-                                  ("zenoh", lambda: twin.loop(b, episodes, True)),
-                                  ("zenoh_no_telemetry", lambda: twin.loop(b, episodes, False))):
-                    runs[name][b].append(run())
+                for name in names:
+                    with _spinning(spinners) if name.endswith("_spin") else _nothing():
+                        if name.startswith("in_process"):
+                            runs[name][b].append(in_process(b, episodes))
+                        else:
+                            runs[name][b].append(twin.loop(b, episodes,
+                                                           "no_telemetry" not in name))
     finally:
         twin.close()
+        spinners.close()
     best = {n: {b: max(v) for b, v in per_b.items()} for n, per_b in runs.items()}
 
-    def paired(fn, b: int, name: str = "zenoh") -> float:
-        return float(np.median([fn(z, i) for z, i in zip(runs[name][b], runs["in_process"][b])]))
+    def paired(fn, b: int, name: str = "zenoh", base: str = "in_process") -> float:
+        return float(np.median([fn(z, i) for z, i in zip(runs[name][b], runs[base][b])]))
 
-    def overhead_over_rtt(z: float, i: float) -> float:
-        return (1 / z - 1 / i) * 1e6 / rtt_router["median_us"]
-    inproc, zenoh_sps = best["in_process"], best["zenoh"]
-    overhead_us = (1 / zenoh_sps[1] - 1 / inproc[1]) * 1e6
-    overhead_nt_us = (1 / best["zenoh_no_telemetry"][1] - 1 / inproc[1]) * 1e6
+    def overhead_us(z: float, i: float) -> float:
+        return (1 / z - 1 / i) * 1e6
+
+    def ratios(suffix: str, rtt_us: float) -> dict[str, float]:
+        """The target figures of one condition (suffix "" or "_spin") against its own
+        in-process baseline and RTT."""
+        inproc, z, znt = (best[f"{n}{suffix}"] for n in ("in_process", "zenoh",
+                                                          "zenoh_no_telemetry"))
+        base = f"in_process{suffix}"
+        return {
+            f"b1_step_us_zenoh{suffix}": 1e6 / z[1],
+            f"b1_step_us_in_process{suffix}": 1e6 / inproc[1],
+            f"b1_transport_overhead_us{suffix}": overhead_us(z[1], inproc[1]),
+            f"b1_overhead_over_rtt{suffix}": overhead_us(z[1], inproc[1]) / rtt_us,
+            f"b1_no_telemetry_overhead_us{suffix}": overhead_us(znt[1], inproc[1]),
+            f"b1_no_telemetry_overhead_over_rtt{suffix}": overhead_us(znt[1], inproc[1]) / rtt_us,
+            f"b64_zenoh_over_in_process{suffix}": z[64] / inproc[64],
+            f"b1024_zenoh_over_in_process{suffix}": z[1024] / inproc[1024],
+            f"b1024_no_telemetry_over_in_process{suffix}": znt[1024] / inproc[1024],
+            f"b1_overhead_over_rtt_paired_median{suffix}":
+                paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1, f"zenoh{suffix}", base),
+            f"b1_no_telemetry_overhead_over_rtt_paired_median{suffix}":
+                paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1,
+                       f"zenoh_no_telemetry{suffix}", base),
+            f"b1024_zenoh_over_in_process_paired_median{suffix}":
+                paired(lambda a, b_: a / b_, 1024, f"zenoh{suffix}", base),
+            f"b1024_no_telemetry_over_in_process_paired_median{suffix}":
+                paired(lambda a, b_: a / b_, 1024, f"zenoh_no_telemetry{suffix}", base),
+        }
+
+    # The nodes exchange States and Actions over a direct peer link (launcher.peer_env):
+    # the raw RTT of that path is the peer-to-peer one.
+    all_ratios = {**ratios("", rtt_peer["median_us"]),
+                  "b1_overhead_over_rtt_target": 1.5, "b1024_target": 0.8}
+    if rtt_peer_spin is not None:
+        all_ratios.update(ratios("_spin", rtt_peer_spin["median_us"]))
     result = {
         "benchmark": "transport",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
@@ -251,26 +345,11 @@ def main() -> None:
                                      for name, rates in best.items()},
         "episodes": {str(b): n for b, n in configs},
         "repeats": repeats,
-        "ratios": {
-            "b1_step_us_zenoh": 1e6 / zenoh_sps[1],
-            "b1_step_us_in_process": 1e6 / inproc[1],
-            "b1_transport_overhead_us": overhead_us,
-            "b1_overhead_over_rtt": overhead_us / rtt_router["median_us"],
-            "b1_overhead_over_rtt_target": 1.5,
-            "b1_no_telemetry_overhead_us": overhead_nt_us,
-            "b1_no_telemetry_overhead_over_rtt": overhead_nt_us / rtt_router["median_us"],
-            "b64_zenoh_over_in_process": zenoh_sps[64] / inproc[64],
-            "b1024_zenoh_over_in_process": zenoh_sps[1024] / inproc[1024],
-            "b1024_no_telemetry_over_in_process":
-                best["zenoh_no_telemetry"][1024] / inproc[1024],
-            "b1024_target": 0.8,
-            "b1_overhead_over_rtt_paired_median": paired(overhead_over_rtt, 1),
-            "b1_no_telemetry_overhead_over_rtt_paired_median":
-                paired(overhead_over_rtt, 1, "zenoh_no_telemetry"),
-            "b1024_zenoh_over_in_process_paired_median": paired(lambda z, i: z / i, 1024),
-            "b1024_no_telemetry_over_in_process_paired_median":
-                paired(lambda z, i: z / i, 1024, "zenoh_no_telemetry"),
-        },
+        "raw_pubsub_rtt_peer_to_peer_spin": rtt_peer_spin,
+        # the same round trip when each side works WORK_US per message (work not counted)
+        "pubsub_rtt_with_work_peer_to_peer": rtt_work,
+        "pubsub_rtt_with_work_peer_to_peer_spin": rtt_work_spin,
+        "ratios": all_ratios,
         "lockstep_env_steps_per_s_all_repeats": {
             name: {str(b): [round(v, 1) for v in vals] for b, vals in per_b.items()}
             for name, per_b in runs.items()},

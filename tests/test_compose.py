@@ -67,8 +67,13 @@ def test_uavris_variables_are_settings_fields(name):
 @pytest.mark.parametrize("name", sorted(BUILT))
 def test_nodes_connect_to_the_router_service(name):
     env = _env(SERVICES[name])
-    assert env["UAVRIS_ZENOH_MODE"] == "client"
     assert env["UAVRIS_ZENOH_CONNECT"] == "tcp/router:7447"
+    if name == "api":
+        assert env["UAVRIS_ZENOH_MODE"] == "client"
+    else:  # peers with a direct link, as `uavris up` starts them (launcher.peer_env),
+        # each listening where the other container can reach it: its service name
+        assert env["UAVRIS_ZENOH_MODE"] == "peer"
+        assert env["UAVRIS_ZENOH_LISTEN"] == f"tcp/{name}:7448"
     assert env["UAVRIS_DATA_DIR"] == "/data"
     assert "uavris-data:/data" in SERVICES[name]["volumes"]
 

@@ -164,3 +164,35 @@ def test_publish_rejects_wildcards_before_zenoh():
     with bus("peer", listen=[ep], connect=[]) as b:
         with pytest.raises(ValueError):
             b.publish("uavris/runs/*/state", b"", reliable_block=True)
+
+
+def test_peers_meeting_through_a_router_get_a_direct_link():
+    """The twin's topology (launcher.peer_env): sim and agent are peers on ephemeral
+    loopback ports that connect to the router; they learn each other's address from it
+    and link directly, so the lockstep messages skip the router. A client (the gateway)
+    still reaches both through the router."""
+    from uavris_common.launcher import LOCAL_PEER_LISTEN
+
+    ep = free_endpoint()
+    router = open_router(ep)
+    a = bus("peer", [LOCAL_PEER_LISTEN], [ep])
+    b = bus("peer", [LOCAL_PEER_LISTEN], [ep])
+    c = bus("client", connect=[ep])
+    try:
+        zid_a, zid_b = a.session.info.zid(), b.session.info.zid()
+        wait_for(lambda: zid_b in list(a.session.info.peers_zid())
+                 and zid_a in list(b.session.info.peers_zid()), what="a direct peer link")
+        key = topics.state("p2p-run")
+        at_b, at_c = QueueSubscription(b, key), QueueSubscription(c, key)
+        first_delivery(a, at_b, key)
+        first_delivery(a, at_c, key)
+        drain(at_b)
+        drain(at_c)
+        a.publish(key, b"state", reliable_block=True)
+        assert at_b.get(timeout=5)[1] == b"state"
+        assert at_c.get(timeout=5)[1] == b"state"
+        assert list(c.session.info.peers_zid()) == []  # the client has only the router
+    finally:
+        for x in (a, b, c):
+            x.close()
+        router.close()

@@ -100,3 +100,13 @@ def test_up_gives_the_spinners_to_the_sim_node_only():
     assert (sim["UAVRIS_NODE_ID"], agent["UAVRIS_NODE_ID"]) == ("sim-local", "agent-local")
     assert sim["OTHER"] == agent["OTHER"] == "x"
     assert env == {"UAVRIS_SPIN_CPUS": "5", "OTHER": "x"}  # not changed in place
+
+
+def test_up_starts_the_nodes_as_peers_on_their_own_loopback_port():
+    env = {"UAVRIS_ZENOH_MODE": "client", "UAVRIS_ZENOH_LISTEN": "",
+           "UAVRIS_ZENOH_CONNECT": "tcp/127.0.0.1:7447"}
+    for kind in ("sim", "agent"):
+        node = node_env(env, kind, 0)
+        assert node["UAVRIS_ZENOH_MODE"] == "peer"
+        assert node["UAVRIS_ZENOH_LISTEN"] == "tcp/127.0.0.1:0"
+        assert node["UAVRIS_ZENOH_CONNECT"] == "tcp/127.0.0.1:7447"  # still to the router

@@ -15,7 +15,7 @@ from pathlib import Path
 from uavris_common.bus import ZenohBus
 from uavris_common.config import load_scenario
 from uavris_common.control import RunController, RunRequest
-from uavris_common.launcher import Child, wait_port
+from uavris_common.launcher import Child, peer_env, wait_port
 from uavris_common.settings import Settings
 
 SMALL = load_scenario("small").model_dump(mode="json")
@@ -57,9 +57,10 @@ class Twin:
         self.ctl: RunController | None = None
         self._restarts = 0
 
-    def spawn(self, name: str, *args: str) -> Child:
+    def spawn(self, name: str, *args: str, env: dict[str, str] | None = None) -> Child:
         self._restarts += 1
-        child = Child(name, [sys.executable, "-m", "uavris_common.cli", *args], self.env,
+        child = Child(name, [sys.executable, "-m", "uavris_common.cli", *args],
+                      self.env if env is None else env,
                       self.logs / f"{name}-{self._restarts}.log")
         self.children[name] = child
         return child
@@ -72,7 +73,9 @@ class Twin:
         self.ctl = RunController(self.bus)
 
     def start_node(self, kind: str, node_id: str, max_runs: int = 1) -> Child:
-        return self.spawn(node_id, kind, "--node-id", node_id, "--max-runs", str(max_runs))
+        """A node as ``uavris up`` starts it: a peer with its own loopback port."""
+        return self.spawn(node_id, kind, "--node-id", node_id, "--max-runs", str(max_runs),
+                          env=peer_env(self.env))
 
     def wait_nodes(self, *node_ids: str, timeout: float = 45) -> None:
         def ready():

@@ -374,11 +374,26 @@ def api_available() -> bool:
         return False
 
 
+#: where the nodes of a twin on one machine listen: an ephemeral loopback port each
+LOCAL_PEER_LISTEN = "tcp/127.0.0.1:0"
+
+
+def peer_env(env: dict[str, str]) -> dict[str, str]:
+    """``env`` for a sim or agent node of a twin on one machine: a Zenoh *peer* that
+    listens on its own loopback port and connects to the router (``UAVRIS_ZENOH_CONNECT``
+    as in ``env``). Peers learn each other's address from the router (gossip) and open a
+    direct link, so States and Actions take one hop instead of two through the router:
+    raw RTT ~250 vs ~395 µs here, and no copy of each message in the router process
+    (docs/performance.md). If the direct link cannot be made, the router forwards between
+    the peers (zenoh's failover brokering)."""
+    return {**env, "UAVRIS_ZENOH_MODE": "peer", "UAVRIS_ZENOH_LISTEN": LOCAL_PEER_LISTEN}
+
+
 def node_env(env: dict[str, str], kind: str, spin_cpus: int) -> dict[str, str]:
-    """The environment of ``uavris up``'s sim or agent child. The CPU spinners keep the
-    whole machine awake, so one set is enough: the sim node gets ``spin_cpus``, the
-    agent 0."""
-    return {**env, "UAVRIS_NODE_ID": f"{kind}-local",
+    """The environment of ``uavris up``'s sim or agent child: a peer (:func:`peer_env`).
+    The CPU spinners keep the whole machine awake, so one set is enough: the sim node
+    gets ``spin_cpus``, the agent 0."""
+    return {**peer_env(env), "UAVRIS_NODE_ID": f"{kind}-local",
             "UAVRIS_SPIN_CPUS": str(spin_cpus if kind == "sim" else 0)}
 
 
