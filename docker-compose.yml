@@ -54,9 +54,6 @@ services:
       <<: *node-env
       UAVRIS_NODE_ID: sim-1
       UAVRIS_ZENOH_LISTEN: tcp/sim:7448
-      # lowest-priority busy loops during a run, so idle vCPUs do not halt between
-      # lockstep messages (docs/performance.md); the sim's set serves the whole host
-      UAVRIS_SPIN_CPUS: "${UAVRIS_SPIN_CPUS:-0}"
     volumes: ["uavris-data:/data"]
     ipc: "service:router"
     depends_on:

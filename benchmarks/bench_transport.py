@@ -24,19 +24,18 @@ Figures:
   (in-process and Zenoh measured back to back): ``*_paired_median``;
 - ratios: at B = 1 the transport overhead per step (1/zenoh - 1/in-process) over the
   raw peer-to-peer RTT (target <= 1.5), at B = 1024 zenoh / in-process
-  (target >= 0.8);
-- ``*_spin``: the same figures (RTT, in-process, Zenoh) measured while one
-  ``SCHED_IDLE`` busy loop per CPU keeps the CPUs from halting (what a node does with
-  ``UAVRIS_SPIN_CPUS``; uavris_common.cpu_awake), each compared with its own spin
-  baseline (``--no-spin`` skips them).
+  (target >= 0.8).
 
-Usage: python benchmarks/bench_transport.py [--quick] [--repeats N] [--no-spin]
+For a change, ``bench_transport_ab.py`` compares two trees paired (both twins up,
+runs alternated): between two runs of this script minutes apart the machine alone
+drifts by tens of percent.
+
+Usage: python benchmarks/bench_transport.py [--quick] [--repeats N]
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import platform
@@ -230,28 +229,11 @@ class Twin:
         stop_children(self.children, 5)
 
 
-@contextlib.contextmanager
-def _spinning(spinners):
-    spinners.acquire()
-    try:
-        time.sleep(0.2)  # let the spinners start and lower their priority
-        yield
-    finally:
-        spinners.release()
-
-
-@contextlib.contextmanager
-def _nothing():
-    yield
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer episodes, one repeat")
     parser.add_argument("--repeats", type=int, default=3,
                         help="interleaved repeats of every figure (default 3)")
-    parser.add_argument("--no-spin", action="store_true",
-                        help="skip the figures taken with CPU spinners on")
     parser.add_argument("--pong", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.pong:
@@ -263,20 +245,10 @@ def main() -> None:
     configs = [(1, max(5, int(100 * scale))), (64, max(5, int(40 * scale))),
                (1024, max(3, int(15 * scale)))]
     t0 = time.perf_counter()
-    from uavris_common.cpu_awake import CpuKeepAwake
-
-    spinners = CpuKeepAwake(0 if args.no_spin else os.cpu_count() or 1)
     rtt_router = ping_pong("client", via_router=True)
     rtt_peer = ping_pong("peer", via_router=False)
     rtt_work = ping_pong("peer", via_router=False, work_us=WORK_US)
-    rtt_peer_spin = rtt_work_spin = None
-    if spinners.cpus:
-        with _spinning(spinners):
-            rtt_peer_spin = ping_pong("peer", via_router=False)
-            rtt_work_spin = ping_pong("peer", via_router=False, work_us=WORK_US)
     names = ["in_process", "zenoh", "zenoh_no_telemetry"]
-    if spinners.cpus:
-        names += [f"{n}_spin" for n in names]
     runs: dict[str, dict[int, list[float]]] = {n: {b: [] for b, _ in configs} for n in names}
     twin = Twin()
     try:
@@ -284,15 +256,12 @@ def main() -> None:
         for _ in range(repeats):
             for b, episodes in configs:
                 for name in names:
-                    with _spinning(spinners) if name.endswith("_spin") else _nothing():
-                        if name.startswith("in_process"):
-                            runs[name][b].append(in_process(b, episodes))
-                        else:
-                            runs[name][b].append(twin.loop(b, episodes,
-                                                           "no_telemetry" not in name))
+                    if name == "in_process":
+                        runs[name][b].append(in_process(b, episodes))
+                    else:
+                        runs[name][b].append(twin.loop(b, episodes, name == "zenoh"))
     finally:
         twin.close()
-        spinners.close()
     best = {n: {b: max(v) for b, v in per_b.items()} for n, per_b in runs.items()}
 
     def paired(fn, b: int, name: str = "zenoh", base: str = "in_process") -> float:
@@ -302,8 +271,8 @@ def main() -> None:
         return (1 / z - 1 / i) * 1e6
 
     def ratios(suffix: str, rtt_us: float) -> dict[str, float]:
-        """The target figures of one condition (suffix "" or "_spin") against its own
-        in-process baseline and RTT."""
+        """The target figures of one condition (its names end in ``suffix``) against its
+        own in-process baseline and RTT."""
         inproc, z, znt = (best[f"{n}{suffix}"] for n in ("in_process", "zenoh",
                                                           "zenoh_no_telemetry"))
         base = f"in_process{suffix}"
@@ -332,8 +301,6 @@ def main() -> None:
     # the raw RTT of that path is the peer-to-peer one.
     all_ratios = {**ratios("", rtt_peer["median_us"]),
                   "b1_overhead_over_rtt_target": 1.5, "b1024_target": 0.8}
-    if rtt_peer_spin is not None:
-        all_ratios.update(ratios("_spin", rtt_peer_spin["median_us"]))
     result = {
         "benchmark": "transport",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
@@ -345,10 +312,8 @@ def main() -> None:
                                      for name, rates in best.items()},
         "episodes": {str(b): n for b, n in configs},
         "repeats": repeats,
-        "raw_pubsub_rtt_peer_to_peer_spin": rtt_peer_spin,
         # the same round trip when each side works WORK_US per message (work not counted)
         "pubsub_rtt_with_work_peer_to_peer": rtt_work,
-        "pubsub_rtt_with_work_peer_to_peer_spin": rtt_work_spin,
         "ratios": all_ratios,
         "lockstep_env_steps_per_s_all_repeats": {
             name: {str(b): [round(v, 1) for v in vals] for b, vals in per_b.items()}

@@ -78,14 +78,6 @@ def test_nodes_connect_to_the_router_service(name):
     assert "uavris-data:/data" in SERVICES[name]["volumes"]
 
 
-def test_cpu_spinners_are_opt_in_and_only_on_the_sim():
-    raw = {str(k): str(v) for k, v in SERVICES["sim"]["environment"].items()}
-    assert raw["UAVRIS_SPIN_CPUS"] == "${UAVRIS_SPIN_CPUS:-0}"  # the host's value, or off
-    assert _env(SERVICES["sim"])["UAVRIS_SPIN_CPUS"] == "0"
-    for name in ("agent", "api"):  # one set of spinners per host
-        assert "UAVRIS_SPIN_CPUS" not in _env(SERVICES[name])
-
-
 def test_host_ports_are_bound_to_localhost():
     for name, svc in SERVICES.items():
         for port in svc.get("ports", []):

@@ -4,7 +4,6 @@ The nodes here are minimal RunNode subclasses whose workers just wait to be stop
 only the protocol is under test (the real sim/agent nodes: tests/sim, tests/agent).
 """
 
-import sys
 import threading
 import time
 
@@ -36,19 +35,12 @@ class IdleWorker(RunWorker):
             self.next_item(0.05)
 
 
-class CrashingWorker(RunWorker):
-    def run(self):
-        self.state = "running"
-        self.publish_status()
-        raise RuntimeError("boom")
-
-
-def node_class(kind, refuse=None, worker=IdleWorker):
+def node_class(kind, refuse=None):
     class Node(RunNode):
         def create_worker(self, run_id, assignment_id, request, payload):
             if refuse:
                 raise ValueError(refuse)
-            w = worker(self, run_id, assignment_id, request, payload["peer"])
+            w = IdleWorker(self, run_id, assignment_id, request, payload["peer"])
             w.peer_kind = "agent" if kind == "sim" else "sim"
             w.watch_peer()
             w.reply_payload = {"start_episode": 0}
@@ -57,10 +49,9 @@ def node_class(kind, refuse=None, worker=IdleWorker):
     return Node
 
 
-def start_node(net, kind, node_id, *, max_runs=1, refuse=None, tmp="/nonexistent",
-               worker=IdleWorker, **kw):
-    node = node_class(kind, refuse, worker)(InMemoryBus(net), node_id, tmp,
-                                            max_runs=max_runs, status_period_s=0.1, **kw)
+def start_node(net, kind, node_id, *, max_runs=1, refuse=None, tmp="/nonexistent"):
+    node = node_class(kind, refuse)(InMemoryBus(net), node_id, tmp, max_runs=max_runs,
+                                    status_period_s=0.1)
     node.start()
     return node
 
@@ -259,120 +250,6 @@ def test_shutdown_stops_runs_and_refuses_new_ones(net, ctl):
     assert out.state in ("stopped", "failed")
 
 
-# --- CPU spinners (uavris_common.cpu_awake) during runs -----------------------------------
-
-linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-
-
-def count_calls(keeper):
-    """Count acquire/release calls on one node's CpuKeepAwake."""
-    calls = {"acquire": 0, "release": 0}
-    for name in calls:
-        real = getattr(keeper, name)
-
-        def wrapped(real=real, name=name):
-            calls[name] += 1
-            real()
-        setattr(keeper, name, wrapped)
-    return calls
-
-
-@pytest.fixture
-def nodes():
-    started = []
-    yield started
-    for node in started:
-        node.shutdown(timeout_s=10)
-
-
-@linux_only
-def test_a_node_with_spin_cpus_spins_only_while_a_run_is_active(net, ctl, nodes):
-    from .test_cpu_awake import alive
-
-    sim = start_node(net, "sim", "s1", spin_cpus=1, max_runs=2)
-    agent = start_node(net, "agent", "a1", max_runs=2)
-    nodes += [sim, agent]
-    calls = count_calls(sim.cpu_awake)
-    ctl.wait_for_nodes()
-    assert not sim.cpu_awake.active  # nothing before a run
-    ctl.start_run(request("r1"))
-    wait_for(lambda: sim.cpu_awake.active, what="spinner started")
-    pid, = sim.cpu_awake.pids
-    wait_for(lambda: alive(pid), what="spinner alive")
-    assert not agent.cpu_awake.active  # spin_cpus defaults to 0
-    ctl.start_run(request("r2"))  # a second run shares the same spinner
-    wait_for(lambda: calls["acquire"] == 2, what="second run started")
-    assert sim.cpu_awake.pids == [pid]
-    ctl.stop_run("r1")
-    wait_for(lambda: not sim.runs["r1"].active, what="r1 ended")
-    assert sim.cpu_awake.pids == [pid] and alive(pid)  # r2 still runs
-    ctl.stop_run("r2")
-    wait_for(lambda: not sim.runs["r2"].active, what="r2 ended")
-    wait_for(lambda: not alive(pid), what="spinner gone")
-    assert not sim.cpu_awake.active and calls == {"acquire": 2, "release": 2}
-
-
-@linux_only
-def test_a_failed_run_releases_the_spinner_once(net, ctl, nodes):
-    from .test_cpu_awake import alive
-
-    sim = start_node(net, "sim", "s1", spin_cpus=1, worker=CrashingWorker)
-    nodes += [sim, start_node(net, "agent", "a1")]
-    calls = count_calls(sim.cpu_awake)
-    ctl.wait_for_nodes()
-    ctl.start_run(request("r1"))
-    out = ctl.wait_run("r1", timeout_s=20)
-    assert out.state == "failed" and "boom" in out.reason
-    wait_for(lambda: sim.runs["r1"].state == "failed", what="sim run failed")
-    assert calls == {"acquire": 1, "release": 1}
-    assert sim.cpu_awake.holders == 0 and not sim.cpu_awake.active
-    assert not any(alive(p) for p in sim.cpu_awake.pids)
-
-
-@linux_only
-def test_shutdown_stops_the_spinners_of_active_runs(net, ctl, nodes):
-    from .test_cpu_awake import alive
-
-    sim = start_node(net, "sim", "s1", spin_cpus=2)
-    nodes += [sim, start_node(net, "agent", "a1")]
-    ctl.wait_for_nodes()
-    ctl.start_run(request("r1"))
-    wait_for(lambda: sim.cpu_awake.active, what="spinners started")
-    pids = sim.cpu_awake.pids
-    assert len(pids) == 2
-    sim.shutdown()
-    assert not sim.cpu_awake.active and not any(alive(p) for p in pids)
-
-
-def test_spin_cpus_must_be_a_count():
-    with pytest.raises(ValueError, match="cpus"):
-        node_class("sim")(InMemoryBus(), "s1", "/nonexistent", spin_cpus=-1)
-
-
-def test_serve_node_passes_the_spin_cpus_setting(monkeypatch):
-    import signal
-
-    import uavris_common.control as control
-
-    class Built(Exception):
-        pass
-
-    seen = {}
-
-    class Node(node_class("sim")):
-        def __init__(self, *args, **kw):
-            seen.update(kw)
-            raise Built  # stop right there: only the arguments matter
-
-    monkeypatch.setenv("UAVRIS_SPIN_CPUS", "3")
-    monkeypatch.setattr(control, "open_bus", lambda settings: InMemoryBus())
-    monkeypatch.setattr(control, "keep_freed_memory", lambda: None)
-    monkeypatch.setattr(signal, "signal", lambda *args: None)  # keep pytest's handlers
-    with pytest.raises(Built):
-        control.serve_node(Node, ["--node-id", "s1"])
-    assert seen["spin_cpus"] == 3
-
-
 @pytest.mark.parametrize("bad", [
     {"run_id": "a/b"}, {"episodes": 0}, {"num_envs": 0}, {"surprise": 1},
     {"action_timeout_s": float("inf")}, {"algorithm": ""},
@@ -398,7 +275,6 @@ def test_node_options_take_max_runs_from_the_setting_and_the_flag(monkeypatch):
     ({"UAVRIS_MAX_RUNS": "many"}, [], "max_runs"),
     ({}, ["--max-runs", "0"], "--max-runs must be >= 1"),
     ({}, ["--node-id", "../x"], "node_id"),
-    ({"UAVRIS_SPIN_CPUS": "-1"}, [], "spin_cpus"),
 ])
 def test_node_options_refuse_bad_values_with_exit_2(monkeypatch, capsys, env, argv, needle):
     from uavris_common.control import node_options

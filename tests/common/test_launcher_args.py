@@ -79,34 +79,31 @@ def test_endpoints():
     assert isinstance(port_free("127.0.0.1", 0), bool)
 
 
-@pytest.mark.parametrize("env, argv, needle", [
-    ({}, ["--spin-cpus", "-1"], "--spin-cpus must be in [0, 256], got -1"),
-    ({}, ["--spin-cpus", "1000"], "--spin-cpus"),
-    ({}, ["--spin-cpus", "two"], "--spin-cpus"),
-    ({"UAVRIS_SPIN_CPUS": "-1"}, [], "spin_cpus"),
+@pytest.mark.parametrize("env, needle", [
+    ({"UAVRIS_MAX_RUNS": "0"}, "max_runs"),
+    ({"UAVRIS_ZENOH_MODE": "hub"}, "zenoh_mode"),
 ])
-def test_up_refuses_bad_spin_cpus_with_exit_2(monkeypatch, capsys, env, argv, needle):
+def test_up_refuses_bad_settings_with_exit_2(monkeypatch, capsys, env, needle):
     for key, value in env.items():
         monkeypatch.setenv(key, value)
     with pytest.raises(SystemExit) as exc:  # before any process is started
-        up_main([*argv, "--no-run"])
+        up_main(["--no-run"])
     assert exc.value.code == 2 and needle in capsys.readouterr().err
 
 
-def test_up_gives_the_spinners_to_the_sim_node_only():
-    env = {"UAVRIS_SPIN_CPUS": "5", "OTHER": "x"}
-    sim, agent = node_env(env, "sim", 2), node_env(env, "agent", 2)
-    assert (sim["UAVRIS_SPIN_CPUS"], agent["UAVRIS_SPIN_CPUS"]) == ("2", "0")
+def test_up_names_its_nodes_and_keeps_the_rest_of_the_environment():
+    env = {"OTHER": "x"}
+    sim, agent = node_env(env, "sim"), node_env(env, "agent")
     assert (sim["UAVRIS_NODE_ID"], agent["UAVRIS_NODE_ID"]) == ("sim-local", "agent-local")
     assert sim["OTHER"] == agent["OTHER"] == "x"
-    assert env == {"UAVRIS_SPIN_CPUS": "5", "OTHER": "x"}  # not changed in place
+    assert env == {"OTHER": "x"}  # not changed in place
 
 
 def test_up_starts_the_nodes_as_peers_on_their_own_loopback_port():
     env = {"UAVRIS_ZENOH_MODE": "client", "UAVRIS_ZENOH_LISTEN": "",
            "UAVRIS_ZENOH_CONNECT": "tcp/127.0.0.1:7447"}
     for kind in ("sim", "agent"):
-        node = node_env(env, kind, 0)
+        node = node_env(env, kind)
         assert node["UAVRIS_ZENOH_MODE"] == "peer"
         assert node["UAVRIS_ZENOH_LISTEN"] == "tcp/127.0.0.1:0"
         assert node["UAVRIS_ZENOH_CONNECT"] == "tcp/127.0.0.1:7447"  # still to the router

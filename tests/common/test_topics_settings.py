@@ -102,7 +102,6 @@ def test_settings_defaults(monkeypatch):
     assert s.zenoh_listen == []
     assert (s.api_host, s.api_port, s.api_token, s.node_id, s.log_level) == (
         "127.0.0.1", 8000, None, None, "INFO")
-    assert s.spin_cpus == 0  # CPU spinners are opt-in
 
 
 def test_settings_from_env(monkeypatch, tmp_path):
@@ -139,15 +138,6 @@ def test_settings_reject_bad_env(monkeypatch, env, value):
     monkeypatch.setenv(env, value)
     with pytest.raises(ValueError):
         Settings()
-
-
-def test_spin_cpus_setting(monkeypatch):
-    monkeypatch.setenv("UAVRIS_SPIN_CPUS", "2")
-    assert Settings().spin_cpus == 2
-    for bad in ("-1", "257", "two"):
-        monkeypatch.setenv("UAVRIS_SPIN_CPUS", bad)
-        with pytest.raises(ValueError, match="spin_cpus"):
-            Settings()
 
 
 def test_zenoh_config_has_scouting_off_and_endpoints():

@@ -39,7 +39,6 @@ from pydantic import BaseModel, ConfigDict, Field, JsonValue, ValidationError, f
 
 from . import topics
 from .bus import Bus, Handle
-from .cpu_awake import CpuKeepAwake
 from .memory import keep_freed_memory
 from .messages import (
     Control,
@@ -701,12 +700,6 @@ class RunWorker:
 
     def _main(self) -> None:
         state, reason = "completed", None
-        awake = self.node.cpu_awake
-        try:
-            awake.acquire()  # idle CPUs are kept from halting while the run is going
-        except Exception:  # noqa: BLE001 - an optimisation: the run goes on without it
-            log.exception("run %s: CPU keep-awake not started", self.run_id)
-            awake = None
         try:
             self.run()
         except RunEnded as ended:
@@ -724,11 +717,6 @@ class RunWorker:
                 self.cleanup()
             except Exception:  # noqa: BLE001
                 log.exception("cleanup of run %s failed", self.run_id)
-            if awake is not None:
-                try:
-                    awake.release()
-                except Exception:  # noqa: BLE001
-                    log.exception("run %s: CPU keep-awake not released", self.run_id)
         self.state, self.reason = state, reason
         log.log(logging.INFO if state == "completed" else logging.WARNING,
                 "%s run %s %s%s", self.node.kind, self.run_id, state,
@@ -751,19 +739,15 @@ class RunNode:
     """A long-running sim or agent node: control queryable, liveliness token, runs.
 
     Subclasses set ``kind`` and implement :meth:`create_worker`. Up to ``max_runs`` runs
-    are active at once; each has its own :class:`RunWorker`. With ``spin_cpus`` > 0 the
-    node keeps that many lowest-priority busy loops running while any run is active
-    (:class:`~uavris_common.cpu_awake.CpuKeepAwake`, setting ``UAVRIS_SPIN_CPUS``).
+    are active at once; each has its own :class:`RunWorker`.
     """
 
     kind: str = "sim"
 
     def __init__(self, bus: Bus, node_id: str, data_dir: Any, *, max_runs: int = 1,
-                 status_period_s: float = STATUS_PERIOD_S, health_file: str | None = None,
-                 spin_cpus: int = 0):
+                 status_period_s: float = STATUS_PERIOD_S, health_file: str | None = None):
         if isinstance(max_runs, bool) or int(max_runs) != max_runs or max_runs < 1:
             raise ValueError(f"max_runs must be an integer >= 1, got {max_runs!r}")
-        self.cpu_awake = CpuKeepAwake(spin_cpus)  # ValueError unless an int >= 0
         self.bus = bus
         self.node_id = validate_id(node_id, "node_id")
         self.data_dir = data_dir
@@ -791,9 +775,7 @@ class RunNode:
             topics.control_node(self.kind, self.node_id), self._on_query))
         self._handles.append(self.bus.declare_token(topics.node_token(self.kind, self.node_id)))
         self._heartbeat.start()
-        log.info("%s node %s up (max %d runs%s)", self.kind, self.node_id, self.max_runs,
-                 f", {self.cpu_awake.cpus} CPU spinner(s) during runs"
-                 if self.cpu_awake.cpus else "")
+        log.info("%s node %s up (max %d runs)", self.kind, self.node_id, self.max_runs)
 
     def shutdown(self, reason: str = "node shutting down", timeout_s: float = 10.0) -> None:
         """Stop every active run (state ``stopped``), wait for them, undeclare."""
@@ -812,7 +794,6 @@ class RunNode:
             except Exception:  # noqa: BLE001
                 pass
         self._handles.clear()
-        self.cpu_awake.close()  # also when a run did not stop in time
 
     def active_runs(self) -> list[RunWorker]:
         with self._lock:
@@ -974,7 +955,7 @@ def serve_node(node_cls: type[RunNode], argv: list[str] | None = None) -> int:
     bus = open_bus(settings)
     try:
         node = node_cls(bus, node_id, settings.data_dir, max_runs=max_runs,
-                        health_file=args.health_file, spin_cpus=settings.spin_cpus)
+                        health_file=args.health_file)
         node.start()
         while not stop.wait(0.5):
             if args.exit_with_parent and os.getppid() != parent:

@@ -9,8 +9,8 @@
   ``UAVRIS_*`` variables; waits for their liveliness, starts a default training run,
   shows progress; Ctrl-C / SIGTERM stops the run, then each child (SIGTERM, SIGKILL
   after a grace period). Finished episode files are complete at every moment (written
-  as ``.part``, renamed when done), so nothing finished is lost. ``--spin-cpus N``
-  (``UAVRIS_SPIN_CPUS``) goes to the sim node only: one set of spinners per machine.
+  as ``.part``, renamed when done), so nothing finished is lost. The sim and agent
+  nodes are Zenoh peers with a direct link (:func:`peer_env`).
 
 Nothing here imports the simulator or torch.
 """
@@ -33,7 +33,7 @@ from typing import Any
 
 import yaml
 
-from .settings import MAX_SPIN_CPUS, Settings, run_dir
+from .settings import Settings, run_dir
 
 log = logging.getLogger(__name__)
 
@@ -389,12 +389,9 @@ def peer_env(env: dict[str, str]) -> dict[str, str]:
     return {**env, "UAVRIS_ZENOH_MODE": "peer", "UAVRIS_ZENOH_LISTEN": LOCAL_PEER_LISTEN}
 
 
-def node_env(env: dict[str, str], kind: str, spin_cpus: int) -> dict[str, str]:
-    """The environment of ``uavris up``'s sim or agent child: a peer (:func:`peer_env`).
-    The CPU spinners keep the whole machine awake, so one set is enough: the sim node
-    gets ``spin_cpus``, the agent 0."""
-    return {**peer_env(env), "UAVRIS_NODE_ID": f"{kind}-local",
-            "UAVRIS_SPIN_CPUS": str(spin_cpus if kind == "sim" else 0)}
+def node_env(env: dict[str, str], kind: str) -> dict[str, str]:
+    """The environment of ``uavris up``'s sim or agent child: a peer (:func:`peer_env`)."""
+    return {**peer_env(env), "UAVRIS_NODE_ID": f"{kind}-local"}
 
 
 def up_main(argv: list[str]) -> int:
@@ -407,18 +404,11 @@ def up_main(argv: list[str]) -> int:
     parser.add_argument("--no-run", action="store_true", help="start the twin, run nothing")
     parser.add_argument("--exit-when-done", action="store_true",
                         help="stop everything when the run ends (default when no API runs)")
-    parser.add_argument("--spin-cpus", type=int, default=None, metavar="N",
-                        help="lowest-priority busy loops the sim node keeps running during "
-                             "a run, so idle CPUs do not halt between messages (default: "
-                             "UAVRIS_SPIN_CPUS or 0 = off; docs/performance.md)")
     args = parser.parse_args(argv)
     try:
         settings = Settings()
     except ValueError as exc:  # pydantic's ValidationError names the UAVRIS_ setting
         parser.error(f"bad UAVRIS_* setting: {exc}")
-    spin_cpus = settings.spin_cpus if args.spin_cpus is None else args.spin_cpus
-    if not 0 <= spin_cpus <= MAX_SPIN_CPUS:
-        parser.error(f"--spin-cpus must be in [0, {MAX_SPIN_CPUS}], got {spin_cpus}")
     logging.basicConfig(level=logging.getLevelName(settings.log_level),
                         format="%(asctime)s up %(levelname)s: %(message)s")
     host, port = _endpoint_port(args.router)
@@ -445,7 +435,7 @@ def up_main(argv: list[str]) -> int:
         for kind in ("sim", "agent"):
             children.append(Child(kind, [py, "-m", "uavris_common.cli", kind,
                                           "--exit-with-parent"],
-                                   node_env(env, kind, spin_cpus), logs / f"{kind}.log"))
+                                   node_env(env, kind), logs / f"{kind}.log"))
         if not args.no_api and api_available():
             children.append(Child("api", [py, "-m", "uavris_common.cli", "api"], env,
                                    logs / "api.log"))

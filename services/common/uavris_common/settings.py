@@ -17,7 +17,6 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 from .topics import validate_id
 
 MAX_EPISODE = 999_999  # six digits keep episode files sorted by name
-MAX_SPIN_CPUS = 256
 
 
 def _split_list(value: object) -> object:
@@ -60,9 +59,6 @@ class Settings(BaseSettings):
     api_niceness: int = Field(10, ge=0, le=19)
     node_id: str | None = None
     max_runs: int = Field(1, ge=1, le=64)  # runs a sim/agent node serves at once
-    # SCHED_IDLE busy loops a node keeps running while it has an active run, so that idle
-    # vCPUs do not halt between lockstep messages (uavris_common.cpu_awake). 0 = off.
-    spin_cpus: int = Field(0, ge=0, le=MAX_SPIN_CPUS)
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"] = "INFO"
 
     @field_validator("zenoh_connect", "zenoh_listen", mode="before")
