@@ -130,11 +130,13 @@ def test_garbage_on_the_action_key_is_counted(twin):
     twin.start_node("sim", "s1")
     twin.start_node("agent", "a1")
     twin.wait_nodes("s1", "a1")
-    twin.ctl.start_run(small_request("junk", episodes=30, algorithm="random", options={},
+    twin.ctl.start_run(small_request("junk", episodes=100, algorithm="random", options={},
                                      log_episodes=False))
+    # Past the first episode, so that episode 0 step 0 below is stale for sure (at that
+    # very step the sim would read the content, and count it malformed).
     wait_for(lambda: (latest(twin, "junk", "sim") or Status(
-        run_id="x", node_id="x", node_kind="sim", state="queued")).state == "running",
-        20, "run running")
+        run_id="x", node_id="x", node_kind="sim", state="queued")).episode >= 1,
+        30, "the run's second episode")
     key = topics.action("junk")
     pub = twin.bus.session.declare_publisher(key)
     wait_for(lambda: pub.matching_status.matching, 10, "the sim's subscriber to be known")
@@ -152,7 +154,7 @@ def test_garbage_on_the_action_key_is_counted(twin):
     for payload in malformed + stale:
         pub.put(payload)
     pub.undeclare()
-    out = twin.ctl.wait_run("junk", timeout_s=40)
+    out = twin.ctl.wait_run("junk", timeout_s=120)
     assert out.state == "completed", out.reason
     counters = out.statuses["sim"].counters
     assert counters["malformed_actions"] == len(malformed)
