@@ -186,9 +186,15 @@ def in_process(b: int, episodes: int) -> float:
 
 
 class Twin:
-    """Router, ``uavris sim`` and ``uavris agent`` as separate processes."""
+    """Router, ``uavris sim`` and ``uavris agent`` as separate processes.
 
-    def __init__(self):
+    ``pythonpath``: where the processes import uavris from (default: as this process
+    does; bench_transport_ab.py starts another tree's). ``peers``: the nodes are peers
+    with a direct link, as ``uavris up`` starts them (``launcher.peer_env``), else
+    clients of the router (the topology before it)."""
+
+    def __init__(self, pythonpath: str | None = None, peers: bool = True,
+                 label: str = "bench"):
         from uavris_common.bus import ZenohBus
         from uavris_common.control import RunController
         from uavris_common.launcher import Child, peer_env, wait_port
@@ -196,17 +202,20 @@ class Twin:
 
         ep = free_endpoint()
         host, port = ep.split("/")[1].rsplit(":", 1)
-        self.tmp = Path(tempfile.mkdtemp(prefix="uavris-bench-"))
+        self.tmp = Path(tempfile.mkdtemp(prefix=f"uavris-{label}-"))
         env = {**os.environ, "UAVRIS_DATA_DIR": str(self.tmp), "UAVRIS_ZENOH_MODE": "client",
                "UAVRIS_ZENOH_CONNECT": ep, "UAVRIS_ZENOH_LISTEN": "",
                "UAVRIS_LOG_LEVEL": "WARNING"}
+        if pythonpath is not None:
+            env["PYTHONPATH"] = pythonpath
         py = [sys.executable, "-m", "uavris_common.cli"]
         self.children = [Child("router", [*py, "router", "--listen", ep], env,
                                self.tmp / "router.log")]
         wait_port(host, int(port), self.children[0], 15)
         for kind in ("sim", "agent"):
-            self.children.append(Child(kind, [*py, kind, "--node-id", f"bench-{kind}"],
-                                       peer_env(env), self.tmp / f"{kind}.log"))
+            self.children.append(Child(kind, [*py, kind, "--node-id", f"{label}-{kind}"],
+                                       peer_env(env) if peers else env,
+                                       self.tmp / f"{kind}.log"))
         self.bus = ZenohBus(Settings(zenoh_mode="client", zenoh_connect=[ep]))
         self.ctl = RunController(self.bus, telemetry=False)  # like the gateway: Status only
         self.ctl.wait_for_nodes(1, 1, 60)
@@ -264,43 +273,36 @@ def main() -> None:
         twin.close()
     best = {n: {b: max(v) for b, v in per_b.items()} for n, per_b in runs.items()}
 
-    def paired(fn, b: int, name: str = "zenoh", base: str = "in_process") -> float:
-        return float(np.median([fn(z, i) for z, i in zip(runs[name][b], runs[base][b])]))
+    def paired(fn, b: int, name: str = "zenoh") -> float:
+        return float(np.median([fn(z, i) for z, i in zip(runs[name][b], runs["in_process"][b])]))
 
     def overhead_us(z: float, i: float) -> float:
         return (1 / z - 1 / i) * 1e6
 
-    def ratios(suffix: str, rtt_us: float) -> dict[str, float]:
-        """The target figures of one condition (its names end in ``suffix``) against its
-        own in-process baseline and RTT."""
-        inproc, z, znt = (best[f"{n}{suffix}"] for n in ("in_process", "zenoh",
-                                                          "zenoh_no_telemetry"))
-        base = f"in_process{suffix}"
-        return {
-            f"b1_step_us_zenoh{suffix}": 1e6 / z[1],
-            f"b1_step_us_in_process{suffix}": 1e6 / inproc[1],
-            f"b1_transport_overhead_us{suffix}": overhead_us(z[1], inproc[1]),
-            f"b1_overhead_over_rtt{suffix}": overhead_us(z[1], inproc[1]) / rtt_us,
-            f"b1_no_telemetry_overhead_us{suffix}": overhead_us(znt[1], inproc[1]),
-            f"b1_no_telemetry_overhead_over_rtt{suffix}": overhead_us(znt[1], inproc[1]) / rtt_us,
-            f"b64_zenoh_over_in_process{suffix}": z[64] / inproc[64],
-            f"b1024_zenoh_over_in_process{suffix}": z[1024] / inproc[1024],
-            f"b1024_no_telemetry_over_in_process{suffix}": znt[1024] / inproc[1024],
-            f"b1_overhead_over_rtt_paired_median{suffix}":
-                paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1, f"zenoh{suffix}", base),
-            f"b1_no_telemetry_overhead_over_rtt_paired_median{suffix}":
-                paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1,
-                       f"zenoh_no_telemetry{suffix}", base),
-            f"b1024_zenoh_over_in_process_paired_median{suffix}":
-                paired(lambda a, b_: a / b_, 1024, f"zenoh{suffix}", base),
-            f"b1024_no_telemetry_over_in_process_paired_median{suffix}":
-                paired(lambda a, b_: a / b_, 1024, f"zenoh_no_telemetry{suffix}", base),
-        }
-
     # The nodes exchange States and Actions over a direct peer link (launcher.peer_env):
     # the raw RTT of that path is the peer-to-peer one.
-    all_ratios = {**ratios("", rtt_peer["median_us"]),
-                  "b1_overhead_over_rtt_target": 1.5, "b1024_target": 0.8}
+    rtt_us = rtt_peer["median_us"]
+    inproc, z, znt = best["in_process"], best["zenoh"], best["zenoh_no_telemetry"]
+    all_ratios = {
+        "b1_step_us_zenoh": 1e6 / z[1],
+        "b1_step_us_in_process": 1e6 / inproc[1],
+        "b1_transport_overhead_us": overhead_us(z[1], inproc[1]),
+        "b1_overhead_over_rtt": overhead_us(z[1], inproc[1]) / rtt_us,
+        "b1_overhead_over_rtt_target": 1.5,
+        "b1_no_telemetry_overhead_us": overhead_us(znt[1], inproc[1]),
+        "b1_no_telemetry_overhead_over_rtt": overhead_us(znt[1], inproc[1]) / rtt_us,
+        "b64_zenoh_over_in_process": z[64] / inproc[64],
+        "b1024_zenoh_over_in_process": z[1024] / inproc[1024],
+        "b1024_no_telemetry_over_in_process": znt[1024] / inproc[1024],
+        "b1024_target": 0.8,
+        "b1_overhead_over_rtt_paired_median":
+            paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1),
+        "b1_no_telemetry_overhead_over_rtt_paired_median":
+            paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1, "zenoh_no_telemetry"),
+        "b1024_zenoh_over_in_process_paired_median": paired(lambda a, b_: a / b_, 1024),
+        "b1024_no_telemetry_over_in_process_paired_median":
+            paired(lambda a, b_: a / b_, 1024, "zenoh_no_telemetry"),
+    }
     result = {
         "benchmark": "transport",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),

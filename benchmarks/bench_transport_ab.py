@@ -29,7 +29,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -57,56 +56,21 @@ def tree_uses_peers(tree: Path) -> bool:
 
 
 class Side:
-    """One twin started from ``tree``; ``loop`` runs one lockstep run on it."""
+    """One twin started from ``tree`` (``bench_transport.Twin``) and whether CPU spinners
+    run during its loops."""
 
     def __init__(self, name: str, tree: Path, spin: bool):
-        from bench_transport import free_endpoint
-
-        from uavris_common.bus import ZenohBus
-        from uavris_common.control import RunController
-        from uavris_common.launcher import Child, wait_port
-        from uavris_common.settings import Settings
+        from bench_transport import Twin
 
         self.name, self.tree, self.spin = name, tree, spin
         self.peers = tree_uses_peers(tree)
-        ep = free_endpoint()
-        host, port = ep.split("/")[1].rsplit(":", 1)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f"uavris-ab-{name}-"))
-        env = {**os.environ, "PYTHONPATH": tree_pythonpath(tree), "UAVRIS_DATA_DIR": str(self.tmp),
-               "UAVRIS_ZENOH_MODE": "client", "UAVRIS_ZENOH_CONNECT": ep,
-               "UAVRIS_ZENOH_LISTEN": "", "UAVRIS_LOG_LEVEL": "WARNING"}
-        node_env = dict(env)
-        if self.peers:  # as the tree's own launcher.peer_env does
-            node_env.update(UAVRIS_ZENOH_MODE="peer", UAVRIS_ZENOH_LISTEN="tcp/127.0.0.1:0")
-        py = [sys.executable, "-m", "uavris_common.cli"]
-        self.children = [Child("router", [*py, "router", "--listen", ep], env,
-                               self.tmp / "router.log")]
-        wait_port(host, int(port), self.children[0], 15)
-        for kind in ("sim", "agent"):
-            self.children.append(Child(kind, [*py, kind, "--node-id", f"ab-{name}-{kind}"],
-                                       node_env, self.tmp / f"{kind}.log"))
-        self.bus = ZenohBus(Settings(zenoh_mode="client", zenoh_connect=[ep]))
-        self.ctl = RunController(self.bus, telemetry=False)
-        self.ctl.wait_for_nodes(1, 1, 60)
-        self.runs = 0
+        self.twin = Twin(tree_pythonpath(tree), peers=self.peers, label=f"ab-{name}")
 
     def loop(self, b: int, episodes: int) -> float:
-        from bench_transport import _request
-
-        self.runs += 1
-        run_id = f"ab-{self.name}-{self.runs}"
-        self.ctl.start_run(_request(b, episodes, run_id, telemetry=False))
-        outcome = self.ctl.wait_run(run_id, 300)
-        if outcome.state != "completed":
-            raise RuntimeError(f"{self.name} B={b}: {outcome.state}: {outcome.reason}")
-        return float(outcome.statuses["sim"].metrics["run_env_steps_per_s"])
+        return self.twin.loop(b, episodes, telemetry=False)
 
     def close(self) -> None:
-        from uavris_common.launcher import stop_children
-
-        self.ctl.close()
-        self.bus.close()
-        stop_children(self.children, 5)
+        self.twin.close()
 
 
 def main() -> None:

@@ -486,6 +486,8 @@ _CONSTRUCT_DEFAULTS: dict[type, tuple[tuple[str, Any], ...]] = {
     model: tuple((name, _FACTORY if f.default_factory is not None else f.default)
                  for name, f in model.model_fields.items())
     for model in (State, Action)}
+_KINDS: dict[type, str] = {model: dict(defaults)["kind"]
+                           for model, defaults in _CONSTRUCT_DEFAULTS.items()}
 _INFO_DTYPES_BY_STR = {d.str: d for d in INFO_ARRAY_DTYPES}
 
 MODELS: dict[str, type[_Message]] = {
@@ -590,15 +592,16 @@ def _encode_binary(msg: _Message) -> bytes:
         arr = np.ascontiguousarray(getattr(msg, name), dtype=dtype)
         parts.append(arr)
         key.append(arr.shape)
-    names: list[str] = list(arrays)
     if dict_field:
         for name, value in getattr(msg, dict_field).items():
             arr = np.ascontiguousarray(value)
             parts.append(arr)
             key.append((name, arr.dtype.str, arr.shape))
-            names.append(f"{dict_field}.{name}")
-    layout = _layout_bytes(model, tuple(key), lambda: [
-        [n, a.dtype.str, list(a.shape)] for n, a in zip(names, parts)])
+
+    def specs() -> list:  # only on a cache miss
+        names = [*arrays, *(f"{dict_field}.{k[0]}" for k in key[len(arrays):])]
+        return [[n, a.dtype.str, list(a.shape)] for n, a in zip(names, parts)]
+    layout = _layout_bytes(model, tuple(key), specs)
     fields = json.dumps(_header_fields(msg), separators=(",", ":"), allow_nan=False).encode()
     head = _PREFIX + len(fields) + len(layout)
     out = [BINARY_MAGIC, _LENS.pack(len(fields), len(layout)), fields, layout,
@@ -640,7 +643,7 @@ def _check_header_fields(model: type[_Message], fields: dict[str, Any]) -> dict[
     if type(version) is not int or version != SCHEMA_VERSION:
         raise MessageError(f"invalid {what}: schema_version must be {SCHEMA_VERSION}, "
                            f"got {version!r:.40}")
-    kind = _CONSTRUCT_DEFAULTS[model][1][1]  # ("kind", default)
+    kind = _KINDS[model]
     if fields.get("kind", kind) != kind:
         raise MessageError(f"invalid {what}: kind must be {kind!r}, "
                            f"got {fields.get('kind')!r:.40}")
@@ -693,7 +696,7 @@ class _Layout:
 
     A run's messages all share one layout (names, dtypes, shapes); only the header's
     scalars change. So the array list is validated the first time it is seen and the
-    result is kept (:func:`_layout`); every message still gets its size, boolean and
+    result is kept (:func:`_layout_of`); every message still gets its size, boolean and
     finite checks.
     """
 
