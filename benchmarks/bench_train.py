@@ -33,11 +33,9 @@ import os
 import platform
 import time
 
-import gymnasium as gym
 import numpy as np
 import torch
 from uavris_agent.learner import AgentRun
-from uavris_agent.networks import joint_to_branches
 from uavris_agent.train import drive
 from uavris_sim import BatchedSim
 from uavris_sim.runner import SimRun
@@ -82,58 +80,9 @@ def bench_ours(scenario: str, head: str, episodes: int, repeats: int) -> dict:
 
 
 def _sb3_vec_env(scenario: str, discrete: bool):
-    from stable_baselines3.common.vec_env import VecEnv
+    from uavris_agent.sb3_adapter import BatchedSimVecEnv
 
-    class BatchedSimVecEnv(VecEnv):
-        """SB3 VecEnv over one BatchedSim; all rows end together (time limit), then
-        the next episode starts (SB3 autoreset: terminal_observation in infos)."""
-
-        def __init__(self):
-            self.sim = BatchedSim(scenario, B)
-            self.nvec = np.asarray(self.sim.action_nvec, dtype=np.int64)
-            obs_space = self.sim.single_observation_space()
-            act_space = (gym.spaces.Discrete(int(np.prod(self.nvec))) if discrete
-                         else self.sim.single_action_space())
-            super().__init__(B, obs_space, act_space)
-            self._actions = None
-            self._seeded = False
-
-        def reset(self):
-            obs, _ = self.sim.reset(0 if not self._seeded else None)
-            self._seeded = True
-            return obs
-
-        def step_async(self, actions):
-            a = np.asarray(actions, dtype=np.int64)
-            self._actions = joint_to_branches(a.reshape(-1), self.nvec) if discrete else a
-
-        def step_wait(self):
-            obs, reward, terminated, truncated, _ = self.sim.step(self._actions)
-            done = terminated | truncated
-            infos = [{} for _ in range(B)]
-            if done.all():
-                for i in range(B):
-                    infos[i] = {"terminal_observation": obs[i],
-                                "TimeLimit.truncated": bool(truncated[i] and not terminated[i])}
-                obs, _ = self.sim.reset(None)
-            return obs, reward.astype(np.float32), done, infos
-
-        def close(self):
-            pass
-
-        def get_attr(self, attr_name, indices=None):
-            return [getattr(self, attr_name, None)] * B
-
-        def set_attr(self, attr_name, value, indices=None):
-            setattr(self, attr_name, value)
-
-        def env_method(self, method_name, *args, indices=None, **kwargs):
-            return [None] * B
-
-        def env_is_wrapped(self, wrapper_class, indices=None):
-            return [False] * B
-
-    return BatchedSimVecEnv()
+    return BatchedSimVecEnv(scenario, B, seed=0, discrete=discrete)
 
 
 def _time_learn(model, steps_per_block: int, repeats: int, updates_of) -> tuple[list, list]:

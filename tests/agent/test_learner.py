@@ -187,7 +187,8 @@ def test_make_policy_rejects_bad_input(algo, options, match):
 
 
 def test_algo_list():
-    assert ALGOS == ("ddqn", "dqn", "qlearning", "random", "static", "greedy")
+    assert ALGOS == ("ddqn", "dqn", "qlearning", "random", "static", "greedy", "ddqn-tuned",
+                     "weakest")
 
 
 def _short_run(seed, episodes=2):

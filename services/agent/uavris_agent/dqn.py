@@ -18,6 +18,14 @@ Decisions (see also docs/model.md):
   the mean over branches of the per-branch losses against that y.
 * Target network: theta* <- theta every ``target_update_every`` gradient steps
   (Algorithm 1 prints it reversed as theta <- theta*).
+* Practitioner options, all off by default (the paper has none of them; ``ddqn-tuned``
+  in ``learner.py`` turns them on): Double-DQN targets (``double_q``, van Hasselt, Guez,
+  Silver, AAAI 2016: the online network picks argmax_a' Q(s', a'), the target network
+  values it), n-step returns (``n_step``, Sutton & Barto 2018 Sec. 7.1; y = sum_{i<n}
+  gamma^i r_{t+i} + gamma^n max Q(s_{t+n}), cut at a terminal step, and shorter at an
+  episode's end, where the window bootstraps from the last state: truncation is not
+  terminal), a linear epsilon schedule (``epsilon_start`` -> ``epsilon`` over
+  ``epsilon_decay_episodes``), dueling streams for both heads.
 * Exploration: eq. (27) per branch (``EpsilonGreedy``). While the replay holds fewer
   than ``learning_starts`` transitions, exploring actions are uniform per branch
   ("at the early stage of training, the agent carries out random actions", Sec. III).
@@ -49,6 +57,7 @@ from .replay import ReplayBuffer
 from .schedules import (
     EpsilonGreedy,
     check_learning_rate_schedule,
+    epsilon_for_episode,
     learning_rate_for_episode,
     validate_nvec,
 )
@@ -71,7 +80,12 @@ class DQNConfig(BaseModel):
     gamma: float = Field(0.7, ge=0.0, le=1.0, description="discount factor (Table II)")
     batch_size: int = Field(128, ge=1, description="minibatch size (Table II)")
     replay_capacity: int = Field(10000, ge=1, description="replay memory size (Table II)")
-    epsilon: float = Field(0.1, ge=0.0, le=1.0, description="exploration ratio, eq. (27)")
+    epsilon: float = Field(0.1, ge=0.0, le=1.0, description="exploration ratio, eq. (27) "
+                           "(the final ratio when epsilon_start is set)")
+    epsilon_start: float | None = Field(
+        None, ge=0.0, le=1.0, description="None: constant epsilon (paper); else linear "
+        "decay from this to epsilon over epsilon_decay_episodes")
+    epsilon_decay_episodes: int = Field(0, ge=0, le=10_000_000)
     exploration: Literal["per_branch", "joint"] = "per_branch"
     lr0: float = Field(0.1, gt=0.0, description="initial learning rate alpha_0 (Table II)")
     lr_decay_eta: float = Field(0.001, ge=0.0, description="eta of eq. (28) (Table II)")
@@ -95,6 +109,8 @@ class DQNConfig(BaseModel):
     optimizer: Literal["sgd", "adam"] = "sgd"
     grad_clip_norm: float | None = Field(10.0, gt=0.0)
     loss: Literal["mse", "huber"] = "mse"
+    double_q: bool = Field(False, description="Double-DQN target (van Hasselt et al. 2016)")
+    n_step: int = Field(1, ge=1, le=64, description="rewards summed per TD target")
     reward_scale: float = Field(1.0, gt=0.0, description="rewards are multiplied before storing")
     seed: int = Field(0, ge=0)
 
@@ -104,30 +120,53 @@ class DQNConfig(BaseModel):
         return self
 
 
-def joint_td_target(rewards, dones, next_q, gamma: float) -> torch.Tensor:
-    """y = r + gamma (1 - done) max_a Q_target(s', a) (Algorithm 1).
+def _discount(gamma: float, dones, horizons, n: int) -> torch.Tensor:
+    """gamma^horizon (1 - done) per transition; horizon 1 when ``horizons`` is None."""
+    d = torch.as_tensor(dones, dtype=torch.bool)
+    if horizons is None:
+        h = torch.ones(n, dtype=torch.float32)
+    else:
+        h = torch.as_tensor(np.asarray(horizons), dtype=torch.float32)
+    return torch.pow(torch.tensor(float(gamma)), h) * (~d).float()
+
+
+def _next_value(next_q: torch.Tensor, next_online_q) -> torch.Tensor:
+    """max_a Q_target(s', a), or Q_target(s', argmax_a Q_online(s', a)) (Double DQN)."""
+    if next_online_q is None:
+        return next_q.max(dim=-1).values
+    pick = torch.as_tensor(next_online_q, dtype=torch.float32).argmax(dim=-1, keepdim=True)
+    return next_q.gather(-1, pick).squeeze(-1)
+
+
+def joint_td_target(rewards, dones, next_q, gamma: float, horizons=None,
+                    next_online_q=None) -> torch.Tensor:
+    """y = r + gamma^h (1 - done) max_a Q_target(s', a) (Algorithm 1; h = 1 there).
 
     Args:
-        rewards: (n,) float; dones: (n,) bool (terminated); next_q: (n, A) target Q(s', .).
+        rewards: (n,) float, the (possibly n-step discounted) reward sums;
+        dones: (n,) bool (terminated); next_q: (n, A) target Q(s', .);
+        horizons: (n,) ints h, rewards summed (None: 1);
+        next_online_q: (n, A) online Q(s', .) for the Double-DQN argmax (None: plain max).
     Returns: (n,) float32 targets.
     """
     r = torch.as_tensor(rewards, dtype=torch.float32)
-    d = torch.as_tensor(dones, dtype=torch.bool)
     nq = torch.as_tensor(next_q, dtype=torch.float32)
-    return r + gamma * (~d).float() * nq.max(dim=-1).values
+    return r + _discount(gamma, dones, horizons, r.shape[0]) * _next_value(nq, next_online_q)
 
 
-def branching_td_target(rewards, dones, next_q, gamma: float) -> torch.Tensor:
-    """BDQ common target y = r + gamma (1 - done) (1/nb) sum_d max_{a_d} Q_target_d(s', a_d).
+def branching_td_target(rewards, dones, next_q, gamma: float, horizons=None,
+                        next_online_q=None) -> torch.Tensor:
+    """BDQ common target y = r + gamma^h (1 - done) (1/nb) sum_d max_{a_d} Q_target_d(s', a_d).
 
     Args:
-        rewards: (n,); dones: (n,) bool; next_q: (n, nb, max_n), padded with -inf.
+        rewards: (n,); dones: (n,) bool; next_q: (n, nb, max_n), padded with -inf;
+        horizons, next_online_q: as for ``joint_td_target`` (per branch for the argmax).
     Returns: (n,) float32 targets (one per transition, shared by all branches).
     """
     r = torch.as_tensor(rewards, dtype=torch.float32)
-    d = torch.as_tensor(dones, dtype=torch.bool)
     nq = torch.as_tensor(next_q, dtype=torch.float32)
-    return r + gamma * (~d).float() * nq.max(dim=-1).values.mean(dim=-1)
+    value = _next_value(nq, next_online_q).mean(dim=-1)
+    return r + _discount(gamma, dones, horizons, r.shape[0]) * value
 
 
 class DQNAgent:
@@ -173,8 +212,9 @@ class DQNAgent:
         self._loss_fn = (
             nn.MSELoss() if cfg.loss == "mse" else nn.SmoothL1Loss(beta=1.0)
         )
-        self._explorer = EpsilonGreedy(cfg.epsilon, mode=cfg.exploration)
+        self._explorer = EpsilonGreedy(epsilon_for_episode(cfg, 0), mode=cfg.exploration)
         self.replay = ReplayBuffer(cfg.replay_capacity, self.obs_dim, self.n_branches)
+        self._pending: list[tuple] = []  # the open n-step window, oldest first
         self.grad_steps = 0
         self.episodes = 0
 
@@ -185,11 +225,10 @@ class DQNAgent:
                 self.obs_dim, self.nvec, cfg.hidden, cfg.num_hidden_layers,
                 dueling=cfg.dueling, generator=self._torch_gen,
             )
-        if cfg.dueling:
-            raise ValueError("dueling=True is only available with head='branching'")
         return JointQNetwork(
             self.obs_dim, self.nvec, cfg.hidden, cfg.num_hidden_layers,
             max_joint_actions=cfg.max_joint_actions, generator=self._torch_gen,
+            dueling=cfg.dueling,
         )
 
     # --- Policy protocol -------------------------------------------------------------
@@ -247,23 +286,58 @@ class DQNAgent:
         rewards = np.asarray(rewards, dtype=np.float64)
         if not np.all(np.isfinite(rewards)):
             raise ValueError("rewards must be finite")
-        self.replay.add_batch(
-            obs, actions.astype(np.int64), rewards * self.config.reward_scale, next_obs,
-            np.asarray(dones, dtype=bool),
-        )
+        step = (obs, actions.astype(np.int64), rewards * self.config.reward_scale, next_obs,
+                np.asarray(dones, dtype=bool))
+        if self.config.n_step == 1:
+            self.replay.add_batch(*step)
+            return
+        self._pending.append(step)
+        if len(self._pending) == self.config.n_step:
+            self._emit_oldest()
 
-    def td_target(self, rewards, next_obs, dones) -> torch.Tensor:
-        """TD targets (n,) from the target network for a batch of (r, s', done)."""
+    def _emit_oldest(self) -> None:
+        """Store the n-step transition that starts at the oldest open step.
+
+        Per row: R = sum_{i<h} gamma^i r_i, with h the window length, or the first
+        terminal step + 1; s' is the state after step h - 1; done if it was terminal."""
+        window = self._pending
+        obs, actions = window[0][0], window[0][1]
+        b = obs.shape[0]
+        ret = np.zeros(b)
+        horizon = np.zeros(b, dtype=np.int16)
+        done = np.zeros(b, dtype=bool)
+        next_obs = window[0][3].copy()
+        alive = np.ones(b, dtype=bool)
+        for i, (_, _, r, s_next, d) in enumerate(window):
+            ret += np.where(alive, self.config.gamma ** i * r, 0.0)
+            horizon += alive
+            next_obs[alive] = s_next[alive]
+            done |= alive & d
+            alive &= ~d
+        self.replay.add_batch(obs, actions, ret, next_obs, done, horizon)
+        self._pending.pop(0)
+
+    def flush_pending(self) -> None:
+        """Store the shorter windows left at an episode's end (called by on_episode_end);
+        they bootstrap from the episode's last state, as truncation is not terminal."""
+        while self._pending:
+            self._emit_oldest()
+
+    def td_target(self, rewards, next_obs, dones, horizons=None) -> torch.Tensor:
+        """TD targets (n,) from the target network for a batch of (r, s', done[, h])."""
         x = torch.from_numpy(self._as_obs(next_obs, "next_obs"))
         with torch.no_grad():
             nq = self.target(x)
+            online = self.online(x) if self.config.double_q else None
         fn = branching_td_target if self.config.head == "branching" else joint_td_target
         return fn(np.asarray(rewards, dtype=np.float32), np.asarray(dones, dtype=bool),
-                  nq, self.config.gamma)
+                  nq, self.config.gamma, horizons=horizons, next_online_q=online)
 
     def loss_on_batch(self, batch: dict) -> torch.Tensor:
-        """Loss of eq. (26) on a batch dict (obs, actions, rewards, next_obs, dones)."""
-        y = self.td_target(batch["rewards"], batch["next_obs"], batch["dones"])
+        """Loss of eq. (26) on a batch dict (obs, actions, rewards, next_obs, dones[,
+        horizons])."""
+        y = self.td_target(batch["rewards"], batch["next_obs"], batch["dones"],
+                           batch.get("horizons"))
         q = self.online(torch.from_numpy(self._as_obs(batch["obs"])))
         a = np.asarray(batch["actions"], dtype=np.int64)
         if self.config.head == "branching":
@@ -300,8 +374,11 @@ class DQNAgent:
         self.target.load_state_dict(self.online.state_dict())
 
     def on_episode_end(self, n_e: int) -> None:
-        """Set the learning rate for training episode ``n_e`` (eq. (28), or lr0 if fixed)."""
+        """Set the learning rate for training episode ``n_e`` (eq. (28), or lr0 if fixed)
+        and its exploration ratio; close the episode's open n-step windows."""
+        self.flush_pending()
         self._lr = learning_rate_for_episode(self.config, n_e)
+        self._explorer.epsilon = epsilon_for_episode(self.config, n_e)
         self.episodes = int(n_e)
         for group in self.optimizer.param_groups:
             group["lr"] = self._lr
@@ -321,6 +398,11 @@ class DQNAgent:
                 "target": self.target.state_dict(),
                 "optimizer": self.optimizer.state_dict(),
                 "replay": self.replay.state_dict(),
+                "pending": [
+                    {k: torch.from_numpy(np.asarray(v).copy()) for k, v in
+                     zip(("obs", "actions", "rewards", "next_obs", "dones"), step)}
+                    for step in self._pending
+                ],
                 "act_rng": self._act_rng.bit_generator.state,
                 "sample_rng": self._sample_rng.bit_generator.state,
                 "torch_rng": self._torch_gen.get_state(),
@@ -356,13 +438,18 @@ class DQNAgent:
                     f"with {getattr(self.config, key)!r}; use DQNAgent.from_state_dict"
                 )
         self.config = loaded
-        self._explorer = EpsilonGreedy(self.config.epsilon, mode=self.config.exploration)
+        self._explorer = EpsilonGreedy(epsilon_for_episode(self.config, int(state["episodes"])),
+                                       mode=self.config.exploration)
         self._loss_fn = nn.MSELoss() if self.config.loss == "mse" else nn.SmoothL1Loss(beta=1.0)
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.replay = ReplayBuffer(self.config.replay_capacity, self.obs_dim, self.n_branches)
         self.replay.load_state_dict(state["replay"])
+        self._pending = [
+            tuple(step[k].numpy() for k in ("obs", "actions", "rewards", "next_obs", "dones"))
+            for step in state.get("pending", [])
+        ]
         self._act_rng.bit_generator.state = state["act_rng"]
         self._sample_rng.bit_generator.state = state["sample_rng"]
         self._torch_gen.set_state(state["torch_rng"])

@@ -23,14 +23,41 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from uavris_common.algorithms import ALGORITHMS, algo_scenario_overrides, check_algorithm
+
 from .baselines import RandomPolicy, StaticPolicy
 from .dqn import DQNAgent, DQNConfig
-from .greedy import GreedyPolicy
+from .greedy import GreedyPolicy, WeakestUserPolicy
 from .qlearning import QLearningAgent, QLearningConfig
 
-__all__ = ["ALGOS", "METRIC_COLUMNS", "make_policy", "AgentRun", "algo_needs_aligned_ris"]
+__all__ = ["ALGOS", "METRIC_COLUMNS", "make_policy", "AgentRun", "algo_needs_aligned_ris",
+           "algo_scenario_overrides", "TUNED_OPTIONS"]
 
-ALGOS = ("ddqn", "dqn", "qlearning", "random", "static", "greedy")
+ALGOS = ALGORITHMS
+
+# ``ddqn-tuned``: D-DQN as a practitioner would run it on this problem (issue #13; the
+# reasons, with numbers, in docs/results.md "Why the paper's D-DQN does not learn here").
+# Every value can still be overridden through ``options``.
+TUNED_OPTIONS: dict[str, Any] = {
+    "optimizer": "adam",  # SGD at the paper's 0.1 diverges or crawls with this loss scale
+    "lr0": 1e-3,
+    "lr_decay_eta": 1e-3,  # the paper's decaying rate, eq. (28), kept: 1e-3 -> ~2.5e-4
+    "lr_floor": 1e-4,
+    "loss": "huber",  # the fading makes TD errors heavy-tailed
+    "gamma": 0.95,  # gamma = 0.7 sees ~3 slots ahead of a 60-slot episode
+    "head": "joint",  # 5 moves x 3^4 power steps = 405 joint actions: no branch averaging
+    "dueling": True,
+    "hidden": 128,
+    "double_q": True,
+    "n_step": 3,
+    "target_update_every": 500,
+    "replay_capacity": 100_000,
+    "learning_starts": 2_000,
+    "exploration": "joint",  # per-branch eps = 0.1 perturbs most joint actions
+    "epsilon_start": 1.0,
+    "epsilon": 0.05,
+    "epsilon_decay_episodes": 300,
+}
 
 # One row per episode; the units are in the names (reward is unitless).
 METRIC_COLUMNS = (
@@ -51,14 +78,11 @@ _FORMAT = "uavris-agentrun"
 
 
 def algo_needs_aligned_ris(algo: str) -> bool:
-    """The greedy reference only moves the UAV and powers: the RIS must be 'aligned'."""
-    return algo == "greedy"
+    """The references only move the UAV and powers: the RIS must be 'aligned'."""
+    return algo_scenario_overrides(algo).get("ris.mode") == "aligned"
 
 
-def _check_algo(algo: str) -> str:
-    if algo not in ALGOS:
-        raise ValueError(f"unknown algo {algo!r}; allowed: {', '.join(ALGOS)}")
-    return algo
+_check_algo = check_algorithm
 
 
 def _one_line(err: ValidationError) -> str:
@@ -78,11 +102,13 @@ def _learner_config(algo: str, options: dict[str, Any], seed: int, cls):
         if "lr0" in opts:
             raise ValueError("give either options['lr'] or options['lr0'], not both")
         opts["lr0"] = opts.pop("lr")
+    if algo == "ddqn-tuned":
+        opts = {**TUNED_OPTIONS, **opts}
     if algo == "dqn":
         if opts.get("lr_schedule", "fixed") != "fixed":
             raise ValueError("algo 'dqn' is DQN with a fixed learning rate; use 'ddqn' to decay")
         opts["lr_schedule"] = "fixed"
-    elif algo == "ddqn" and opts.get("lr_schedule", "decaying") != "decaying":
+    elif algo in ("ddqn", "ddqn-tuned") and opts.get("lr_schedule", "decaying") != "decaying":
         raise ValueError("algo 'ddqn' has a decaying learning rate; use 'dqn' for a fixed one")
     # The floor only matters for a decaying rate; never let it exceed a small lr0.
     lr0 = float(opts.get("lr0", cls.model_fields["lr0"].default))
@@ -104,9 +130,10 @@ def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None,
     """A controller for ``spec`` (a SimRun / EnvSpec dict).
 
     algo: 'ddqn' (DQNAgent, eq. (28) decaying rate), 'dqn' (fixed rate ``options['lr']``,
-    e.g. 0.1, 0.01 or 0.005 as in Fig. 3), 'qlearning' (tabular, eq. (22)), 'random',
-    'static' (the no-op: hover, keep phases and powers), 'greedy' (GreedyPolicy; the
-    scenario must run with ``ris.mode = aligned``). ``options``: config fields of
+    e.g. 0.1, 0.01 or 0.005 as in Fig. 3), 'ddqn-tuned' (DQNAgent with ``TUNED_OPTIONS``
+    under the user's options), 'qlearning' (tabular, eq. (22)), 'random', 'static' (the
+    no-op: hover, keep phases and powers), 'greedy' (GreedyPolicy) and 'weakest'
+    (WeakestUserPolicy; both with ``ris.mode = aligned``, see algo_scenario_overrides). ``options``: config fields of
     DQNConfig / QLearningConfig (``lr`` = ``lr0``); the baselines take none.
     """
     _check_algo(algo)
@@ -115,7 +142,7 @@ def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None,
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     obs_dim = int(spec["observation_dim"])
     nvec = [int(n) for n in spec["action_nvec"]]
-    if algo in ("ddqn", "dqn"):
+    if algo in ("ddqn", "dqn", "ddqn-tuned"):
         return DQNAgent(obs_dim, nvec, _learner_config(algo, options, seed, DQNConfig))
     if algo == "qlearning":
         return QLearningAgent(obs_dim, nvec, _learner_config(algo, options, seed, QLearningConfig))
@@ -125,7 +152,8 @@ def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None,
         return RandomPolicy(nvec, seed=int(seed))
     if algo == "static":
         return StaticPolicy(np.asarray(spec["noop_action"], dtype=np.int64), nvec)
-    return GreedyPolicy(list(spec["action_branch_names"]), list(spec["noop_action"]), nvec)
+    cls = GreedyPolicy if algo == "greedy" else WeakestUserPolicy
+    return cls(list(spec["action_branch_names"]), list(spec["noop_action"]), nvec)
 
 
 def _nan_if_none(x) -> float:

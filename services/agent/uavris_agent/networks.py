@@ -124,7 +124,8 @@ class BranchingQNetwork(nn.Module):
 
 
 class JointQNetwork(nn.Module):
-    """MLP with one output per joint action (prod(nvec) outputs), plain DQN.
+    """MLP with one output per joint action (prod(nvec) outputs), plain DQN; with
+    ``dueling`` a state-value stream is added (Wang et al., ICML 2016).
 
     The joint index is the mixed-radix number of the branch indices, first branch most
     significant (``branches_to_joint``).
@@ -142,6 +143,7 @@ class JointQNetwork(nn.Module):
         num_hidden_layers: int = 2,
         max_joint_actions: int = DEFAULT_MAX_JOINT_ACTIONS,
         generator: torch.Generator | None = None,
+        dueling: bool = False,
     ):
         super().__init__()
         nv = validate_nvec(nvec)
@@ -155,14 +157,22 @@ class JointQNetwork(nn.Module):
         self.obs_dim = int(obs_dim)
         self.nvec = tuple(int(n) for n in nv)
         self.n_joint = int(n_joint)
+        self.dueling = bool(dueling)
         with torch.random.fork_rng(devices=[]):  # see BranchingQNetwork
             self.trunk = _mlp_trunk(obs_dim, hidden, num_hidden_layers)
             self.head = nn.Linear(int(hidden), self.n_joint)
+            self.value = nn.Linear(int(hidden), 1) if self.dueling else None
         _init_linear(self, generator)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """obs (batch, D) -> Q (batch, prod(nvec))."""
-        return self.head(self.trunk(obs))
+        """obs (batch, D) -> Q (batch, prod(nvec)).
+
+        Dueling (Wang et al., ICML 2016): Q = V(s) + A(s, a) - mean_a A(s, a)."""
+        z = self.trunk(obs)
+        q = self.head(z)
+        if self.dueling:
+            q = self.value(z) + q - q.mean(dim=-1, keepdim=True)
+        return q
 
 
 def _radix_weights(nv: np.ndarray) -> np.ndarray:

@@ -8,14 +8,16 @@ import torch
 
 __all__ = ["ReplayBuffer"]
 
-_FIELDS = ("obs", "actions", "rewards", "next_obs", "dones")
+_FIELDS = ("obs", "actions", "rewards", "next_obs", "dones", "horizons")
 
 
 class ReplayBuffer:
     """Ring buffer of transitions (s, a, r, s', done).
 
     Storage: ``obs``/``next_obs`` float32 (capacity, obs_dim), ``actions`` int64
-    (capacity, n_branches), ``rewards`` float32 (capacity,), ``dones`` bool (capacity,).
+    (capacity, n_branches), ``rewards`` float32 (capacity,), ``dones`` bool (capacity,),
+    ``horizons`` int16 (capacity,): how many rewards ``rewards`` sums (1 for a one-step
+    transition, n for an n-step return), so the target discounts s' by gamma^horizon.
     When full, the oldest transitions are overwritten first.
 
     ``dones`` must be the *terminated* flags only: an episode cut by the time limit
@@ -34,6 +36,7 @@ class ReplayBuffer:
         self._actions = np.zeros((self.capacity, self.n_branches), dtype=np.int64)
         self._rewards = np.zeros(self.capacity, dtype=np.float32)
         self._dones = np.zeros(self.capacity, dtype=bool)
+        self._horizons = np.ones(self.capacity, dtype=np.int16)
         self._pos = 0  # next write index
         self._size = 0
 
@@ -45,7 +48,7 @@ class ReplayBuffer:
         """Index the next transition is written to."""
         return self._pos
 
-    def add_batch(self, obs, actions, rewards, next_obs, dones) -> None:
+    def add_batch(self, obs, actions, rewards, next_obs, dones, horizons=None) -> None:
         """Append B transitions, row order = time order.
 
         Args:
@@ -53,6 +56,7 @@ class ReplayBuffer:
             actions: (B, n_branches) integer action indices.
             rewards: (B,) float rewards.
             dones: (B,) bool, terminated flags (not truncation).
+            horizons: (B,) int >= 1, rewards summed per transition (None: all 1).
         """
         obs = np.asarray(obs, dtype=np.float32)
         next_obs = np.asarray(next_obs, dtype=np.float32)
@@ -75,12 +79,16 @@ class ReplayBuffer:
             raise ValueError(f"rewards must have shape ({b},), got {rewards.shape}")
         if dones.shape != (b,):
             raise ValueError(f"dones must have shape ({b},), got {dones.shape}")
+        horizons = (np.ones(b, dtype=np.int16) if horizons is None
+                    else np.asarray(horizons))
+        if horizons.shape != (b,) or np.any(horizons < 1) or np.any(horizons > 1000):
+            raise ValueError(f"horizons must be ({b},) integers in [1, 1000]")
         if b == 0:
             return
         if b > self.capacity:  # only the newest `capacity` rows can survive
             skip = b - self.capacity
-            obs, actions, rewards, next_obs, dones = (
-                x[skip:] for x in (obs, actions, rewards, next_obs, dones)
+            obs, actions, rewards, next_obs, dones, horizons = (
+                x[skip:] for x in (obs, actions, rewards, next_obs, dones, horizons)
             )
             self._pos = (self._pos + skip) % self.capacity
             b = self.capacity
@@ -90,6 +98,7 @@ class ReplayBuffer:
         self._actions[idx] = actions
         self._rewards[idx] = rewards
         self._dones[idx] = dones.astype(bool)
+        self._horizons[idx] = horizons.astype(np.int16)
         self._pos = int((self._pos + b) % self.capacity)
         self._size = min(self._size + b, self.capacity)
 
@@ -110,13 +119,15 @@ class ReplayBuffer:
             "rewards": self._rewards[idx],
             "next_obs": self._next_obs[idx],
             "dones": self._dones[idx],
+            "horizons": self._horizons[idx],
         }
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Uniform sample with replacement of ``batch_size`` transitions (numpy dict).
 
         Keys: obs (n, D) float32, actions (n, nb) int64, rewards (n,) float32,
-        next_obs (n, D) float32, dones (n,) bool. Only ``rng`` supplies randomness.
+        next_obs (n, D) float32, dones (n,) bool, horizons (n,) int16. Only ``rng``
+        supplies randomness.
         """
         if int(batch_size) != batch_size or batch_size < 1:
             raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
@@ -140,6 +151,7 @@ class ReplayBuffer:
             "rewards": torch.from_numpy(self._rewards[:n].copy()),
             "next_obs": torch.from_numpy(self._next_obs[:n].copy()),
             "dones": torch.from_numpy(self._dones[:n].copy()),
+            "horizons": torch.from_numpy(self._horizons[:n].copy()),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -153,6 +165,9 @@ class ReplayBuffer:
         if not (0 <= n <= self.capacity) or not (0 <= pos < self.capacity):
             raise ValueError(f"replay state has invalid size={n} or pos={pos}")
         for name in _FIELDS:
+            if name == "horizons" and name not in state:  # checkpoints before n-step
+                self._horizons[:] = 1
+                continue
             arr = np.asarray(state[name].numpy() if torch.is_tensor(state[name]) else state[name])
             if arr.shape[0] != n:
                 raise ValueError(f"replay state field {name} has {arr.shape[0]} rows, size is {n}")

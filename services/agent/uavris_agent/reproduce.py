@@ -16,7 +16,6 @@ import argparse
 import concurrent.futures as cf
 import csv
 import json
-import math
 import multiprocessing as mp
 import os
 import shutil
@@ -28,24 +27,9 @@ from typing import Any
 import numpy as np
 
 from .figures import BUDGETS, FIGURE_TITLES, FIGURES, Point, points_for
+from .stats import ci95_half_width  # re-exported for scripts/headline.py
 
 EVAL_SEED_OFFSET = 100_000  # evaluation episodes never reuse training seeds
-
-# Student t quantiles t_{0.975, n-1} for n = 2..30 (n > 30: normal 1.96).
-_T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
-         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
-         2.060, 2.056, 2.052, 2.048, 2.045]
-
-
-def ci95_half_width(values) -> float | None:
-    """Half-width of the 95 % t-interval of the mean (None for a single value)."""
-    x = np.asarray(values, dtype=np.float64)
-    n = x.size
-    if n < 2:
-        return None
-    t = _T975[n - 2] if n - 2 < len(_T975) else 1.96
-    return float(t * x.std(ddof=1) / math.sqrt(n))
-
 
 # -- one point (runs in a worker) ---------------------------------------------------------
 
@@ -68,13 +52,13 @@ def run_point(point: Point, work_dir: str) -> dict[str, Any]:
     from uavris_common.config import load_scenario
     from uavris_sim.runner import SimRun
 
-    from .learner import AgentRun, algo_needs_aligned_ris
+    from .learner import AgentRun, algo_scenario_overrides
     from .train import load_checkpoint, train
 
     torch.set_num_threads(1)
     overrides = dict(point.overrides)
-    if algo_needs_aligned_ris(point.algo):
-        overrides.setdefault("ris.mode", "aligned")
+    for key, value in algo_scenario_overrides(point.algo).items():
+        overrides.setdefault(key, value)
     scenario = load_scenario(point.scenario, overrides)
     result: dict[str, Any] = {"point": point.key() | {"seed": point.seed},
                               "point_id": point.point_id, "config_id": point.config_id,

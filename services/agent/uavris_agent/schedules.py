@@ -10,7 +10,8 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["decaying_learning_rate", "EpsilonGreedy", "validate_nvec"]
+__all__ = ["decaying_learning_rate", "EpsilonGreedy", "validate_nvec", "epsilon_for_episode",
+           "linear_epsilon"]
 
 
 def validate_nvec(nvec) -> np.ndarray:
@@ -166,3 +167,29 @@ def check_learning_rate_schedule(config) -> None:
     floor = config.lr_floor
     if config.lr_schedule == "decaying" and floor is not None and floor > config.lr0:
         raise ValueError(f"lr_floor={floor} must be <= lr0={config.lr0}")
+
+
+def linear_epsilon(start: float, final: float, decay_episodes: int, episode: int) -> float:
+    """Exploration ratio after ``episode`` training episodes: linear from ``start`` to
+    ``final`` over ``decay_episodes``, then ``final`` (the schedule of Mnih et al.,
+    Nature 2015, counted in episodes here because the learning rate is too)."""
+    for name, v in (("start", start), ("final", final)):
+        if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+            raise ValueError(f"{name} must be in [0, 1], got {v!r}")
+    if int(decay_episodes) != decay_episodes or decay_episodes < 0:
+        raise ValueError(f"decay_episodes must be an integer >= 0, got {decay_episodes!r}")
+    if int(episode) != episode or episode < 0:
+        raise ValueError(f"episode must be an integer >= 0, got {episode!r}")
+    if decay_episodes == 0 or episode >= decay_episodes:
+        return float(final)
+    return float(start + (final - start) * episode / decay_episodes)
+
+
+def epsilon_for_episode(config, n_e) -> float:
+    """The exploration ratio of training episode ``n_e`` for a DQN config: the constant
+    ``epsilon`` of eq. (27) (Table II: 0.1) unless ``epsilon_start`` sets a linear decay
+    from ``epsilon_start`` to ``epsilon`` over ``epsilon_decay_episodes``."""
+    start = getattr(config, "epsilon_start", None)
+    if start is None:
+        return float(config.epsilon)
+    return linear_epsilon(start, config.epsilon, config.epsilon_decay_episodes, int(n_e))

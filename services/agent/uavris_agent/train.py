@@ -35,10 +35,11 @@ from uavris_common.topics import validate_id
 from uavris_sim.episode_sink import EpisodeLogger
 from uavris_sim.runner import SimRun
 
+from .stats import mean_ci
 from .learner import (
     ALGOS,
     AgentRun,
-    algo_needs_aligned_ris,
+    algo_scenario_overrides,
     metrics_summary,
 )
 from .run_files import (  # re-exported: ``from uavris_agent.train import load_checkpoint``
@@ -239,7 +240,8 @@ def train(
         num_envs: batch size B (default 16).
         options: agent options (DQNConfig / QLearningConfig fields; ``lr`` = ``lr0``).
         overrides: scenario overrides with dotted keys, e.g. ``{"ris.mode": "none"}``.
-            For ``greedy`` the trainer adds ``ris.mode: aligned`` unless given.
+            The trainer adds ``learner.algo_scenario_overrides(algo)`` (e.g.
+            ``ris.mode: aligned`` for ``greedy``) where the user did not set the key.
         resume: continue the run in ``out_dir`` from its checkpoint; arguments left None
             are taken from it, arguments given must match it.
         force: overwrite the run files of a non-empty ``out_dir``.
@@ -298,11 +300,7 @@ def train(
         num_envs = 16 if num_envs is None else _check_int("num_envs", num_envs, 1)
         options = dict(options or {})
         user_overrides = dict(overrides or {})
-        auto_overrides = {}
-        if algo_needs_aligned_ris(algo) and not any(
-            k.replace("__", ".") == "ris.mode" for k in user_overrides
-        ):
-            auto_overrides["ris.mode"] = "aligned"
+        auto_overrides = algo_scenario_overrides(algo, user_overrides)
         sc = _resolve_scenario(scenario, {**user_overrides, **auto_overrides})
         done = 0
 
@@ -391,6 +389,19 @@ def train(
 # -- evaluate ---------------------------------------------------------------------------
 
 
+def _eval_headline(rows: list[dict[str, float]], num_envs: int) -> dict[str, Any]:
+    """The figures a results table quotes: means over the evaluation episodes with the
+    95 % t-interval over episodes (each episode's value is its mean over the B rows)."""
+    out: dict[str, Any] = {"episodes_x_envs": len(rows) * int(num_envs)}
+    for name, column in (("mean_return", "reward"), ("mean_energy_j", "energy_j"),
+                         ("satisfied_fraction", "satisfied_fraction"),
+                         ("mean_sum_rate_mbps", "sum_rate_mbps")):
+        mean, half = mean_ci([r[column] for r in rows])
+        out[name] = mean
+        out[name + "_ci95"] = half
+    return out
+
+
 def evaluate(
     checkpoint_path: str | Path,
     episodes: int,
@@ -442,6 +453,7 @@ def evaluate(
     finally:
         bar.close()
     summary = metrics_summary(agent.metrics, last=len(agent.metrics))
+    headline = _eval_headline(agent.metrics, b)
     config = {
         "checkpoint": str(Path(checkpoint_path)),
         "algo": ckpt["algo"],
@@ -451,6 +463,7 @@ def evaluate(
         "num_envs": b,
         "scenario_name": sc.name,
         "scenario_hash": sc.stable_hash(),
+        **headline,
         "summary": summary,
         "versions": package_versions(),
     }

@@ -35,7 +35,8 @@ def json_int(ge: int, le: int) -> Any:
     return Annotated[int, Field(ge=ge, le=le), BeforeValidator(_json_int)]
 
 RunStatus = Literal["queued", "running", "completed", "failed", "stopped"]
-Algorithm = Literal["ddqn", "dqn", "qlearning", "random", "static", "greedy"]
+Algorithm = Literal["ddqn", "dqn", "qlearning", "random", "static", "greedy", "ddqn-tuned",
+                    "weakest"]  # == uavris_common.algorithms.ALGORITHMS (tested)
 
 MAX_EPISODES = 100_000
 MAX_NUM_ENVS = 4096

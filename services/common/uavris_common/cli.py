@@ -14,6 +14,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("uavris_agent.cli:train_main", "train an agent in-process"),
     "eval": ("uavris_agent.cli:eval_main", "evaluate a checkpoint greedily"),
     "reproduce": ("uavris_agent.reproduce:main", "regenerate the paper's figures"),
+    "compare": ("uavris_agent.compare:main",
+                "learned controllers vs references and ceilings (resumable)"),
     "sim": ("uavris_sim.node:main", "run a simulator node"),
     "agent": ("uavris_agent.node:main", "run an agent node"),
     "api": ("uavris_api.__main__:main", "run the FastAPI gateway"),

@@ -33,6 +33,7 @@ from typing import Any
 
 import yaml
 
+from .algorithms import ALGORITHMS, algo_scenario_overrides
 from .settings import Settings, run_dir
 
 log = logging.getLogger(__name__)
@@ -127,7 +128,7 @@ def _add_run_args(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
     parser.add_argument("--scenario", default=UP_SCENARIO if defaults else None,
                         help="packaged scenario name or scenario file")
     parser.add_argument("--algo", default=UP_ALGO if defaults else None,
-                        help="ddqn, dqn, qlearning, random, static, greedy")
+                        help=", ".join(ALGORITHMS))
     parser.add_argument("--episodes", type=int, default=UP_EPISODES if defaults else None)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--num-envs", type=int, default=UP_NUM_ENVS)
@@ -149,9 +150,10 @@ def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) ->
     if not args.scenario or not args.algo or not args.episodes:
         raise SystemExit("uavris: --scenario, --algo and --episodes are required")
     overrides = _pairs(args.set, "--set")
-    auto = {}
-    if args.algo == "greedy" and not any(k.replace("__", ".") == "ris.mode" for k in overrides):
-        auto["ris.mode"] = "aligned"  # the greedy reference needs the aligned RIS
+    try:  # e.g. the aligned RIS the references need
+        auto = algo_scenario_overrides(args.algo, overrides)
+    except ValueError as exc:
+        raise SystemExit(f"uavris: --algo: {exc}") from None
     try:
         scenario = load_scenario(args.scenario, {**overrides, **auto} or None)
     except ScenarioError as exc:

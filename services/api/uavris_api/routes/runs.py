@@ -8,7 +8,8 @@ from typing import Annotated
 
 import anyio
 from fastapi import APIRouter, Depends, Header, Query, Response, status
-from uavris_common.config import ScenarioConfig
+from uavris_common.algorithms import algo_scenario_overrides
+from uavris_common.config import ScenarioConfig, load_scenario
 from uavris_common.control import new_run_id
 
 from ..auth import require_token
@@ -57,9 +58,11 @@ async def create_run(body: RunCreate, gw: GatewayDep, response: Response) -> Run
         raise http_error(404, f"scenario: {exc}") from None
     except ConfigInvalid as exc:  # a stored scenario the current schema no longer accepts
         raise http_error(409, f"scenario {body.scenario!r} is no longer valid: {exc}") from None
+    # what the algorithm needs of the scenario (e.g. the aligned RIS of the references)
+    config = load_scenario(resolved.config, algo_scenario_overrides(body.algorithm) or None)
     run = await anyio.to_thread.run_sync(lambda: gw.store.create_run(
         run_id=new_run_id(), scenario_name=resolved.name,
-        scenario_config=resolved.config.model_dump(mode="json"), algorithm=body.algorithm,
+        scenario_config=config.model_dump(mode="json"), algorithm=body.algorithm,
         episodes=body.episodes, seed=body.seed, num_envs=body.num_envs,
         options=body.options, knobs=body.knobs()))
     if gw.dispatcher is not None:

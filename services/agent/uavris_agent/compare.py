@@ -1,0 +1,425 @@
+"""``uavris compare``: learned controllers against references and ceilings, resumably.
+
+The headline experiment of issue #13. For one scenario it
+
+1. trains every learner (``ddqn``, ``ddqn-tuned``, SB3 ``ppo``, ...) for each seed in
+   ``OUT/runs/ALGO-seedN/`` (``uavris train`` run directories; a second call continues
+   each run from its checkpoint up to ``--rounds``, so a budget may span sittings);
+2. writes a small copy of each trained run, without its replay memory, to
+   ``OUT/checkpoints/ALGO-seedN/`` (``checkpoint.pt``, ``config.json``, ``metrics.csv``):
+   ``uavris eval --checkpoint`` reads it, and ``uavris train --resume`` continues from it
+   with an empty replay (not bit-identical to an unbroken run; said in its config);
+3. evaluates every trained policy greedily, and every reference (``static``, ``weakest``,
+   ``greedy``) and ceiling (``causal``, ``oracle``), on the same held-out seed
+   (``--eval-seed``, never a training seed), into ``OUT/eval/NAME/eval.json``;
+4. writes ``OUT/table.csv`` (one row per policy and seed), ``OUT/summary.json`` (per
+   policy: mean and 95 % interval), ``OUT/table.md``, ``OUT/learning_curves.png`` (return
+   and satisfied fraction against environment episodes, Fig. 6 redrawn) and
+   ``OUT/trajectories.png`` (where the UAV flies, for a learned policy and the heuristic).
+
+Intervals: for a learner, over its training seeds (each seed's value is its evaluation
+mean); for a reference or ceiling, over the evaluation rounds (they have no training
+seed). A round is ``--num-envs`` parallel environment episodes.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .stats import mean_ci
+
+__all__ = ["compare", "main", "REFERENCES", "slim_checkpoint"]
+
+REFERENCES = ("static", "weakest", "greedy")
+PPO = "ppo"
+LEARNED = ("ddqn", "dqn", "qlearning", "ddqn-tuned", PPO)
+HEADLINE = ("mean_return", "mean_energy_j", "satisfied_fraction")
+DEFAULT_ALGOS = ("ddqn", "ddqn-tuned", PPO, "static", "weakest", "greedy", "causal", "oracle")
+
+
+def slim_checkpoint(run_dir: Path, dest: Path) -> Path:
+    """Copy a run's checkpoint without its replay memory (and its config and metrics)."""
+    import torch
+
+    from .replay import ReplayBuffer
+    from .run_files import CHECKPOINT_NAME, CONFIG_NAME, METRICS_NAME, atomic_write_bytes
+
+    src = Path(run_dir) / CHECKPOINT_NAME
+    raw = torch.load(src, map_location="cpu", weights_only=True)
+    policy = raw["agent"]["policy"]
+    if isinstance(policy, dict) and "replay" in policy:
+        empty = ReplayBuffer(int(policy["replay"]["capacity"]), int(policy["replay"]["obs_dim"]),
+                             int(policy["replay"]["n_branches"]))
+        policy["replay"] = empty.state_dict()
+        policy["pending"] = []
+    dest.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(dest / CHECKPOINT_NAME, lambda f: torch.save(raw, f))
+    config = json.loads((Path(run_dir) / CONFIG_NAME).read_text())
+    config["slim_copy_of"] = str(run_dir)
+    config["note"] = ("replay memory left out to keep the file small: evaluation is exact, "
+                      "--resume continues with an empty replay")
+    (dest / CONFIG_NAME).write_text(json.dumps(config, indent=2) + "\n")
+    shutil.copyfile(Path(run_dir) / METRICS_NAME, dest / METRICS_NAME)
+    return dest
+
+
+# -- one policy -------------------------------------------------------------------------
+
+
+def _train_learner(algo: str, scenario, seed: int, rounds: int, run_dir: Path, num_envs: int,
+                   overrides: dict, options: dict, progress: bool) -> None:
+    from .run_files import CHECKPOINT_NAME, load_checkpoint
+    from .train import train
+
+    ckpt = run_dir / CHECKPOINT_NAME
+    if ckpt.is_file():
+        if int(load_checkpoint(ckpt)["episodes_done"]) >= rounds:
+            return
+        train(None, episodes=rounds, out_dir=run_dir, resume=True, progress=progress,
+              checkpoint_every=25)
+    else:
+        train(scenario, algo, rounds, seed, run_dir, num_envs=num_envs, options=options or None,
+              overrides=overrides or None, progress=progress, checkpoint_every=25, force=True)
+
+
+def _rollout_eval(policy_factory, scenario, algo: str, rounds: int, eval_seed: int,
+                  num_envs: int, overrides: dict) -> dict[str, Any]:
+    """Evaluate a policy built by ``policy_factory(sim_run, spec)`` (None: make_policy)."""
+    from uavris_common.algorithms import algo_scenario_overrides
+    from uavris_common.config import load_scenario
+    from uavris_sim.runner import SimRun
+
+    from .learner import AgentRun
+    from .train import _eval_headline, drive
+
+    auto = algo_scenario_overrides(algo, overrides) if algo in REFERENCES else {}
+    sc = load_scenario(scenario, {**overrides, **auto} or None)
+    sim = SimRun(sc, num_envs, eval_seed, rounds)
+    agent = AgentRun(sim.spec(), algo if algo in REFERENCES else "static", {}, 0,
+                     learn=False, explore=False)
+    if policy_factory is not None:
+        agent.policy = policy_factory(sim, sim.spec())
+        agent._needs_info = bool(getattr(agent.policy, "needs_info", False))
+    drive(sim, agent, sim.start())
+    return {"algo": algo, "episodes": rounds, "seed": eval_seed, "num_envs": num_envs,
+            "scenario_name": sc.name, "scenario_hash": sc.stable_hash(),
+            **_eval_headline(agent.metrics, num_envs), "metrics": agent.metrics}
+
+
+def _write_eval(dest: Path, result: dict[str, Any]) -> dict[str, Any]:
+    dest.mkdir(parents=True, exist_ok=True)
+    body = {k: v for k, v in result.items() if k != "metrics"}
+    (dest / "eval.json").write_text(json.dumps(body, indent=2) + "\n")
+    return body
+
+
+# -- the experiment -----------------------------------------------------------------------
+
+
+def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 100,
+            eval_rounds: int = 4, eval_seed: int = 12345, out: str | Path = "out/compare",
+            num_envs: int = 16, overrides: dict[str, Any] | None = None,
+            options: dict[str, dict[str, Any]] | None = None, ceiling_samples: int = 4,
+            progress: bool = True, plots: bool = True) -> dict[str, Any]:
+    """Run (or continue) the comparison; returns the summary (also in OUT/summary.json)."""
+    from uavris_common.algorithms import ALGORITHMS
+
+    from .ceilings import CEILINGS, CeilingPolicy
+
+    out = Path(out)
+    overrides = dict(overrides or {})
+    options = dict(options or {})
+    allowed = set(ALGORITHMS) | {PPO} | set(CEILINGS)
+    bad = [a for a in algos if a not in allowed]
+    if bad:
+        raise ValueError(f"unknown algo(s) {', '.join(bad)}; allowed: {', '.join(sorted(allowed))}")
+    if eval_seed in seeds:
+        raise ValueError(f"eval_seed {eval_seed} is a training seed; evaluation must be held out")
+    rows: list[dict[str, Any]] = []
+    for algo in algos:
+        if algo in LEARNED:
+            for seed in seeds:
+                name = f"{algo}-seed{seed}"
+                rows.append(_learner_row(algo, name, scenario, seed, rounds, eval_rounds,
+                                         eval_seed, out, num_envs, overrides,
+                                         options.get(algo, {}), progress))
+        else:
+            if algo in CEILINGS:
+                def factory(sim, spec, kind=algo):
+                    return CeilingPolicy(kind, sim, spec, samples=ceiling_samples, seed=eval_seed)
+                res = _rollout_eval(factory, scenario, "weakest", eval_rounds, eval_seed,
+                                    num_envs, {**overrides, "ris.mode": "aligned"})
+                res["algo"] = algo
+            else:
+                res = _rollout_eval(None, scenario, algo, eval_rounds, eval_seed, num_envs,
+                                    overrides)
+            body = _write_eval(out / "eval" / algo, res)
+            rows.append({"policy": algo, "seed": "", **{k: body[k] for k in HEADLINE},
+                         **{k + "_ci95": body[k + "_ci95"] for k in HEADLINE},
+                         "train_env_episodes": 0, "eval_rounds": eval_rounds,
+                         "rounds": [m["reward"] for m in res["metrics"]]})
+        _write_table(out, rows)
+    summary = _summarise(rows, scenario, rounds, num_envs, eval_rounds, eval_seed, seeds)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "table.md").write_text(_markdown(summary) + "\n")
+    if plots:
+        _plot_curves(out, [a for a in algos if a in LEARNED], seeds, summary)
+        _plot_trajectories(out, scenario, algos, seeds, eval_seed, overrides)
+    return summary
+
+
+def _learner_row(algo, name, scenario, seed, rounds, eval_rounds, eval_seed, out, num_envs,
+                 overrides, options, progress) -> dict[str, Any]:
+    run_dir = out / "runs" / name
+    if algo == PPO:
+        from uavris_common.algorithms import algo_scenario_overrides
+
+        from .sb3_adapter import SB3Policy, train_ppo
+
+        # the same environment as ddqn-tuned (closed-form RIS): a like-for-like reference
+        env_overrides = {**overrides, **algo_scenario_overrides("ddqn-tuned", overrides)}
+        model = train_ppo(scenario, rounds, seed, run_dir, num_envs=num_envs,
+                          overrides=env_overrides, options=options, resume=True)
+        res = _rollout_eval(lambda sim, spec: SB3Policy(model, spec["action_nvec"]),
+                            scenario, "static", eval_rounds, eval_seed, num_envs, env_overrides)
+        res["algo"] = PPO
+        body = _write_eval(out / "eval" / name, res)
+    else:
+        from .train import evaluate
+
+        _train_learner(algo, scenario, seed, rounds, run_dir, num_envs, overrides, options,
+                       progress)
+        slim_checkpoint(run_dir, out / "checkpoints" / name)
+        result = evaluate(run_dir, eval_rounds, eval_seed, out_dir=out / "eval" / name,
+                          force=True)
+        body = result.config
+    return {"policy": algo, "seed": seed, **{k: body[k] for k in HEADLINE},
+            **{k + "_ci95": body[k + "_ci95"] for k in HEADLINE},
+            "train_env_episodes": rounds * num_envs, "eval_rounds": eval_rounds, "rounds": []}
+
+
+def _write_table(out: Path, rows: list[dict[str, Any]]) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    cols = ["policy", "seed", *HEADLINE, *(k + "_ci95" for k in HEADLINE),
+            "train_env_episodes", "eval_rounds"]
+    tmp = out / "table.csv.tmp"
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(out / "table.csv")
+
+
+def _summarise(rows, scenario, rounds, num_envs, eval_rounds, eval_seed, seeds) -> dict:
+    policies: dict[str, Any] = {}
+    for name in dict.fromkeys(r["policy"] for r in rows):
+        mine = [r for r in rows if r["policy"] == name]
+        entry: dict[str, Any] = {"seeds": [r["seed"] for r in mine if r["seed"] != ""]}
+        for key in HEADLINE:
+            if entry["seeds"]:  # a learner: the interval is over its training seeds
+                m, h = mean_ci([r[key] for r in mine])
+                entry["interval_over"] = "training seeds"
+            else:
+                m, h = mine[0][key], mine[0][key + "_ci95"]
+                entry["interval_over"] = "evaluation rounds"
+            entry[key] = m
+            entry[key + "_ci95"] = h
+        entry["per_seed_return"] = [r["mean_return"] for r in mine] if entry["seeds"] else None
+        policies[name] = entry
+    ref = policies.get("static")
+    ceiling = policies.get("causal")
+    if ref and ceiling:
+        gap = ceiling["mean_return"] - ref["mean_return"]
+        for entry in policies.values():
+            entry["gap_closed_static_to_causal"] = (
+                (entry["mean_return"] - ref["mean_return"]) / gap if gap else None)
+    return {"scenario": scenario, "train_rounds": rounds, "num_envs": num_envs,
+            "train_env_episodes": rounds * num_envs, "training_seeds": list(seeds),
+            "eval_rounds": eval_rounds, "eval_seed": eval_seed, "policies": policies}
+
+
+def _fmt(m, h, spec=".1f", scale=1.0) -> str:
+    if m is None or not np.isfinite(m):
+        return "n/a"
+    s = format(m * scale, spec)
+    return s if h is None else f"{s} ± {format(h * scale, spec)}"
+
+
+def _markdown(summary: dict) -> str:
+    lines = [f"Scenario `{summary['scenario']}`: {summary['train_env_episodes']:,} training "
+             f"environment episodes per learner and seed ({summary['train_rounds']} rounds x "
+             f"{summary['num_envs']}); evaluated greedily on seed {summary['eval_seed']} "
+             f"({summary['eval_rounds']} rounds x {summary['num_envs']} episodes).", "",
+             "| policy | mean return | energy per episode (J) | satisfied | gap closed "
+             "(static -> causal) | interval over |", "|---|---|---|---|---|---|"]
+    for name, e in summary["policies"].items():
+        gap = e.get("gap_closed_static_to_causal")
+        lines.append(
+            f"| {name} | {_fmt(e['mean_return'], e['mean_return_ci95'])} | "
+            f"{_fmt(e['mean_energy_j'], e['mean_energy_j_ci95'], '.0f')} | "
+            f"{_fmt(e['satisfied_fraction'], e['satisfied_fraction_ci95'], '.1f', 100)} % | "
+            f"{'n/a' if gap is None else format(gap, '.2f')} | {e['interval_over']} |")
+    return "\n".join(lines)
+
+
+# -- plots --------------------------------------------------------------------------------
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plot_curves(out: Path, learners, seeds, summary) -> None:
+    from .run_files import read_metrics
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for algo in learners:
+        curves = []
+        for seed in seeds:
+            path = out / "runs" / f"{algo}-seed{seed}" / "metrics.csv"
+            if path.is_file():
+                curves.append(read_metrics(path))
+        if not curves:
+            continue
+        n = min(len(c) for c in curves)
+        if n == 0:
+            continue
+        env_eps = np.array([c[i]["env_steps"] for i in range(n) for c in curves[:1]])
+        env_eps = env_eps / float(curves[0][0]["env_steps"]) * summary["num_envs"]
+        for ax, key, scale in ((axes[0], "reward", 1.0), (axes[1], "satisfied_fraction", 100)):
+            y = np.array([[c[i][key] for i in range(n)] for c in curves], dtype=float) * scale
+            w = max(1, n // 25)
+            mean = np.convolve(y.mean(axis=0), np.ones(w) / w, mode="valid")
+            ax.plot(env_eps[w - 1:], mean, label=f"{algo} ({len(curves)} seeds)")
+    for name in ("static", "weakest", "greedy", "causal", "oracle"):
+        e = summary["policies"].get(name)
+        if e:
+            axes[0].axhline(e["mean_return"], ls="--", lw=1, label=f"{name} (eval)")
+            axes[1].axhline(100 * e["satisfied_fraction"], ls="--", lw=1)
+    axes[0].set_ylabel("episode return (training, with exploration)")
+    axes[1].set_ylabel("satisfied user-slots (%)")
+    for ax in axes:
+        ax.set_xlabel("environment episodes")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Learning on {summary['scenario']} (moving mean over ~4 % of the run)")
+    fig.tight_layout()
+    fig.savefig(out / "learning_curves.png", dpi=110)
+    plt.close(fig)
+
+
+def _plot_trajectories(out: Path, scenario, algos, seeds, eval_seed, overrides) -> None:
+    """UAV and user paths in the first evaluation episodes: does the policy follow users?"""
+    from uavris_common.algorithms import algo_scenario_overrides
+    from uavris_common.config import load_scenario
+    from uavris_sim.runner import SimRun
+
+    from .learner import AgentRun
+    from .run_files import load_checkpoint
+
+    shown = [a for a in ("ddqn-tuned", "ddqn", "weakest") if a in algos]
+    if not shown:
+        return
+    plt = _plt()
+    rows_shown = 3
+    fig, axes = plt.subplots(len(shown), rows_shown, figsize=(4 * rows_shown, 4 * len(shown)),
+                             squeeze=False)
+    for i, algo in enumerate(shown):
+        if algo == "weakest":
+            sc = load_scenario(scenario, {**overrides, **algo_scenario_overrides(algo, overrides)})
+            sim = SimRun(sc, rows_shown, eval_seed, 1)
+            agent = AgentRun(sim.spec(), algo, {}, 0, learn=False, explore=False)
+        else:
+            ckpt_dir = out / "runs" / f"{algo}-seed{seeds[0]}"
+            if not (ckpt_dir / "checkpoint.pt").is_file():
+                continue
+            ckpt = load_checkpoint(ckpt_dir)
+            from .train import _checkpoint_scenario
+
+            sc = _checkpoint_scenario(ckpt)
+            sim = SimRun(sc, rows_shown, eval_seed, 1)
+            agent = AgentRun(sim.spec(), algo, ckpt["options"], int(ckpt["seed"]), learn=False,
+                             explore=False)
+            agent.policy.load_state_dict(ckpt["agent"]["policy"])
+        uav, users = [], []
+        rec = sim.start()
+        while rec is not None:
+            uav.append(np.asarray(rec.info["uav_position_m"])[:, :2].copy())
+            users.append(np.asarray(rec.info["user_positions_m"]).copy())
+            actions = agent.on_record(rec)
+            rec = None if actions is None else sim.advance(actions)
+        uav, users = np.stack(uav), np.stack(users)  # (T, B, 2), (T, B, K, 2)
+        area = sc.area
+        for j in range(rows_shown):
+            ax = axes[i, j]
+            for k in range(users.shape[2]):
+                ax.plot(users[:, j, k, 0], users[:, j, k, 1], lw=1, color="0.6")
+                ax.plot(*users[-1, j, k], "o", color="0.4", ms=4)
+            ax.plot(uav[:, j, 0], uav[:, j, 1], lw=1.6, color="C3")
+            ax.plot(*uav[0, j], "s", color="C3", ms=5)
+            ax.set_xlim(area.x_min_m, area.x_max_m)
+            ax.set_ylim(area.y_min_m, area.y_max_m)
+            ax.set_aspect("equal")
+            ax.set_title(f"{algo}, episode row {j}", fontsize=9)
+    fig.suptitle("UAV path (red, square = start) and users (grey, dot = end), held-out seed")
+    fig.tight_layout()
+    fig.savefig(out / "trajectories.png", dpi=100)
+    plt.close(fig)
+
+
+# -- CLI ------------------------------------------------------------------------------------
+
+
+def _csv_list(text: str, kind=str) -> list:
+    return [kind(x) for x in text.split(",") if x.strip()]
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .cli import _fail, _parse_assignments, _Parser, _UsageError
+
+    ap = _Parser(prog="uavris compare", description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", required=True)
+    ap.add_argument("--algos", default=",".join(DEFAULT_ALGOS))
+    ap.add_argument("--seeds", default="0,1,2", help="training seeds, comma separated")
+    ap.add_argument("--rounds", type=int, default=100, help="training rounds per learner")
+    ap.add_argument("--eval-rounds", type=int, default=4)
+    ap.add_argument("--eval-seed", type=int, default=12345)
+    ap.add_argument("--num-envs", type=int, default=16)
+    ap.add_argument("--ceiling-samples", type=int, default=4)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-plots", action="store_true")
+    try:
+        args = ap.parse_args(argv)
+    except _UsageError as exc:
+        return _fail("uavris compare", str(exc))
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    try:
+        if args.rounds < 1 or args.eval_rounds < 1 or args.num_envs < 1:
+            raise ValueError("--rounds, --eval-rounds and --num-envs must be >= 1")
+        overrides = _parse_assignments(args.set, "--set")
+        import torch
+
+        torch.set_num_threads(1)
+        summary = compare(args.scenario, _csv_list(args.algos), _csv_list(args.seeds, int),
+                          args.rounds, args.eval_rounds, args.eval_seed, args.out,
+                          args.num_envs, overrides, ceiling_samples=args.ceiling_samples,
+                          progress=not args.no_progress, plots=not args.no_plots)
+    except (ValueError, _UsageError) as exc:
+        return _fail("uavris compare", str(exc))
+    print(_markdown(summary))
+    return 0

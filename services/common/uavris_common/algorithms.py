@@ -1,0 +1,43 @@
+"""The controllers a run can use, and the scenario settings each one needs.
+
+Said once here because the agent, the launcher and the gateway all need the names
+(the gateway and the launcher must not import the agent package and its torch).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["ALGORITHMS", "LEARNERS", "algo_scenario_overrides", "check_algorithm"]
+
+# paper algorithms first, then the references, then the practitioner's agent
+ALGORITHMS: tuple[str, ...] = (
+    "ddqn", "dqn", "qlearning", "random", "static", "greedy", "ddqn-tuned", "weakest",
+)
+LEARNERS: tuple[str, ...] = ("ddqn", "dqn", "qlearning", "ddqn-tuned")
+
+# Scenario settings an algorithm needs; a user's own override of the same key wins.
+_SCENARIO_OVERRIDES: dict[str, dict[str, Any]] = {
+    # the references move the UAV and the powers only: the RIS is aligned in closed form
+    "greedy": {"ris.mode": "aligned"},
+    "weakest": {"ris.mode": "aligned"},
+    # the tuned agent leaves the phases to the closed form (Wu & Zhang 2019) too: 24 of
+    # the paper action's 29 branches are phases, which cost exploration and buy nothing
+    # the closed form does not give exactly
+    "ddqn-tuned": {"ris.mode": "aligned"},
+}
+
+
+def check_algorithm(algo: str) -> str:
+    if algo not in ALGORITHMS:
+        raise ValueError(f"unknown algo {algo!r}; allowed: {', '.join(ALGORITHMS)}")
+    return algo
+
+
+def algo_scenario_overrides(algo: str, user_overrides: dict[str, Any] | None = None
+                            ) -> dict[str, Any]:
+    """Dotted scenario overrides ``algo`` runs with, minus the keys the user set
+    (``user_overrides`` keys may use ``__`` for dots)."""
+    given = {k.replace("__", ".") for k in (user_overrides or {})}
+    return {k: v for k, v in _SCENARIO_OVERRIDES.get(check_algorithm(algo), {}).items()
+            if k not in given}
