@@ -39,3 +39,14 @@ def test_lower_priority_only_ever_lowers():
     start = os.getpriority(os.PRIO_PROCESS, 0)
     expect = max(start, 7)
     assert out == [str(expect)] * 4
+
+
+def test_algorithm_names_are_the_shared_list():
+    """The gateway's Literal spells the names for the OpenAPI schema; it must be the
+    shared list, so a new controller cannot be runnable on one side only."""
+    import typing
+
+    from uavris_api.schemas import Algorithm
+    from uavris_common.algorithms import ALGORITHMS
+
+    assert typing.get_args(Algorithm) == ALGORITHMS
