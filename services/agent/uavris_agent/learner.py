@@ -45,7 +45,9 @@ TUNED_OPTIONS: dict[str, Any] = {
     "lr_floor": 1e-4,
     "loss": "huber",  # the fading makes TD errors heavy-tailed
     "gamma": 0.95,  # gamma = 0.7 sees ~3 slots ahead of a 60-slot episode
-    "head": "joint",  # 5 moves x 3^4 power steps = 405 joint actions: no branch averaging
+    # branching, not joint: a joint head over the 405 actions of the aligned-RIS action set
+    # needs far more samples per output (measured: worse than static after 168 rounds)
+    "head": "branching",
     "dueling": True,
     "hidden": 128,
     "double_q": True,
@@ -53,10 +55,11 @@ TUNED_OPTIONS: dict[str, Any] = {
     "target_update_every": 500,
     "replay_capacity": 100_000,
     "learning_starts": 2_000,
-    "exploration": "joint",  # per-branch eps = 0.1 perturbs most joint actions
-    "epsilon_start": 1.0,
+    "exploration": "per_branch",
+    "epsilon_start": 1.0,  # then eps = 0.05 on 5 branches leaves 77 % of actions greedy
     "epsilon": 0.05,
-    "epsilon_decay_episodes": 300,
+    "epsilon_decay_episodes": 60,
+    "reward_scale": 0.1,  # per-slot rewards of -1 .. -41 -> TD errors in Huber's range
 }
 
 # One row per episode; the units are in the names (reward is unitless).
