@@ -1,0 +1,52 @@
+"""The world: a batched, pure transition over B independent copies.
+
+``reset_world`` and ``step_world`` are pure functions of (state, action,
+params, rng): the environment classes are thin shells around them
+(ARCHITECTURE habit 3). Everything is vectorised over the batch rows; the only
+randomness comes from the ``BatchRng`` passed in, and the *number and shape*
+of random draws depend on the scenario only, never on the data, so row ``i``
+of a batch evolves exactly like a one-row batch with the same seed.
+
+Order of one slot (paper Sec. II, Algorithm 1):
+1. apply the action: UAV move, RIS phase deltas, power deltas (eq. 21d, 21f);
+2. users move (random walk or trace);
+3. draw the channels at the new positions (eqs. 1-4, 7-8);
+4. ZF precoding and rates, OMA (eqs. 9-11) or NOMA with the decoding order
+   (eqs. 15-21e);
+5. propulsion energy of the slot (eq. 5) and the reward (eqs. 24-25).
+
+Modules, one concept each: :mod:`.params` (WorldParams from a scenario),
+:mod:`.plan` (per-scenario constants and draw layouts), :mod:`.state` (WorldState,
+SlotOutcome), :mod:`.observation`, :mod:`.channels` (the slot's channels from the
+fused draw), :mod:`.rates` (combined channels, aligned RIS, rates), :mod:`.power`
+(initial split, power actions), :mod:`.reward` (energy and reward),
+:mod:`.transition` (reset, prepare, step). This package re-exports their names.
+"""
+
+from __future__ import annotations
+
+from .channels import Channels, _channels, _polar_t, draw_channels
+from .observation import observe
+from .params import _FACING, SPEED_OF_LIGHT_MPS, WorldParams
+from .plan import StepPlan, _db_to_lin, _layout
+from .power import _apply_power_deltas, _initial_power
+from .rates import (
+    RateOutcome,
+    _aligned_phase_index,
+    _fold_sum,
+    _rates,
+    combined,
+    combined_t,
+    compute_rates,
+)
+from .reward import reward_of, slot_energy
+from .state import SlotOutcome, WorldState
+from .transition import StepPrep, _evaluate, prepare_step, reset_world, step_world
+
+_StepPlan = StepPlan  # the name it had when all of this was one module
+
+__all__ = [
+    "SPEED_OF_LIGHT_MPS", "Channels", "RateOutcome", "SlotOutcome", "StepPlan", "StepPrep",
+    "WorldParams", "WorldState", "combined", "combined_t", "compute_rates", "draw_channels",
+    "observe", "prepare_step", "reset_world", "reward_of", "slot_energy", "step_world",
+]

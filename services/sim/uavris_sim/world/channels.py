@@ -1,0 +1,108 @@
+"""The channels of one slot from the fused counter-based draw (eqs. (1)-(4), (7)-(8))."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from ..physics import links
+from ..physics.rng import BatchRng, polar_from_words, uniform_from_words
+from .params import WorldParams
+
+_SQRT2 = np.sqrt(2.0)
+
+
+class Channels:
+    """The channels of one slot (eqs. (7)-(8)); complex64, batch first.
+
+    h_direct (B, K, M), h_ris_user (B, K, N) or None, H_uav_ris (B, N, M) or None (no
+    RIS); los_uav_user (B, K), los_uav_ris (B,), los_ris_user (B, K) bool. A pure-LoS
+    UAV-RIS link is rank one, H_uav_ris = ris_response (B, N) (x) uav_factor (B, M):
+    then only the factors are kept and the matrix is formed on first access.
+    The arrays are views of the batch-innermost channels ``t`` (:class:`.links.LinkChannelsT`),
+    which the hot path uses directly.
+    """
+
+    __slots__ = ("t", "_H", "los_uav_user", "los_uav_ris", "los_ris_user")
+
+    def __init__(self, t: links.LinkChannelsT, plan: links.LinkPlan):
+        self.t, self._H = t, None
+        self.los_uav_user, self.los_uav_ris, self.los_ris_user = links.row_flags(plan, t)
+
+    h_direct = property(lambda self: links.batch_first(self.t.h_direct))
+    h_ris_user = property(lambda self: links.batch_first(self.t.h_ris_user))
+    ris_response = property(lambda self: links.batch_first(self.t.ris_response))
+    uav_factor = property(lambda self: links.batch_first(self.t.uav_factor))
+
+    @property
+    def H_uav_ris(self) -> np.ndarray | None:
+        if self._H is None:
+            if self.t.H_uav_ris is not None:
+                self._H = links.batch_first(self.t.H_uav_ris)
+            elif self.t.ris_response is not None:
+                self._H = self.ris_response[:, :, None] * self.uav_factor[:, None, :]
+        return self._H
+
+
+# Words per block of the polar conversion (its temporaries: ~5 numbers per word).
+_POLAR_BLOCK = 32768
+
+
+def _polar_t(words_t: np.ndarray, n_normal: int, sizes) -> tuple:
+    """(normals (n_normal, B) float64, [(magnitude, cos, sin) (n, B) per scatter draw]).
+
+    words_t: a fused batch-innermost draw whose first n_normal rows are normals, then the
+    scatter draws of the given sizes: every block is a contiguous row range, so one pass
+    converts them all.
+    """
+    edges = list(itertools.accumulate(sizes, initial=n_normal))
+    rows, b = edges[-1], words_t.shape[1]
+    step = max(1, _POLAR_BLOCK // b)
+    if step >= rows:
+        magnitude, phase = polar_from_words(words_t[:rows])
+        cos, sin = np.cos(phase), np.sin(phase[n_normal:])
+    else:  # blocks of rows, so that the temporaries of the conversion stay in L2
+        magnitude = np.empty((rows, b), dtype=np.float32)
+        cos = np.empty((rows, b), dtype=np.float32)
+        sin = np.empty((rows - n_normal, b), dtype=np.float32)
+        for r0 in range(0, rows, step):
+            r1 = min(rows, r0 + step)
+            magnitude[r0:r1], phase = polar_from_words(words_t[r0:r1])
+            np.cos(phase, out=cos[r0:r1])
+            if r1 > n_normal:
+                lo = max(r0, n_normal)
+                np.sin(phase[lo - r0 :], out=sin[lo - n_normal : r1 - n_normal])
+    normals = magnitude[:n_normal] * cos[:n_normal]
+    blocks = [(magnitude[a:z], cos[a:z], sin[a - n_normal : z - n_normal])
+              for a, z in zip(edges[:-1], edges[1:])]
+    return _SQRT2 * normals.astype(np.float64), blocks
+
+
+def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=None,
+              ris_user: links.RisUserLinks | None = None) -> Channels:
+    """Channels from the words of a fused batch-innermost draw laid out by ``layout``
+    (``ris_user``: the RIS->user links, drawn ahead from the same words, or None)."""
+    _, _, cols, n_normal, n_polar = layout
+    lp = params.plan.links
+    normals, scatter = polar if polar is not None else _polar_t(words_t, n_normal,
+                                                                lp.scatter_sizes)
+    shadow = normals[cols["shadow"]] if "shadow" in cols else None
+    los_u = uniform_from_words(words_t[cols["los"]]) if "los" in cols else None
+    t = links.draw_links_t(lp, np.ascontiguousarray(uav_xy_m.T),
+                           np.ascontiguousarray(user_xy_m.transpose(2, 1, 0)), scatter, shadow,
+                           los_u, ris_user)
+    return Channels(t, lp)
+
+
+def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng) -> Channels:
+    """Eqs. (1)-(4) for the direct link, C0 d^-alpha RIS links (Table II).
+
+    Draws, in this order: the 3GPP LoS uniforms (3gpp mode), the shadowing
+    normals (UMi-AV with shadow fading), the CN(0, 1) scatter of the direct, the
+    UAV-RIS (finite K only) and the RIS-user links. See :mod:`.physics.links`.
+    """
+    layout = params.plan.channel_draws
+    words_t = rng.words_t(layout[0], layout[1])
+    return _channels(np.asarray(uav_xy_m, dtype=np.float64),
+                     np.asarray(user_xy_m, dtype=np.float64), params, words_t, layout)

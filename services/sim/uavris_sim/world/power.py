@@ -1,0 +1,53 @@
+"""Transmit power: the initial split and the agent's power actions (eq. 21f)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .params import WorldParams
+
+
+def _initial_power(b: int, clusters: np.ndarray, params: WorldParams) -> np.ndarray:
+    k = params.num_users
+    acc = params.scenario.access
+    rows = np.arange(b)[:, None]
+    if params.is_noma:
+        # Each cluster gets an equal share; the weak user (clusters[..., 1], the
+        # weaker at reset, pair_strong_weak) the larger part, as NOMA needs.
+        if acc.power_allocation == "fixed":
+            p_cluster = params.max_tx_power_w / params.num_clusters
+            weak = acc.fixed_weak_power_fraction * p_cluster
+            strong = p_cluster - weak
+        else:  # agent-controlled: the same split in whole power steps
+            units = acc.power_levels // params.num_clusters
+            weak_units = int(round(acc.fixed_weak_power_fraction * units))
+            weak = weak_units * params.power_step_w
+            strong = (units - weak_units) * params.power_step_w
+        power = np.zeros((b, k))
+        power[rows, clusters[..., 0]] = strong
+        power[rows, clusters[..., 1]] = weak
+        return power
+    if acc.power_allocation == "fixed":
+        return np.full((b, k), params.max_tx_power_w / k)
+    # Agent-controlled OMA: equal split in whole power steps.
+    return np.full((b, k), (acc.power_levels // k) * params.power_step_w)
+
+
+def _apply_power_deltas(power_w, delta, params: WorldParams):
+    """Power actions in steps p~ within [0, P_max] per user and sum <= P_max (eq. 21f).
+
+    Increases that would break the budget are undone, highest user index first,
+    so the outcome is deterministic.
+    """
+    levels = params.scenario.access.power_levels
+    units = np.rint(power_w / params.power_step_w).astype(np.int64)
+    new = np.minimum(np.maximum(units + delta, 0), levels)
+    increased = new > units
+    excess = new.sum(axis=1) - levels
+    if excess.max() > 0:
+        # cumulative count of increases from the last user backwards: column i counts the
+        # increases of users >= i (an integer product, cheaper than a reversed cumsum)
+        k = increased.shape[1]
+        undo_order = increased.astype(np.int64) @ np.tril(np.ones((k, k), dtype=np.int64))
+        new = new - (increased & (undo_order <= excess[:, None]))
+    return new * params.power_step_w

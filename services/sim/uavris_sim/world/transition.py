@@ -1,0 +1,240 @@
+"""The reset and step transitions of B worlds (paper Sec. II, Algorithm 1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..physics import links, mobility, noma
+from ..physics.rng import BatchRng, uniform_from_words
+from .channels import Channels, _channels, _polar_t, draw_channels
+from .observation import observe
+from .params import WorldParams
+from .power import _apply_power_deltas, _initial_power
+from .rates import _aligned_phase_index, _rates, combined, combined_t
+from .reward import reward_of, slot_energy
+from .state import SlotOutcome, WorldState
+
+
+def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fixed_strong,
+              target_user, params: WorldParams, moved_speed_mps, prev_speed_mps):
+    """Non-agent phases, rates, energy and the info of a slot; no reward yet.
+
+    Returns (phase_index, target_user, info).
+    """
+    mode = params.scenario.ris.mode
+    if mode == "aligned":
+        phase_index = _aligned_phase_index(ch, target_user, params)
+    rates = _rates(combined_t(ch, phase_index, params), power_w, clusters, fixed_strong, params)
+    power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params)
+    rate = rates.rate_bps
+    satisfied = rate >= params.rate_min_bps
+    # The aligned reference serves the user with the least rate margin next.
+    target = np.argmin(rate / params.rate_min_bps, axis=1)
+    b = uav_xy.shape[0]
+    uav3 = np.empty((b, 3))
+    uav3[:, :2] = uav_xy
+    uav3[:, 2] = params.altitude_m
+    info = {
+        "propulsion_power_w": power,
+        "energy_j": energy_j,
+        "rates_bps": rate,
+        "sum_rate_bps": rate.sum(axis=1),
+        "rate_min_bps": np.full(b, params.rate_min_bps),
+        "satisfied": satisfied,
+        "uav_position_m": uav3,
+        "user_positions_m": user_xy.copy(),
+        "tx_power_w": power_w.sum(axis=1),
+        "los_uav_user": ch.los_uav_user,
+        "los_uav_ris": ch.los_uav_ris,
+        "los_ris_user": ch.los_ris_user,
+    }
+    if params.is_noma:
+        info["decoding_order"] = rates.strong_index
+        info["sic_ok"] = rates.sic_ok
+    return phase_index, target, info
+
+
+def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOutcome]:
+    """Fresh episodes in every row (Algorithm 1: random UAV point, random phases)."""
+    s = params.scenario
+    b = rng.batch_size
+    k, n = params.num_users, params.num_elements
+    span = params.area_max_m - params.area_min_m
+    if s.uav.start == "random":
+        uav_xy = params.area_min_m + rng.uniform((b, 2)) * span
+    else:
+        uav_xy = np.broadcast_to(params.area_min_m + span / 2, (b, 2)).copy()
+    if params.trace is not None:
+        user_xy = np.broadcast_to(params.trace.positions_at(0.0), (b, k, 2)).copy()
+    else:
+        user_xy = params.area_min_m + rng.uniform((b, k, 2)) * span
+    heading = 2 * np.pi * rng.uniform((b, k))
+    speed = s.users.speed_mps * (0.5 + rng.uniform((b, k)))
+    if params.has_ris:
+        phase_index = np.floor(rng.uniform((b, n)) * s.ris.phase_levels).astype(np.int64)
+    else:
+        phase_index = np.zeros((b, 0), dtype=np.int64)
+    l_count = max(params.num_clusters, 0)
+    clusters = np.zeros((b, l_count, 2), dtype=np.int64)
+    if params.is_noma:
+        # Pair by the combined channel gain at reset: strongest with weakest.
+        ch = draw_channels(uav_xy, user_xy, params, rng)
+        gain = np.sum(np.abs(combined(ch, phase_index, params)) ** 2, axis=2)
+        clusters = noma.pair_strong_weak(gain).astype(np.int64)
+    fixed_strong = np.zeros((b, l_count), dtype=np.int64)
+    power_w = _initial_power(b, clusters, params)
+    zero = np.zeros(b)
+    ch = draw_channels(uav_xy, user_xy, params, rng)
+    target0 = np.zeros(b, dtype=np.int64)
+    phase_index, target, info = _evaluate(ch, uav_xy, user_xy, phase_index, power_w, clusters,
+                                          fixed_strong, target0, params, zero, zero)
+    reward, terms = reward_of(
+        info["energy_j"], np.full(b, params.hover_energy_j), info["satisfied"],
+        info["rates_bps"], params
+    )
+    info["reward_terms"] = terms
+    state = WorldState(
+        uav_xy_m=uav_xy,
+        uav_speed_mps=np.zeros(b),
+        user_xy_m=user_xy,
+        user_heading_rad=heading,
+        user_speed_mps=speed,
+        phase_index=phase_index,
+        power_w=power_w,
+        prev_energy_j=info["energy_j"],
+        slot=np.zeros(b, dtype=np.int64),
+        clusters=clusters,
+        fixed_strong=fixed_strong,
+        target_user=target,
+    )
+    return state, SlotOutcome(observe(state, params), np.zeros(b), np.zeros(b, dtype=bool), info)
+
+
+@dataclass(frozen=True, eq=False)
+class StepPrep:
+    """The part of the next slot that no action can change, drawn ahead of the action.
+
+    Every random number of the slot (one fused draw), the users' move, the RIS->user
+    links at the new positions and, for the 'random' RIS baseline, the fresh phases.
+    :func:`step_world` with a prep gives the
+    same numbers as without one: the RNG is counter based, so drawing earlier draws the
+    same words. The simulator node computes it while the agent thinks.
+    """
+
+    state: WorldState  # the state it was prepared from
+    words: np.ndarray  # (words, B) uint64, the slot's fused draw (plan.step_draws)
+    polar: tuple  # _polar_t(words): normals and the scatter draws' polar form
+    random_phase_index: np.ndarray | None  # (B, N) int64, 'random' RIS mode only
+    user_xy_m: np.ndarray  # (B, K, 2) positions at the end of the slot
+    user_heading_rad: np.ndarray  # (B, K)
+    ris_user: links.RisUserLinks | None = None  # the RIS->user links at those positions
+
+
+def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
+                 ris_links: bool = True) -> StepPrep:
+    """The action-independent part of ``step_world(state, ...)``; advances ``rng`` as the
+    step would. ``ris_links``: also draw the RIS->user links (they depend on the users
+    only); the step then computes the UAV's links alone (the same numbers; worth it when
+    this runs while the agent acts, not when the step calls it: two passes over the links
+    cost more numpy calls than one)."""
+    s = params.scenario
+    plan = params.plan
+    sizes, columns, cols, n_normal, _ = plan.step_draws
+    # Every random number of the slot in one hash pass (same streams as separate draws).
+    words = rng.words_t(sizes, columns)  # (words, B): each draw a block of rows
+    random_phase = None
+    if s.ris.mode == "random":  # fresh random phases (the 'random' baseline)
+        u = uniform_from_words(words[cols["phases"]])
+        random_phase = np.ascontiguousarray(
+            np.floor(u * s.ris.phase_levels).astype(np.int64).T)
+    polar = _polar_t(words, n_normal, plan.links.scatter_sizes)
+    if params.trace is not None:
+        t_next = (state.slot + 1) * params.slot_s
+        user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])),
+                                  state.user_xy_m.shape).copy()
+        heading = state.user_heading_rad
+    else:
+        user_xy, heading = mobility.walk_unchecked(
+            state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
+            s.users.turn_std_rad, params.area_min_m, params.area_max_m,
+            polar[0][cols["walk"]].T,
+        )
+    ris_user = None
+    if ris_links and params.has_ris:
+        ris_user = links.draw_ris_user_t(plan.links,
+                                         np.ascontiguousarray(user_xy.transpose(2, 1, 0)),
+                                         polar[1][-1])  # the RIS-user scatter: the last draw
+    return StepPrep(state, words, polar, random_phase, user_xy, heading, ris_user)
+
+
+def step_world(
+    state: WorldState, actions: np.ndarray, params: WorldParams, rng: BatchRng,
+    prep: StepPrep | None = None,
+) -> tuple[WorldState, SlotOutcome]:
+    """One slot of every row. ``prep``: :func:`prepare_step` of this ``state``, drawn
+    ahead (then ``rng`` is not used), or None to draw it here."""
+    s = params.scenario
+    plan = params.plan
+    b = state.uav_xy_m.shape[0]
+    a = params.actions.validate(actions, b)  # before any draw: a bad action draws nothing
+    lay = params.actions
+    if prep is None:
+        prep = prepare_step(state, params, rng, ris_links=False)
+    elif prep.state is not state:
+        raise ValueError("prep was prepared from another state")
+
+    # 1. UAV move (eq. 21d keeps it in the area); the speed is what was flown.
+    if s.uav.mobility == "mobile":
+        target = state.uav_xy_m + plan.move_m[a[:, 0]]
+        new_uav = np.minimum(np.maximum(target, params.area_min_m), params.area_max_m)
+        moved = new_uav - state.uav_xy_m
+        speed = np.sqrt((moved * moved).sum(axis=1)) / params.slot_s
+    else:
+        new_uav = state.uav_xy_m.copy()
+        speed = np.zeros(b)
+
+    # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
+    phase_index = state.phase_index
+    if s.ris.mode == "controlled":
+        # theta_n + delta in [-1, levels]: wrap by a table (same as mod, cheaper for ints)
+        phase_index = plan.phase_wrap.take(phase_index + a[:, lay.phase_slice])
+    elif s.ris.mode == "random":
+        phase_index = prep.random_phase_index
+
+    power_w = state.power_w
+    if s.access.power_allocation == "agent":
+        power_w = _apply_power_deltas(power_w, a[:, lay.power_slice] - 1, params)
+
+    # 2. Users move (in the prep); 3. channels at the new positions.
+    slot = state.slot + 1
+    user_xy, heading = prep.user_xy_m, prep.user_heading_rad
+    ch = _channels(new_uav, user_xy, params, prep.words, plan.step_draws, prep.polar,
+                   prep.ris_user)
+
+    # 4-5. Rates, energy, reward.
+    phase_index, target, info = _evaluate(
+        ch, new_uav, user_xy, phase_index, power_w, state.clusters, state.fixed_strong,
+        state.target_user, params, speed, state.uav_speed_mps,
+    )
+    reward, terms = reward_of(
+        info["energy_j"], state.prev_energy_j, info["satisfied"], info["rates_bps"], params
+    )
+    info["reward_terms"] = terms
+    new_state = WorldState(
+        uav_xy_m=new_uav,
+        uav_speed_mps=speed,
+        user_xy_m=user_xy,
+        user_heading_rad=heading,
+        user_speed_mps=state.user_speed_mps,
+        phase_index=phase_index,
+        power_w=power_w,
+        prev_energy_j=info["energy_j"],
+        slot=slot,
+        clusters=state.clusters,
+        fixed_strong=state.fixed_strong,
+        target_user=target,
+    )
+    truncated = slot >= s.episode.length_slots
+    return new_state, SlotOutcome(observe(new_state, params), reward, truncated, info)
