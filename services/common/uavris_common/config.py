@@ -174,6 +174,12 @@ class ChannelConfig(_Frozen):
     uav_ris_exponent: float = Field(2.2, gt=0, description="alpha_BS (Table II).")
     ris_user_exponent: float = Field(2.8, gt=0, description="alpha_SM (Table II).")
     shadow_fading: bool = Field(True, description="Log-normal shadowing of the direct link.")
+    shadowing_decorrelation_m: float = Field(
+        10.0, ge=0, le=10000,
+        description="Gudmundson decorrelation distance of the direct link's shadowing: "
+        "corr = exp(-d / this), d the distance both ends moved (AR(1) per slot). 10 m: "
+        "3GPP TR 38.901 Table 7.5-6, UMi-Street Canyon LoS. 0: i.i.d. every slot.",
+    )
     direct_los_rician_k_db: float = Field(9.0, description="K-factor of a LoS direct link.")
     ris_user_rician_k_db: float = Field(10.0, description="K-factor of a LoS RIS-user link.")
     uav_ris_rician_k_db: float | None = Field(

@@ -163,7 +163,12 @@ class BatchedSim:
         self._ahead = None
         self.episode = int(d["episode"])
         self.rng = None if d["rng"] is None else BatchRng.from_state(d["rng"])
-        self.state = None if d["world"] is None else WorldState(**d["world"])
+        world = d["world"]
+        if world is not None:
+            world = dict(world)
+            # states saved before the shadowing was carried: none yet (a fresh draw next)
+            world.setdefault("shadow_normal", np.zeros((len(world["slot"]), 0)))
+        self.state = None if world is None else WorldState(**world)
 
 
 class UavRisEnv(gym.Env):

@@ -7,6 +7,7 @@ import itertools
 import numpy as np
 
 from ..physics import links
+from ..physics.shadowing import correlated_shadow
 from ..physics.rng import BatchRng, polar_from_words, uniform_from_words
 from .params import WorldParams
 
@@ -24,10 +25,12 @@ class Channels:
     which the hot path uses directly.
     """
 
-    __slots__ = ("t", "_H", "los_uav_user", "los_uav_ris", "los_ris_user")
+    __slots__ = ("t", "_H", "los_uav_user", "los_uav_ris", "los_ris_user", "shadow_t")
 
-    def __init__(self, t: links.LinkChannelsT, plan: links.LinkPlan):
+    def __init__(self, t: links.LinkChannelsT, plan: links.LinkPlan, shadow_t=None):
         self.t, self._H = t, None
+        # (K, B) float64 standardised shadowing of the UAV-user links, or None (no shadowing)
+        self.shadow_t = shadow_t
         self.los_uav_user, self.los_uav_ris, self.los_ris_user = links.row_flags(plan, t)
 
     h_direct = property(lambda self: links.batch_first(self.t.h_direct))
@@ -80,29 +83,47 @@ def _polar_t(words_t: np.ndarray, n_normal: int, sizes) -> tuple:
 
 
 def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=None,
-              ris_user: links.RisUserLinks | None = None) -> Channels:
+              ris_user: links.RisUserLinks | None = None, shadow_prev_t=None,
+              moved_t=None) -> Channels:
     """Channels from the words of a fused batch-innermost draw laid out by ``layout``
-    (``ris_user``: the RIS->user links, drawn ahead from the same words, or None)."""
+    (``ris_user``: the RIS->user links, drawn ahead from the same words, or None).
+
+    shadow_prev_t: (K, B) the standardised shadowing of the last slot, or None (a fresh
+    value); moved_t: (K, B) metres both ends of each UAV-user link moved since then
+    (:mod:`.physics.shadowing`)."""
     _, _, cols, n_normal, n_polar = layout
     lp = params.plan.links
     normals, scatter = polar if polar is not None else _polar_t(words_t, n_normal,
                                                                 lp.scatter_sizes)
-    shadow = normals[cols["shadow"]] if "shadow" in cols else None
+    shadow = None
+    if "shadow" in cols:
+        shadow = correlated_shadow(shadow_prev_t, normals[cols["shadow"]], moved_t,
+                                   params.scenario.channel.shadowing_decorrelation_m)
     los_u = uniform_from_words(words_t[cols["los"]]) if "los" in cols else None
     t = links.draw_links_t(lp, np.ascontiguousarray(uav_xy_m.T),
                            np.ascontiguousarray(user_xy_m.transpose(2, 1, 0)), scatter, shadow,
                            los_u, ris_user)
-    return Channels(t, lp)
+    return Channels(t, lp, shadow)
 
 
-def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng) -> Channels:
+def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng,
+                  shadow_normal=None, moved_m=None) -> Channels:
     """Eqs. (1)-(4) for the direct link, C0 d^-alpha RIS links (Table II).
 
     Draws, in this order: the 3GPP LoS uniforms (3gpp mode), the shadowing
     normals (UMi-AV with shadow fading), the CN(0, 1) scatter of the direct, the
     UAV-RIS (finite K only) and the RIS-user links. See :mod:`.physics.links`.
+    shadow_normal: (B, K) standardised shadowing to continue (e.g. a state's
+    ``shadow_normal``), or None for a fresh one; moved_m: (B, K) metres the link ends
+    moved since (default 0: the same places, so the same shadowing when it is correlated).
     """
     layout = params.plan.channel_draws
     words_t = rng.words_t(layout[0], layout[1])
+    prev_t = moved_t = None
+    if shadow_normal is not None and np.size(shadow_normal):
+        prev_t = np.asarray(shadow_normal, dtype=np.float64).T
+        moved_t = np.zeros_like(prev_t) if moved_m is None else np.asarray(
+            moved_m, dtype=np.float64).T
     return _channels(np.asarray(uav_xy_m, dtype=np.float64),
-                     np.asarray(user_xy_m, dtype=np.float64), params, words_t, layout)
+                     np.asarray(user_xy_m, dtype=np.float64), params, words_t, layout,
+                     shadow_prev_t=prev_t, moved_t=moved_t)

@@ -23,6 +23,9 @@ class WorldState:
     clusters: np.ndarray  # (B, L, 2) NOMA pairs (user indices)
     fixed_strong: np.ndarray  # (B, L) SIC user per cluster for a fixed order
     target_user: np.ndarray  # (B,) user the 'aligned' RIS serves next
+    # (B, K) standardised shadowing of the UAV-user links (N(0, 1); the dB value is sigma
+    # times it), carried so that it is correlated along the paths; (B, 0) without shadowing
+    shadow_normal: np.ndarray
 
     @property
     def batch_size(self) -> int:

@@ -56,6 +56,13 @@ def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fix
     return phase_index, target, info
 
 
+def _shadow_state(ch: Channels, b: int) -> np.ndarray:
+    """(B, K) shadowing of these channels for the state, (B, 0) without shadowing."""
+    if ch.shadow_t is None:
+        return np.zeros((b, 0))
+    return np.ascontiguousarray(ch.shadow_t.T)
+
+
 def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOutcome]:
     """Fresh episodes in every row (Algorithm 1: random UAV point, random phases)."""
     s = params.scenario
@@ -78,15 +85,18 @@ def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOut
         phase_index = np.zeros((b, 0), dtype=np.int64)
     l_count = max(params.num_clusters, 0)
     clusters = np.zeros((b, l_count, 2), dtype=np.int64)
+    shadow = None
     if params.is_noma:
         # Pair by the combined channel gain at reset: strongest with weakest.
         ch = draw_channels(uav_xy, user_xy, params, rng)
         gain = np.sum(np.abs(combined(ch, phase_index, params)) ** 2, axis=2)
         clusters = noma.pair_strong_weak(gain).astype(np.int64)
+        shadow = None if ch.shadow_t is None else ch.shadow_t.T
     fixed_strong = np.zeros((b, l_count), dtype=np.int64)
     power_w = _initial_power(b, clusters, params)
     zero = np.zeros(b)
-    ch = draw_channels(uav_xy, user_xy, params, rng)
+    # the same places as the pairing draw: correlated shadowing carries over unchanged
+    ch = draw_channels(uav_xy, user_xy, params, rng, shadow_normal=shadow)
     target0 = np.zeros(b, dtype=np.int64)
     phase_index, target, info = _evaluate(ch, uav_xy, user_xy, phase_index, power_w, clusters,
                                           fixed_strong, target0, params, zero, zero)
@@ -108,6 +118,7 @@ def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOut
         clusters=clusters,
         fixed_strong=fixed_strong,
         target_user=target,
+        shadow_normal=_shadow_state(ch, b),
     )
     return state, SlotOutcome(observe(state, params), np.zeros(b), np.zeros(b, dtype=bool), info)
 
@@ -210,8 +221,15 @@ def step_world(
     # 2. Users move (in the prep); 3. channels at the new positions.
     slot = state.slot + 1
     user_xy, heading = prep.user_xy_m, prep.user_heading_rad
+    moved_t = None
+    if state.shadow_normal.size:  # metres both ends of each UAV-user link moved
+        d_user = user_xy - state.user_xy_m
+        d_uav = new_uav - state.uav_xy_m
+        moved_t = (np.sqrt((d_user * d_user).sum(axis=2))
+                   + np.sqrt((d_uav * d_uav).sum(axis=1))[:, None]).T
     ch = _channels(new_uav, user_xy, params, prep.words, plan.step_draws, prep.polar,
-                   prep.ris_user)
+                   prep.ris_user, shadow_prev_t=None if moved_t is None else state.shadow_normal.T,
+                   moved_t=moved_t)
 
     # 4-5. Rates, energy, reward.
     phase_index, target, info = _evaluate(
@@ -235,6 +253,7 @@ def step_world(
         clusters=state.clusters,
         fixed_strong=state.fixed_strong,
         target_user=target,
+        shadow_normal=_shadow_state(ch, b),
     )
     truncated = slot >= s.episode.length_slots
     return new_state, SlotOutcome(observe(new_state, params), reward, truncated, info)
