@@ -28,7 +28,8 @@ def test_every_packaged_scenario_passes_check_env(name):
         {"channel.mode": "3gpp"},
         {"reward.variant": "paper"},
         {"reward.variant": "energy_efficiency"},
-        {"uav.propulsion.model": "paper_eq5", "uav.propulsion.include_acceleration_energy": True},
+        {"uav.propulsion.model": "paper_eq5", "uav.propulsion.acceleration_energy": "speed"},
+        {"uav.propulsion.acceleration_energy": "vector"},
     ],
 )
 def test_comparison_switches_pass_check_env(overrides):

@@ -62,11 +62,28 @@ class PropulsionConfig(_Frozen):
     induced_power_correction: float = Field(0.1, ge=0)
     profile_drag_coefficient: float = Field(0.012, gt=0)
     mean_induced_velocity_hover_mps: float = Field(4.03, gt=0)
-    include_acceleration_energy: bool = Field(
-        False,
-        description="Add the kinetic-energy change 1/2 m |v^2 - v_prev^2| when the UAV starts or "
-        "stops (a simple start/stop cost; off by default).",
+    acceleration_energy: Literal["none", "speed", "vector"] = Field(
+        "vector",
+        description="What changing the flight between slots costs on top of P(V): 'none' (the "
+        "paper's steady-flight eq. (5) alone), 'speed' (1/2 m |V^2 - V_prev^2|: turns and "
+        "reversals free), 'vector' (work m int |a . v| dt of a constant-acceleration change "
+        "of the velocity vector: a 180-degree reversal costs m V^2). See docs/model.md.",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_switch(cls, data: Any) -> Any:
+        # include_acceleration_energy (bool) was the switch before the vector model
+        if isinstance(data, dict) and "include_acceleration_energy" in data:
+            data = dict(data)
+            old = data.pop("include_acceleration_energy")
+            if "acceleration_energy" in data:
+                raise ValueError("give uav.propulsion.acceleration_energy only (it replaces "
+                                 "include_acceleration_energy)")
+            if not isinstance(old, bool):
+                raise ValueError("include_acceleration_energy must be true or false")
+            data["acceleration_energy"] = "speed" if old else "none"
+        return data
 
 
 class UavConfig(_Frozen):

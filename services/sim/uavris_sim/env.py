@@ -168,6 +168,7 @@ class BatchedSim:
             world = dict(world)
             # states saved before the shadowing was carried: none yet (a fresh draw next)
             world.setdefault("shadow_normal", np.zeros((len(world["slot"]), 0)))
+            world.setdefault("uav_velocity_mps", np.zeros((len(world["slot"]), 2)))
         self.state = None if world is None else WorldState(**world)
 
 

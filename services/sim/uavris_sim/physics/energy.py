@@ -27,6 +27,8 @@ import numpy as np
 
 GRAVITY_MPS2 = 9.81
 VARIANTS = ("zeng", "paper_eq5")
+# What a change of the flight between slots costs on top of P(V) (slot_energy_j).
+ACCELERATION_MODELS = ("none", "speed", "vector")
 
 # Search range for the optimal speeds: well past any rotary-wing cruise speed.
 _SEARCH_MAX_SPEED_MPS = 60.0
@@ -98,7 +100,7 @@ class RotaryWingParams:
 
     @property
     def mass_kg(self) -> float:
-        """m = W / g, used by the start/stop kinetic-energy cost."""
+        """m = W / g, used by the acceleration (kinetic-energy) costs."""
         return self.weight_n / GRAVITY_MPS2
 
 
@@ -200,6 +202,61 @@ def max_range_speed_mps(params: RotaryWingParams = ZENG_TABLE_I, variant="zeng")
     return _argmin_speed(lambda v: _power(v, params, variant) / v, 1e-3)
 
 
+def speed_change_work_j(speed_mps, previous_speed_mps, mass_kg: float) -> np.ndarray:
+    """``1/2 m |V^2 - V_prev^2|``: the kinetic-energy change from the speeds alone.
+
+    Charged for speeding up and slowing down alike, but blind to the direction: a turn
+    or a reversal at constant speed costs nothing (the ``"speed"`` model).
+    """
+    v = _speed("speed_mps", speed_mps)
+    v_prev = _speed("previous_speed_mps", previous_speed_mps)
+    return 0.5 * float(mass_kg) * np.abs(v * v - v_prev * v_prev)
+
+
+def velocity_change_work_j(velocity_mps, previous_velocity_mps, mass_kg: float) -> np.ndarray:
+    """Work to change the velocity *vector* from ``v0`` to ``v1`` (the ``"vector"`` model).
+
+    Newton's second law: the net force F = m a does work at the rate ``m a . v``. With
+    the change made at constant acceleration, ``v(tau) = v0 + tau dv`` (dv = v1 - v0,
+    tau in [0, 1]), and braking work charged like driving work (a multirotor spends
+    thrust to slow down and recovers nothing), the cost is
+
+        m int_0^1 |a . v| dt = m int_0^1 |A + B tau| dtau,   A = dv . v0,  B = |dv|^2,
+
+    which is ``1/2 m | |v1|^2 - |v0|^2 |`` (the speed model) when ``A + B tau`` keeps its
+    sign, and ``m (A^2 + (A + B)^2) / (2 B)`` when it changes sign at tau = -A / B in
+    (0, 1). So a straight line at constant speed costs 0, a start or stop 1/2 m V^2,
+    a 90 degree turn at speed V 1/2 m V^2 and a 180 degree reversal m V^2 (stop, then
+    start again).
+
+    velocity_mps, previous_velocity_mps: (..., D) float, finite (D = 2 or 3).
+    Returns (...) float64 in J.
+    """
+    v1 = np.asarray(velocity_mps, dtype=np.float64)
+    v0 = np.asarray(previous_velocity_mps, dtype=np.float64)
+    if v1.shape != v0.shape or v1.ndim < 1:
+        raise ValueError(f"velocity_mps {v1.shape} and previous_velocity_mps {v0.shape} must "
+                         "have the same shape (..., D)")
+    if not (np.all(np.isfinite(v1)) and np.all(np.isfinite(v0))):
+        raise ValueError("velocity_mps and previous_velocity_mps must be finite (m/s)")
+    return _velocity_change_work(v1, v0, float(mass_kg))
+
+
+def _velocity_change_work(v1: np.ndarray, v0: np.ndarray, mass_kg: float) -> np.ndarray:
+    dv = v1 - v0
+    a = (dv * v0).sum(axis=-1)
+    b = (dv * dv).sum(axis=-1)
+    same_sign = (a >= 0.0) | (a + b <= 0.0)  # the root -A/B is outside (0, 1)
+    one_piece = np.abs(a + 0.5 * b)
+    two_pieces = (a * a + (a + b) ** 2) / (2.0 * np.where(same_sign, 1.0, b))
+    return mass_kg * np.where(same_sign, one_piece, two_pieces)
+
+
+def velocity_change_work_unchecked(v1: np.ndarray, v0: np.ndarray, mass_kg: float):
+    """:func:`velocity_change_work_j` on trusted float64 (B, D) arrays."""
+    return _velocity_change_work(v1, v0, mass_kg)
+
+
 def slot_energy_j(
     speed_mps,
     slot_s: float,
@@ -207,26 +264,39 @@ def slot_energy_j(
     variant="zeng",
     previous_speed_mps=None,
     include_acceleration: bool = False,
+    acceleration: str | None = None,
+    velocity_mps=None,
+    previous_velocity_mps=None,
 ):
     """Propulsion energy of one slot flown at constant speed.
 
     speed_mps: (...) float, speed during the slot in m/s, >= 0 (0 = hover).
     slot_s: slot length in s, > 0.
     params, variant: as :func:`rotary_wing_power_w`.
-    previous_speed_mps: (...) float, speed in the previous slot (needed only
-    when include_acceleration).
-    include_acceleration: add ``1/2 m |V^2 - V_prev^2|`` with m = W/g, the
-    kinetic-energy change, charged for speeding up and for slowing down alike
-    (a simple start/stop cost: Zeng's eq. (12) holds for steady flight only).
-    Returns (...) float64, energy in J: ``P(V) slot_s`` (+ the start/stop cost).
+    acceleration: what the change from the previous slot's flight costs on top:
+    ``"none"`` (the paper's steady-flight eq. (5) alone: Zeng's eq. (12) holds for
+    steady flight), ``"speed"`` (:func:`speed_change_work_j`, needs
+    ``previous_speed_mps``) or ``"vector"`` (:func:`velocity_change_work_j`, needs
+    ``velocity_mps`` and ``previous_velocity_mps`` of shape (..., D)).
+    include_acceleration: the older switch, True = ``"speed"``.
+    Returns (...) float64, energy in J: ``P(V) slot_s`` (+ the acceleration cost).
     """
     if not (np.isfinite(slot_s) and slot_s > 0):
         raise ValueError(f"slot_s must be finite and > 0 (s), got {slot_s!r}")
+    if acceleration is None:
+        acceleration = "speed" if include_acceleration else "none"
+    if acceleration not in ACCELERATION_MODELS:
+        raise ValueError(f"acceleration must be one of {ACCELERATION_MODELS}, got "
+                         f"{acceleration!r}")
     energy = rotary_wing_power_w(speed_mps, params, variant) * float(slot_s)
-    if include_acceleration:
+    if acceleration == "speed":
         if previous_speed_mps is None:
-            raise ValueError("previous_speed_mps is required when include_acceleration is True")
-        v = _speed("speed_mps", speed_mps)
-        v_prev = _speed("previous_speed_mps", previous_speed_mps)
-        energy = energy + 0.5 * params.mass_kg * np.abs(v * v - v_prev * v_prev)
+            raise ValueError("previous_speed_mps is required for the 'speed' acceleration cost")
+        energy = energy + speed_change_work_j(speed_mps, previous_speed_mps, params.mass_kg)
+    elif acceleration == "vector":
+        if velocity_mps is None or previous_velocity_mps is None:
+            raise ValueError("velocity_mps and previous_velocity_mps are required for the "
+                             "'vector' acceleration cost")
+        energy = energy + velocity_change_work_j(velocity_mps, previous_velocity_mps,
+                                                 params.mass_kg)
     return energy

@@ -8,18 +8,25 @@ from ..physics import energy
 from .params import WorldParams
 
 
-def slot_energy(speed_mps, prev_speed_mps, params: WorldParams):
-    """(propulsion power W, slot energy J) per row, eq. (5) / Zeng eq. (12).
+def slot_energy(speed_mps, prev_speed_mps, params: WorldParams, velocity_mps=None,
+                prev_velocity_mps=None):
+    """(propulsion power W, slot energy J) per row, eq. (5) / Zeng eq. (12), plus the
+    acceleration cost of ``uav.propulsion.acceleration_energy``.
 
     Same numbers as energy.rotary_wing_power_w and energy.slot_energy_j, with
     the power computed once (the speeds come from the world, already valid).
+    velocity_mps, prev_velocity_mps: (B, 2), needed by the 'vector' model only.
     """
     power = energy.power_unchecked(np.asarray(speed_mps, dtype=np.float64), params.propulsion,
                                    params.energy_variant)
     e = power * float(params.slot_s)
-    if params.scenario.uav.propulsion.include_acceleration_energy:
+    model = params.scenario.uav.propulsion.acceleration_energy
+    if model == "speed":
         v, v_prev = speed_mps, prev_speed_mps
         e = e + 0.5 * params.propulsion.mass_kg * np.abs(v * v - v_prev * v_prev)
+    elif model == "vector":
+        e = e + energy.velocity_change_work_unchecked(velocity_mps, prev_velocity_mps,
+                                                      params.propulsion.mass_kg)
     return power, e
 
 

@@ -26,6 +26,7 @@ class WorldState:
     # (B, K) standardised shadowing of the UAV-user links (N(0, 1); the dB value is sigma
     # times it), carried so that it is correlated along the paths; (B, 0) without shadowing
     shadow_normal: np.ndarray
+    uav_velocity_mps: np.ndarray  # (B, 2) velocity flown in the last slot (0 at reset)
 
     @property
     def batch_size(self) -> int:

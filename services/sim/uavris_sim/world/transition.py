@@ -18,7 +18,8 @@ from .state import SlotOutcome, WorldState
 
 
 def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fixed_strong,
-              target_user, params: WorldParams, moved_speed_mps, prev_speed_mps):
+              target_user, params: WorldParams, moved_speed_mps, prev_speed_mps,
+              velocity_mps, prev_velocity_mps):
     """Non-agent phases, rates, energy and the info of a slot; no reward yet.
 
     Returns (phase_index, target_user, info).
@@ -27,7 +28,8 @@ def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fix
     if mode == "aligned":
         phase_index = _aligned_phase_index(ch, target_user, params)
     rates = _rates(combined_t(ch, phase_index, params), power_w, clusters, fixed_strong, params)
-    power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params)
+    power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params, velocity_mps,
+                                  prev_velocity_mps)
     rate = rates.rate_bps
     satisfied = rate >= params.rate_min_bps
     # The aligned reference serves the user with the least rate margin next.
@@ -99,7 +101,8 @@ def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOut
     ch = draw_channels(uav_xy, user_xy, params, rng, shadow_normal=shadow)
     target0 = np.zeros(b, dtype=np.int64)
     phase_index, target, info = _evaluate(ch, uav_xy, user_xy, phase_index, power_w, clusters,
-                                          fixed_strong, target0, params, zero, zero)
+                                          fixed_strong, target0, params, zero, zero,
+                                          np.zeros((b, 2)), np.zeros((b, 2)))
     reward, terms = reward_of(
         info["energy_j"], np.full(b, params.hover_energy_j), info["satisfied"],
         info["rates_bps"], params
@@ -119,6 +122,7 @@ def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOut
         fixed_strong=fixed_strong,
         target_user=target,
         shadow_normal=_shadow_state(ch, b),
+        uav_velocity_mps=np.zeros((b, 2)),
     )
     return state, SlotOutcome(observe(state, params), np.zeros(b), np.zeros(b, dtype=bool), info)
 
@@ -202,9 +206,11 @@ def step_world(
         new_uav = np.minimum(np.maximum(target, params.area_min_m), params.area_max_m)
         moved = new_uav - state.uav_xy_m
         speed = np.sqrt((moved * moved).sum(axis=1)) / params.slot_s
+        velocity = moved / params.slot_s
     else:
         new_uav = state.uav_xy_m.copy()
         speed = np.zeros(b)
+        velocity = np.zeros((b, 2))
 
     # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
     phase_index = state.phase_index
@@ -234,7 +240,7 @@ def step_world(
     # 4-5. Rates, energy, reward.
     phase_index, target, info = _evaluate(
         ch, new_uav, user_xy, phase_index, power_w, state.clusters, state.fixed_strong,
-        state.target_user, params, speed, state.uav_speed_mps,
+        state.target_user, params, speed, state.uav_speed_mps, velocity, state.uav_velocity_mps,
     )
     reward, terms = reward_of(
         info["energy_j"], state.prev_energy_j, info["satisfied"], info["rates_bps"], params
@@ -254,6 +260,7 @@ def step_world(
         fixed_strong=state.fixed_strong,
         target_user=target,
         shadow_normal=_shadow_state(ch, b),
+        uav_velocity_mps=velocity,
     )
     truncated = slot >= s.episode.length_slots
     return new_state, SlotOutcome(observe(new_state, params), reward, truncated, info)
