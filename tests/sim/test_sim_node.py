@@ -378,3 +378,24 @@ def test_checkpoint_roundtrip(tmp_path):
     other.load_state_dict(back)
     a, b = run.next_episode(), other.next_episode()
     assert np.array_equal(a.observations, b.observations)
+
+
+def test_node_honours_the_feedback_observation_and_transfer_action(net, node, ctl):
+    # small + both options: 12 paper dims + 5 x 2 feedback; move, 4 phases, 1 transfer
+    scenario = load_scenario("small", {"observation.feedback": True,
+                                       "access.power_action": "transfer"})
+
+    def answer(fake, state):
+        nvec = np.asarray(fake.specs[-1].action_nvec)
+        return [fake.action(state, actions=(np.arange(state.num_envs)[:, None] + state.step
+                                            + np.arange(len(nvec))[None, :]) % nvec)]
+
+    agent = FakeAgent(net, "a1", "r1", "x1", answer=answer)
+    assert start(ctl, request("r1", scenario=scenario.model_dump(mode="json"), episodes=1)).ok
+    w = finish(ctl, node, "r1")
+    assert w.state == "completed", w.reason
+    spec = agent.specs[0]
+    assert spec.observation_dim == 22 and spec.action_nvec == [5, 3, 3, 3, 3, 3]
+    assert spec.action_branch_names[-1] == "transfer_0"
+    assert {s.observations.shape for s in agent.states} == {(2, 22)}
+    assert w.counters["malformed_actions"] == 0

@@ -225,6 +225,12 @@ class AccessConfig(_Frozen):
         0.8, gt=0.5, lt=1, description="NOMA: share of the cluster's power "
         "given to the weak user (the strong user gets the rest).",
     )
+    power_action: Literal["delta", "transfer"] = Field(
+        "delta",
+        description="Power branches of the agent's action: 'delta' (the paper: one branch per "
+        "user, -p~ / keep / +p~ within the budget) or 'transfer' (NOMA only: one branch per "
+        "cluster moving p~ from its strong to its weak user or back, the cluster total kept).",
+    )
 
     @property
     def max_tx_power_w(self) -> float:
@@ -238,6 +244,16 @@ class RewardConfig(_Frozen):
         "'energy_efficiency': sum rate per joule (the paper's max-EE comparison).",
     )
     penalty_c: float = Field(10.0, ge=0, description="C in eq. (25).")
+
+
+class ObservationConfig(_Frozen):
+    """Optional additions to the paper's observation (all off: the paper's state)."""
+
+    feedback: bool = Field(
+        False,
+        description="Append the last slot's per-user feedback (rate / R_min, satisfied flag; "
+        "NOMA: SIC role, partner, cluster), each scaled to [0, 1].",
+    )
 
 
 class EpisodeConfig(_Frozen):
@@ -261,6 +277,7 @@ class ScenarioConfig(_Frozen):
     access: AccessConfig = AccessConfig()
     reward: RewardConfig = RewardConfig()
     episode: EpisodeConfig = EpisodeConfig()
+    observation: ObservationConfig = ObservationConfig()
 
     @model_validator(mode="after")
     def _consistent(self) -> "ScenarioConfig":
@@ -277,6 +294,9 @@ class ScenarioConfig(_Frozen):
                 f"uav.num_antennas (M={m}) must be >= the number of ZF beams ({beams} for "
                 f"{self.access.multiple_access.upper()} with K={k})"
             )
+        if self.access.power_action == "transfer" and self.access.multiple_access != "noma":
+            raise ValueError("access.power_action 'transfer' moves power within NOMA clusters: "
+                             "it needs access.multiple_access 'noma'")
         h = self.uav.altitude_m
         if self.channel.direct_link_model == "umi_av" and not (
             UMI_AV_MIN_HEIGHT_M < h <= UMI_AV_MAX_HEIGHT_M

@@ -166,9 +166,14 @@ class BatchedSim:
         world = d["world"]
         if world is not None:
             world = dict(world)
-            # states saved before the shadowing was carried: none yet (a fresh draw next)
-            world.setdefault("shadow_normal", np.zeros((len(world["slot"]), 0)))
-            world.setdefault("uav_velocity_mps", np.zeros((len(world["slot"]), 2)))
+            # fields newer than the saved state: neutral values (checkpoints are taken at
+            # episode boundaries, where the next reset replaces them all)
+            b = len(world["slot"])
+            world.setdefault("shadow_normal", np.zeros((b, 0)))
+            world.setdefault("uav_velocity_mps", np.zeros((b, 2)))
+            world.setdefault("last_rate_bps", np.zeros(np.shape(world["power_w"])))
+            world.setdefault("last_strong_index",
+                             np.zeros(np.shape(world["clusters"])[:2], dtype=np.int64))
         self.state = None if world is None else WorldState(**world)
 
 

@@ -17,6 +17,11 @@ MOVE_NAMES = ("-x", "+x", "stay", "-y", "+y")
 MOVE_STAY = 2
 # Phase and power branches: index 0 = -step, 1 = no change, 2 = +step.
 DELTA_NOOP = 1
+# Power transfer branches (access.power_action: transfer), one per NOMA cluster:
+# 0 = one step from the weak to the strong user, 1 = keep, 2 = one step strong -> weak.
+TRANSFER_NOOP = 1
+# Observation feedback: a user's rate is shown as min(rate / R_min, cap) / cap.
+FEEDBACK_RATE_CAP = 4.0
 
 
 @dataclass(frozen=True)
@@ -33,6 +38,9 @@ class ActionLayout:
     move_slice: slice
     phase_slice: slice
     power_slice: slice
+    # "delta": one branch per user (its power +-p~); "transfer": one branch per NOMA
+    # cluster moving p~ between its strong and weak user (the cluster total is kept)
+    power_action: str = "delta"
 
     @property
     def num_branches(self) -> int:
@@ -58,13 +66,21 @@ class ActionLayout:
             names += [f"phase_{i}" for i in range(n)]
         phase_slice = slice(start, len(nvec))
         start = len(nvec)
+        power_action = scenario.access.power_action
         if scenario.access.power_allocation == "agent":
-            k = scenario.users.num_users
-            nvec += [3] * k
-            noop += [DELTA_NOOP] * k
-            names += [f"power_{i}" for i in range(k)]
+            if power_action == "transfer":
+                n_clusters = scenario.users.num_users // 2
+                nvec += [3] * n_clusters
+                noop += [TRANSFER_NOOP] * n_clusters
+                names += [f"transfer_{i}" for i in range(n_clusters)]
+            else:
+                k = scenario.users.num_users
+                nvec += [3] * k
+                noop += [DELTA_NOOP] * k
+                names += [f"power_{i}" for i in range(k)]
         power_slice = slice(start, len(nvec))
-        return cls(tuple(nvec), tuple(names), tuple(noop), slice(0, 1), phase_slice, power_slice)
+        return cls(tuple(nvec), tuple(names), tuple(noop), slice(0, 1), phase_slice, power_slice,
+                   power_action)
 
     def __post_init__(self):
         # nvec as uint64: one unsigned compare also catches negative actions
@@ -98,25 +114,49 @@ class ActionLayout:
 @dataclass(frozen=True)
 class ObservationLayout:
     """The paper's state (Sec. III.B.1), each part normalised to [0, 1]:
-    RIS phases / 2pi (when there is a RIS), UAV (x, y), users (x, y), powers / P_max."""
+    RIS phases / 2pi (when there is a RIS), UAV (x, y), users (x, y), powers / P_max.
+
+    With ``observation.feedback`` (off by default) the last slot's per-user feedback a
+    base station has from CQI follows, also in [0, 1]: rate as min(R / R_min, cap) / cap
+    (cap = FEEDBACK_RATE_CAP, so R_min shows as 0.25), the satisfied flag, and for NOMA
+    the user's role in the last slot (1 = its cluster's SIC / strong user, 0 = weak), its
+    partner's index / (K - 1) and its cluster's index / max(L - 1, 1).
+    """
 
     num_phases: int
     num_users: int
+    feedback: bool = False
+    num_clusters: int = 0  # L, NOMA clusters (0 for OMA)
+
+    @property
+    def feedback_parts(self) -> tuple[str, ...]:
+        if not self.feedback:
+            return ()
+        if self.num_clusters:
+            return ("rate", "satisfied", "role", "partner", "cluster")
+        return ("rate", "satisfied")
 
     @property
     def dim(self) -> int:
-        return self.num_phases + 2 + 3 * self.num_users
+        return self.num_phases + 2 + (3 + len(self.feedback_parts)) * self.num_users
 
     @classmethod
     def for_scenario(cls, scenario: ScenarioConfig) -> "ObservationLayout":
         n = 0 if scenario.ris.mode == "none" else scenario.ris.num_elements
-        return cls(n, scenario.users.num_users)
+        k = scenario.users.num_users
+        clusters = k // 2 if scenario.access.multiple_access == "noma" else 0
+        return cls(n, k, scenario.observation.feedback, clusters)
 
     def slices(self) -> dict[str, slice]:
         n, k = self.num_phases, self.num_users
-        return {
+        out = {
             "phase": slice(0, n),
             "uav_xy": slice(n, n + 2),
             "user_xy": slice(n + 2, n + 2 + 2 * k),
             "power": slice(n + 2 + 2 * k, n + 2 + 3 * k),
         }
+        col = n + 2 + 3 * k
+        for part in self.feedback_parts:
+            out[part] = slice(col, col + k)
+            col += k
+        return out

@@ -26,10 +26,10 @@ fused draw), :mod:`.rates` (combined channels, aligned RIS, rates), :mod:`.power
 from __future__ import annotations
 
 from .channels import Channels, _channels, _polar_t, draw_channels
-from .observation import observe
+from .observation import feedback_columns, observe
 from .params import _FACING, SPEED_OF_LIGHT_MPS, WorldParams
 from .plan import StepPlan, _db_to_lin, _layout
-from .power import _apply_power_deltas, _initial_power
+from .power import _apply_power_deltas, _apply_power_transfers, _initial_power
 from .rates import (
     RateOutcome,
     _aligned_phase_index,

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..layout import MOVE_DIRECTIONS
+from ..layout import FEEDBACK_RATE_CAP, MOVE_DIRECTIONS
 from ..physics import links, ris
 
 if TYPE_CHECKING:
@@ -98,6 +98,11 @@ class StepPlan:
             offset[sl] = np.resize(p.area_min_m, sl.stop - sl.start)
             scale[sl] = np.resize(p.area_max_m - p.area_min_m, sl.stop - sl.start)
         scale[lay["power"]] = p.max_tx_power_w
+        if "rate" in lay:  # feedback: rate / (cap R_min); flags as they are; indices / max
+            scale[lay["rate"]] = FEEDBACK_RATE_CAP * p.rate_min_bps
+        if "partner" in lay:
+            scale[lay["partner"]] = max(p.num_users - 1, 1)
+            scale[lay["cluster"]] = max(p.num_clusters - 1, 1)
         return cls(
             links=lp, channel_draws=_layout(channel), step_draws=_layout(step),
             move_m=MOVE_DIRECTIONS * p.move_step_m, phi=phi, phase_wrap=wrap,

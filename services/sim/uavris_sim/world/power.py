@@ -51,3 +51,24 @@ def _apply_power_deltas(power_w, delta, params: WorldParams):
         undo_order = increased.astype(np.int64) @ np.tril(np.ones((k, k), dtype=np.int64))
         new = new - (increased & (undo_order <= excess[:, None]))
     return new * params.power_step_w
+
+
+def _apply_power_transfers(power_w, shift, clusters, strong_index, params: WorldParams):
+    """Power transfers in steps p~ inside each NOMA cluster (``access.power_action:
+    transfer``): the cluster total, hence the budget, never changes.
+
+    shift: (B, L) in {-1, 0, +1}: +1 moves one step from the cluster's strong user to its
+    weak user, -1 the other way; strong = the SIC user of the last slot (``strong_index``,
+    0/1 into ``clusters`` (B, L, 2)), the role the observation's feedback shows. A move
+    from a user with no power left does nothing.
+    """
+    units = np.rint(power_w / params.power_step_w).astype(np.int64)
+    rows = np.arange(units.shape[0])[:, None]
+    strong = np.take_along_axis(clusters, strong_index[..., None], axis=2)[..., 0]  # (B, L)
+    weak = np.take_along_axis(clusters, 1 - strong_index[..., None], axis=2)[..., 0]
+    donor = np.where(shift > 0, strong, weak)
+    taker = np.where(shift > 0, weak, strong)
+    moved = (shift != 0) & (units[rows, donor] > 0)
+    units[rows, donor] -= moved
+    units[rows, taker] += moved
+    return units * params.power_step_w

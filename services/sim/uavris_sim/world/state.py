@@ -27,6 +27,8 @@ class WorldState:
     # times it), carried so that it is correlated along the paths; (B, 0) without shadowing
     shadow_normal: np.ndarray
     uav_velocity_mps: np.ndarray  # (B, 2) velocity flown in the last slot (0 at reset)
+    last_rate_bps: np.ndarray  # (B, K) rates of the last slot (the feedback from CQI)
+    last_strong_index: np.ndarray  # (B, L) 0/1 SIC member of each cluster in the last slot
 
     @property
     def batch_size(self) -> int:

@@ -11,7 +11,7 @@ from ..physics.rng import BatchRng, uniform_from_words
 from .channels import Channels, _channels, _polar_t, draw_channels
 from .observation import observe
 from .params import WorldParams
-from .power import _apply_power_deltas, _initial_power
+from .power import _apply_power_deltas, _apply_power_transfers, _initial_power
 from .rates import _aligned_phase_index, _rates, combined, combined_t
 from .reward import reward_of, slot_energy
 from .state import SlotOutcome, WorldState
@@ -63,6 +63,13 @@ def _shadow_state(ch: Channels, b: int) -> np.ndarray:
     if ch.shadow_t is None:
         return np.zeros((b, 0))
     return np.ascontiguousarray(ch.shadow_t.T)
+
+
+def _strong_state(info: dict, clusters: np.ndarray) -> np.ndarray:
+    """(B, L) int64 SIC member of each cluster this slot; (B, 0) for OMA."""
+    if "decoding_order" in info:
+        return np.asarray(info["decoding_order"], dtype=np.int64)
+    return np.zeros(clusters.shape[:2], dtype=np.int64)
 
 
 def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOutcome]:
@@ -123,6 +130,8 @@ def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOut
         target_user=target,
         shadow_normal=_shadow_state(ch, b),
         uav_velocity_mps=np.zeros((b, 2)),
+        last_rate_bps=info["rates_bps"].copy(),
+        last_strong_index=_strong_state(info, clusters),
     )
     return state, SlotOutcome(observe(state, params), np.zeros(b), np.zeros(b, dtype=bool), info)
 
@@ -222,7 +231,11 @@ def step_world(
 
     power_w = state.power_w
     if s.access.power_allocation == "agent":
-        power_w = _apply_power_deltas(power_w, a[:, lay.power_slice] - 1, params)
+        if lay.power_action == "transfer":
+            power_w = _apply_power_transfers(power_w, a[:, lay.power_slice] - 1, state.clusters,
+                                             state.last_strong_index, params)
+        else:
+            power_w = _apply_power_deltas(power_w, a[:, lay.power_slice] - 1, params)
 
     # 2. Users move (in the prep); 3. channels at the new positions.
     slot = state.slot + 1
@@ -261,6 +274,8 @@ def step_world(
         target_user=target,
         shadow_normal=_shadow_state(ch, b),
         uav_velocity_mps=velocity,
+        last_rate_bps=info["rates_bps"].copy(),
+        last_strong_index=_strong_state(info, state.clusters),
     )
     truncated = slot >= s.episode.length_slots
     return new_state, SlotOutcome(observe(new_state, params), reward, truncated, info)
