@@ -62,11 +62,28 @@ class PropulsionConfig(_Frozen):
     induced_power_correction: float = Field(0.1, ge=0)
     profile_drag_coefficient: float = Field(0.012, gt=0)
     mean_induced_velocity_hover_mps: float = Field(4.03, gt=0)
-    include_acceleration_energy: bool = Field(
-        False,
-        description="Add the kinetic-energy change 1/2 m |v^2 - v_prev^2| when the UAV starts or "
-        "stops (a simple start/stop cost; off by default).",
+    acceleration_energy: Literal["none", "speed", "vector"] = Field(
+        "vector",
+        description="What changing the flight between slots costs on top of P(V): 'none' (the "
+        "paper's steady-flight eq. (5) alone), 'speed' (1/2 m |V^2 - V_prev^2|: turns and "
+        "reversals free), 'vector' (work m int |a . v| dt of a constant-acceleration change "
+        "of the velocity vector: a 180-degree reversal costs m V^2). See docs/model.md.",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_switch(cls, data: Any) -> Any:
+        # include_acceleration_energy (bool) was the switch before the vector model
+        if isinstance(data, dict) and "include_acceleration_energy" in data:
+            data = dict(data)
+            old = data.pop("include_acceleration_energy")
+            if "acceleration_energy" in data:
+                raise ValueError("give uav.propulsion.acceleration_energy only (it replaces "
+                                 "include_acceleration_energy)")
+            if not isinstance(old, bool):
+                raise ValueError("include_acceleration_energy must be true or false")
+            data["acceleration_energy"] = "speed" if old else "none"
+        return data
 
 
 class UavConfig(_Frozen):
@@ -174,6 +191,12 @@ class ChannelConfig(_Frozen):
     uav_ris_exponent: float = Field(2.2, gt=0, description="alpha_BS (Table II).")
     ris_user_exponent: float = Field(2.8, gt=0, description="alpha_SM (Table II).")
     shadow_fading: bool = Field(True, description="Log-normal shadowing of the direct link.")
+    shadowing_decorrelation_m: float = Field(
+        10.0, ge=0, le=10000,
+        description="Gudmundson decorrelation distance of the direct link's shadowing: "
+        "corr = exp(-d / this), d the distance both ends moved (AR(1) per slot). 10 m: "
+        "3GPP TR 38.901 Table 7.5-6, UMi-Street Canyon LoS. 0: i.i.d. every slot.",
+    )
     direct_los_rician_k_db: float = Field(9.0, description="K-factor of a LoS direct link.")
     ris_user_rician_k_db: float = Field(10.0, description="K-factor of a LoS RIS-user link.")
     uav_ris_rician_k_db: float | None = Field(
@@ -202,6 +225,12 @@ class AccessConfig(_Frozen):
         0.8, gt=0.5, lt=1, description="NOMA: share of the cluster's power "
         "given to the weak user (the strong user gets the rest).",
     )
+    power_action: Literal["delta", "transfer"] = Field(
+        "delta",
+        description="Power branches of the agent's action: 'delta' (the paper: one branch per "
+        "user, -p~ / keep / +p~ within the budget) or 'transfer' (NOMA only: one branch per "
+        "cluster moving p~ from its strong to its weak user or back, the cluster total kept).",
+    )
 
     @property
     def max_tx_power_w(self) -> float:
@@ -215,6 +244,16 @@ class RewardConfig(_Frozen):
         "'energy_efficiency': sum rate per joule (the paper's max-EE comparison).",
     )
     penalty_c: float = Field(10.0, ge=0, description="C in eq. (25).")
+
+
+class ObservationConfig(_Frozen):
+    """Optional additions to the paper's observation (all off: the paper's state)."""
+
+    feedback: bool = Field(
+        False,
+        description="Append the last slot's per-user feedback (rate / R_min, satisfied flag; "
+        "NOMA: SIC role, partner, cluster), each scaled to [0, 1].",
+    )
 
 
 class EpisodeConfig(_Frozen):
@@ -238,6 +277,7 @@ class ScenarioConfig(_Frozen):
     access: AccessConfig = AccessConfig()
     reward: RewardConfig = RewardConfig()
     episode: EpisodeConfig = EpisodeConfig()
+    observation: ObservationConfig = ObservationConfig()
 
     @model_validator(mode="after")
     def _consistent(self) -> "ScenarioConfig":
@@ -254,6 +294,9 @@ class ScenarioConfig(_Frozen):
                 f"uav.num_antennas (M={m}) must be >= the number of ZF beams ({beams} for "
                 f"{self.access.multiple_access.upper()} with K={k})"
             )
+        if self.access.power_action == "transfer" and self.access.multiple_access != "noma":
+            raise ValueError("access.power_action 'transfer' moves power within NOMA clusters: "
+                             "it needs access.multiple_access 'noma'")
         h = self.uav.altitude_m
         if self.channel.direct_link_model == "umi_av" and not (
             UMI_AV_MIN_HEIGHT_M < h <= UMI_AV_MAX_HEIGHT_M
