@@ -11,7 +11,6 @@ from uavris_agent.ceilings import CeilingPolicy, evaluate_ceiling, full_budget_s
 from uavris_agent.compare import main as compare_main
 from uavris_agent.greedy import WeakestUserPolicy
 from uavris_agent.learner import AgentRun
-from uavris_agent.train import drive
 from uavris_common.config import load_scenario
 from uavris_sim.runner import SimRun
 
@@ -71,12 +70,18 @@ def test_the_oracle_gets_exactly_the_reward_it_expects_and_never_less_than_weake
         checked += 1
     assert checked == sc.episode.length_slots
 
-    oracle = evaluate_ceiling("oracle", "small", 1, 7, num_envs=3)
-    ref = SimRun(load_scenario("small", SMALL_ALIGNED), 3, 7, 1)
-    weakest = AgentRun(ref.spec(), "weakest", {}, 0, learn=False, explore=False)
-    drive(ref, weakest, ref.start())
-    assert oracle[0]["energy_j"] == pytest.approx(weakest.metrics[0]["energy_j"])
-    assert oracle[0]["reward"] >= weakest.metrics[0]["reward"]
+    # the first slot: same state, same move (the last slot's rates are the same), and
+    # the initial split among the candidates, so the oracle's reward is at least as high
+    first = []
+    for kind in ("oracle", "weakest"):  # paper-default: some users fail at the start
+        run = SimRun(load_scenario("paper-default", SMALL_ALIGNED), 4, 7, 1)
+        ag = AgentRun(run.spec(), "weakest", {}, 0, learn=False, explore=False)
+        if kind == "oracle":
+            ag.policy = CeilingPolicy("oracle", run, run.spec())
+        first.append(run.advance(ag.on_record(run.start())))
+    np.testing.assert_array_equal(first[0].info["energy_j"], first[1].info["energy_j"])
+    assert (first[0].rewards >= first[1].rewards).all()
+    assert (first[0].rewards > first[1].rewards).any()  # and it does use its knowledge
 
 
 def test_causal_ceiling_is_deterministic_and_refuses_a_non_aligned_ris():
@@ -127,3 +132,22 @@ def test_compare_bad_input_exits_2(tmp_path, capsys, args, match):
                          *args])
     assert code == 2
     assert match in capsys.readouterr().err
+
+
+def test_tuned_agent_settings_fit_the_scenario():
+    """ddqn-tuned runs with the aligned RIS, the feedback observation and the NOMA power
+    transfer; on an OMA scenario the transfer (NOMA only) is left out, and a user's own
+    setting of a key always wins."""
+    from uavris_common.algorithms import algo_scenario_overrides
+
+    noma = algo_scenario_overrides("ddqn-tuned", base=load_scenario("paper-default"))
+    assert noma == {"ris.mode": "aligned", "observation.feedback": True,
+                    "access.power_action": "transfer"}
+    oma = algo_scenario_overrides("ddqn-tuned", base=load_scenario("paper-oma"))
+    assert "access.power_action" not in oma and oma["ris.mode"] == "aligned"
+    mine = algo_scenario_overrides("ddqn-tuned", {"ris__mode": "random"},
+                                   base=load_scenario("paper-default"))
+    assert "ris.mode" not in mine
+    assert algo_scenario_overrides("static") == {}
+    with pytest.raises(ValueError, match="unknown algo"):
+        algo_scenario_overrides("nope")

@@ -98,7 +98,8 @@ def _rollout_eval(policy_factory, scenario, algo: str, rounds: int, eval_seed: i
     from .learner import AgentRun
     from .train import _eval_headline, drive
 
-    auto = algo_scenario_overrides(algo, overrides) if algo in REFERENCES else {}
+    base = load_scenario(scenario, overrides or None)
+    auto = algo_scenario_overrides(algo, overrides, base=base) if algo in REFERENCES else {}
     sc = load_scenario(scenario, {**overrides, **auto} or None)
     sim = SimRun(sc, num_envs, eval_seed, rounds)
     agent = AgentRun(sim.spec(), algo if algo in REFERENCES else "static", {}, 0,
@@ -183,7 +184,11 @@ def _learner_row(algo, name, scenario, seed, rounds, eval_rounds, eval_seed, out
         from .sb3_adapter import SB3Policy, train_ppo
 
         # the same environment as ddqn-tuned (closed-form RIS): a like-for-like reference
-        env_overrides = {**overrides, **algo_scenario_overrides("ddqn-tuned", overrides)}
+        from uavris_common.config import load_scenario
+
+        base = load_scenario(scenario, overrides or None)
+        env_overrides = {**overrides,
+                         **algo_scenario_overrides("ddqn-tuned", overrides, base=base)}
         model = train_ppo(scenario, rounds, seed, run_dir, num_envs=num_envs,
                           overrides=env_overrides, options=options, resume=True)
         res = _rollout_eval(lambda sim, spec: SB3Policy(model, spec["action_nvec"]),

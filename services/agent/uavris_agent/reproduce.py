@@ -57,8 +57,8 @@ def run_point(point: Point, work_dir: str) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     overrides = dict(point.overrides)
-    for key, value in algo_scenario_overrides(point.algo).items():
-        overrides.setdefault(key, value)
+    base = load_scenario(point.scenario, overrides or None)
+    overrides.update(algo_scenario_overrides(point.algo, overrides, base=base))
     scenario = load_scenario(point.scenario, overrides)
     result: dict[str, Any] = {"point": point.key() | {"seed": point.seed},
                               "point_id": point.point_id, "config_id": point.config_id,

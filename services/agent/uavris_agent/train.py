@@ -300,7 +300,8 @@ def train(
         num_envs = 16 if num_envs is None else _check_int("num_envs", num_envs, 1)
         options = dict(options or {})
         user_overrides = dict(overrides or {})
-        auto_overrides = algo_scenario_overrides(algo, user_overrides)
+        auto_overrides = algo_scenario_overrides(
+            algo, user_overrides, base=_resolve_scenario(scenario, user_overrides))
         sc = _resolve_scenario(scenario, {**user_overrides, **auto_overrides})
         done = 0
 

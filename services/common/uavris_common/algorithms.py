@@ -23,9 +23,19 @@ _SCENARIO_OVERRIDES: dict[str, dict[str, Any]] = {
     "weakest": {"ris.mode": "aligned"},
     # the tuned agent leaves the phases to the closed form (Wu & Zhang 2019) too: 24 of
     # the paper action's 29 branches are phases, which cost exploration and buy nothing
-    # the closed form does not give exactly
-    "ddqn-tuned": {"ris.mode": "aligned"},
+    # the closed form does not give exactly; it sees the last slot's per-user feedback (a
+    # base station has it from CQI) and moves power between the users of a NOMA cluster
+    # in one step (docs/results.md, "Learning that works")
+    "ddqn-tuned": {"ris.mode": "aligned", "observation.feedback": True,
+                   "access.power_action": "transfer"},
 }
+
+
+def _applies(key: str, value: Any, base) -> bool:
+    """Whether an algorithm's setting fits the scenario it would go onto."""
+    if key == "access.power_action" and value == "transfer":
+        return base.access.multiple_access == "noma" and base.access.power_allocation == "agent"
+    return True
 
 
 def check_algorithm(algo: str) -> str:
@@ -34,10 +44,12 @@ def check_algorithm(algo: str) -> str:
     return algo
 
 
-def algo_scenario_overrides(algo: str, user_overrides: dict[str, Any] | None = None
-                            ) -> dict[str, Any]:
+def algo_scenario_overrides(algo: str, user_overrides: dict[str, Any] | None = None,
+                            base=None) -> dict[str, Any]:
     """Dotted scenario overrides ``algo`` runs with, minus the keys the user set
-    (``user_overrides`` keys may use ``__`` for dots)."""
+    (``user_overrides`` keys may use ``__`` for dots). ``base``: the ScenarioConfig they
+    go onto (with the user's overrides); settings that do not fit it are left out (the
+    NOMA-only power transfer on an OMA scenario)."""
     given = {k.replace("__", ".") for k in (user_overrides or {})}
     return {k: v for k, v in _SCENARIO_OVERRIDES.get(check_algorithm(algo), {}).items()
-            if k not in given}
+            if k not in given and (base is None or _applies(k, v, base))}

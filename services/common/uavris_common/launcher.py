@@ -150,8 +150,12 @@ def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) ->
     if not args.scenario or not args.algo or not args.episodes:
         raise SystemExit("uavris: --scenario, --algo and --episodes are required")
     overrides = _pairs(args.set, "--set")
+    try:
+        base = load_scenario(args.scenario, overrides or None)
+    except ScenarioError as exc:
+        raise SystemExit(f"uavris: scenario: {exc}") from None
     try:  # e.g. the aligned RIS the references need
-        auto = algo_scenario_overrides(args.algo, overrides)
+        auto = algo_scenario_overrides(args.algo, overrides, base=base)
     except ValueError as exc:
         raise SystemExit(f"uavris: --algo: {exc}") from None
     try:

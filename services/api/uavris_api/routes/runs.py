@@ -59,7 +59,8 @@ async def create_run(body: RunCreate, gw: GatewayDep, response: Response) -> Run
     except ConfigInvalid as exc:  # a stored scenario the current schema no longer accepts
         raise http_error(409, f"scenario {body.scenario!r} is no longer valid: {exc}") from None
     # what the algorithm needs of the scenario (e.g. the aligned RIS of the references)
-    config = load_scenario(resolved.config, algo_scenario_overrides(body.algorithm) or None)
+    config = load_scenario(resolved.config, algo_scenario_overrides(
+        body.algorithm, base=resolved.config) or None)
     run = await anyio.to_thread.run_sync(lambda: gw.store.create_run(
         run_id=new_run_id(), scenario_name=resolved.name,
         scenario_config=config.model_dump(mode="json"), algorithm=body.algorithm,
