@@ -99,3 +99,36 @@ def test_frozen_and_hash_ignores_name():
     assert renamed.stable_hash() == cfg.stable_hash()
     changed = load_scenario("small", {"users.rate_min_bps": 3.0e6})
     assert changed.stable_hash() != cfg.stable_hash()
+
+
+def test_users_region_defaults_to_the_area_and_hotspot_needs_a_centre():
+    cfg = load_scenario("paper-default")
+    assert cfg.users.region == "area"
+    assert cfg.users.region_bounds_m(cfg.area) == ((0.0, 0.0), (500.0, 500.0))
+    with pytest.raises(ScenarioError, match="users.hotspot_center_m is required"):
+        load_scenario("paper-default", {"users.region": "hotspot"})
+    cfg = load_scenario("paper-default", {"users.region": "hotspot",
+                                          "users.hotspot_center_m": [100, 50],
+                                          "users.hotspot_half_size_m": 5})
+    assert cfg.users.region_bounds_m(cfg.area) == ((95.0, 45.0), (105.0, 55.0))
+
+
+@pytest.mark.parametrize("centre, half, match", [
+    ((5.0, 250.0), 10.0, "must lie inside the area"),  # sticks out west
+    ((250.0, 495.0), 10.0, "must lie inside the area"),  # sticks out north
+    ((250.0, 250.0), 0.0, "hotspot_half_size_m"),
+])
+def test_hotspot_square_must_lie_in_the_area(centre, half, match):
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario("paper-default", {"users.region": "hotspot",
+                                        "users.hotspot_center_m": list(centre),
+                                        "users.hotspot_half_size_m": half})
+
+
+def test_hotspot_with_a_trace_is_an_error(tmp_path):
+    trace = tmp_path / "t.csv"
+    trace.write_text("t_s,user,x_m,y_m\n0,0,1,1\n")
+    with pytest.raises(ScenarioError, match="needs users.mobility 'random_walk'"):
+        load_scenario("paper-default", {"users.region": "hotspot", "users.mobility": "trace",
+                                        "users.trace_path": str(trace),
+                                        "users.hotspot_center_m": [100, 100]})

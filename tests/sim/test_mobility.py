@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uavris_sim.physics.mobility import TraceMobility, random_walk_step
+from uavris_sim.physics.mobility import TraceMobility, random_walk_step, start_positions
 from uavris_sim.physics.rng import BatchRng, GeneratorSource
 
 
@@ -195,3 +195,51 @@ def test_walk_folds_only_the_coordinates_past_a_wall_with_the_same_numbers():
     np.testing.assert_array_equal(got_pos, want_pos)
     np.testing.assert_array_equal(got_heading, np.arctan2(d[..., 1], d[..., 0]))
     assert np.all((got_pos >= lo) & (got_pos <= hi))
+
+
+# -- users' region: the area or a hot-spot square ---------------------------------------
+
+
+def test_start_positions_map_the_unit_square_onto_the_region():
+    u = np.array([[[0.0, 0.0], [0.5, 0.25], [0.999, 0.5]]])
+    p = start_positions(u, [142.0, 4.0], [158.0, 20.0])
+    np.testing.assert_allclose(p, [[[142.0, 4.0], [150.0, 8.0], [157.984, 12.0]]])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"uniform": np.zeros((2, 2))}, "shape"),
+    ({"uniform": np.full((1, 1, 2), 1.0)}, r"\[0, 1\)"),
+    ({"region_max_m": [0.0, 5.0]}, "exceed"),
+    ({"region_min_m": [np.nan, 0.0]}, "finite"),
+])
+def test_start_positions_bad_inputs(kwargs, match):
+    args = {"uniform": np.zeros((1, 1, 2)), "region_min_m": [0.0, 0.0],
+            "region_max_m": [1.0, 1.0]} | kwargs
+    with pytest.raises(ValueError, match=match):
+        start_positions(**args)
+
+
+def test_hotspot_users_stay_uniform_over_the_square_for_a_whole_episode():
+    # users start uniformly in [142, 158] x [4, 20] m with uniform headings; a
+    # reflected walk keeps that distribution (billiard in a box), so at every slot they are
+    # inside the square and, after 60 slots, still uniform on it: per axis mean 150 / 12 m
+    # and variance 16^2 / 12 = 21.33 m^2 (1024 users: mean to 3 sigma = 0.43 m; sample
+    # variance within 10 %, ~3.5 of its standard errors for a uniform law).
+    from uavris_sim import BatchedSim
+
+    sim = BatchedSim("paper-default", 256, ris__mode="none", users__region="hotspot",
+                     users__hotspot_center_m=(150.0, 12.0), users__hotspot_half_size_m=8.0)
+    sim.reset(0)
+    xy0 = sim.state.user_xy_m.reshape(-1, 2).copy()
+    lo, hi = np.array([142.0, 4.0]), np.array([158.0, 20.0])
+    noop = np.tile([2] + [1] * 4, (256, 1))
+    for _ in range(60):
+        *_, info = sim.step(noop)
+        xy = info["user_positions_m"].reshape(-1, 2)
+        assert np.all(xy >= lo) and np.all(xy <= hi)
+    np.testing.assert_allclose(xy.mean(axis=0), [150.0, 12.0], atol=0.43)
+    np.testing.assert_allclose(xy.var(axis=0), [256.0 / 12.0] * 2, rtol=0.10)
+    assert np.all(xy0 >= lo) and np.all(xy0 <= hi)
+    # and they did walk (~60 m each): two independent uniform points of a 16 m square are
+    # 0.52 x 16 = 8.3 m apart on average
+    assert np.linalg.norm(xy - xy0, axis=1).mean() > 6.0

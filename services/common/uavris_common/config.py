@@ -96,12 +96,38 @@ class UsersConfig(_Frozen):
         None, description="CSV with columns t_s,user,x_m,y_m (mobility='trace')."
     )
     rate_min_bps: float = Field(1.0e6, gt=0, description="R_min per user, eq. (21b).")
+    region: Literal["area", "hotspot"] = Field(
+        "area",
+        description="Where users start (uniformly) and roam: 'area': the whole area; "
+        "'hotspot': the square of half-side hotspot_half_size_m around hotspot_center_m, "
+        "whose edges reflect the random walk like the area's.",
+    )
+    hotspot_center_m: tuple[float, float] | None = Field(
+        None, description="Centre (x, y) of the hot-spot square (region 'hotspot')."
+    )
+    hotspot_half_size_m: float = Field(
+        10.0, gt=0, description="Half the side of the hot-spot square (region 'hotspot')."
+    )
 
     @model_validator(mode="after")
     def _trace(self) -> "UsersConfig":
         if self.mobility == "trace" and not self.trace_path:
             raise ValueError("users.trace_path is required when users.mobility is 'trace'")
+        if self.region == "hotspot":
+            if self.hotspot_center_m is None:
+                raise ValueError("users.hotspot_center_m is required when users.region is "
+                                 "'hotspot'")
+            if self.mobility == "trace":
+                raise ValueError("users.region 'hotspot' needs users.mobility 'random_walk' "
+                                 "(a trace gives the positions itself)")
         return self
+
+    def region_bounds_m(self, area: AreaConfig) -> tuple[tuple[float, float], tuple[float, float]]:
+        """((x_min, y_min), (x_max, y_max)) of where the users start and roam, in m."""
+        if self.region == "area":
+            return (area.x_min_m, area.y_min_m), (area.x_max_m, area.y_max_m)
+        (cx, cy), r = self.hotspot_center_m, self.hotspot_half_size_m
+        return (cx - r, cy - r), (cx + r, cy + r)
 
 
 class RisConfig(_Frozen):
@@ -266,6 +292,13 @@ class ScenarioConfig(_Frozen):
         a = self.area
         if not (a.x_min_m <= x <= a.x_max_m and a.y_min_m <= y <= a.y_max_m and z > 0):
             raise ValueError("ris.position_m must lie on the area boundary or inside it, z > 0")
+        (ux0, uy0), (ux1, uy1) = self.users.region_bounds_m(a)
+        if not (a.x_min_m <= ux0 and ux1 <= a.x_max_m and a.y_min_m <= uy0 and uy1 <= a.y_max_m):
+            raise ValueError(
+                f"users.hotspot_center_m / hotspot_half_size_m: the hot-spot square "
+                f"[{ux0:g}, {ux1:g}] x [{uy0:g}, {uy1:g}] m must lie inside the area "
+                f"[{a.x_min_m:g}, {a.x_max_m:g}] x [{a.y_min_m:g}, {a.y_max_m:g}] m"
+            )
         if self.uav.altitude_m <= self.users.height_m:
             raise ValueError("uav.altitude_m must be above users.height_m")
         return self

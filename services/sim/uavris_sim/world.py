@@ -56,6 +56,8 @@ class WorldParams:
     num_clusters: int
     area_min_m: np.ndarray
     area_max_m: np.ndarray
+    user_min_m: np.ndarray  # (2,) corners of the users' region (the area or a hot-spot)
+    user_max_m: np.ndarray
     altitude_m: float
     move_step_m: float
     slot_s: float
@@ -132,6 +134,8 @@ class WorldParams:
         p_max = s.access.max_tx_power_w
         noise_dbm = s.channel.noise_psd_dbm_hz + 10 * np.log10(s.channel.bandwidth_per_user_hz)
         k = s.users.num_users
+        user_min, user_max = (np.array(c, dtype=np.float64)
+                              for c in s.users.region_bounds_m(s.area))
         return cls(
             scenario=s,
             actions=ActionLayout.for_scenario(s),
@@ -142,6 +146,8 @@ class WorldParams:
             num_clusters=k // 2 if s.access.multiple_access == "noma" else 0,
             area_min_m=area_min,
             area_max_m=area_max,
+            user_min_m=user_min,
+            user_max_m=user_max,
             altitude_m=s.uav.altitude_m,
             move_step_m=s.uav.speed_mps * s.episode.slot_s,
             slot_s=s.episode.slot_s,
@@ -637,7 +643,8 @@ def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOut
     if params.trace is not None:
         user_xy = np.broadcast_to(params.trace.positions_at(0.0), (b, k, 2)).copy()
     else:
-        user_xy = params.area_min_m + rng.uniform((b, k, 2)) * span
+        user_xy = mobility.start_unchecked(rng.uniform((b, k, 2)), params.user_min_m,
+                                          params.user_max_m)
     heading = 2 * np.pi * rng.uniform((b, k))
     speed = s.users.speed_mps * (0.5 + rng.uniform((b, k)))
     if params.has_ris:
@@ -746,7 +753,7 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
     else:
         user_xy, heading = mobility.walk_unchecked(
             state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
-            s.users.turn_std_rad, params.area_min_m, params.area_max_m,
+            s.users.turn_std_rad, params.user_min_m, params.user_max_m,
             polar[0][cols["walk"]].T,
         )
     ris_user = None

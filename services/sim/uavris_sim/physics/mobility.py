@@ -4,6 +4,13 @@ The seed moves users along social-network GPS traces but gives no data set;
 the default is a random walk with a persistent heading (each slot the heading
 turns by a Gaussian angle and the user walks ``speed * slot`` metres), and
 :class:`TraceMobility` replays a CSV of ``t_s,user,x_m,y_m`` samples.
+
+The walk is confined to a rectangle, its *region*: the whole area, or a hot-spot
+square inside it (``users.region``). Users start uniformly in the region with uniform
+headings (:func:`start_positions`); mirror reflection at the edges preserves that
+uniform distribution (a billiard in a box keeps the uniform measure on position and
+heading), so a hot-spot's users stay spread over it for the whole episode instead of
+drifting.
 """
 
 from __future__ import annotations
@@ -32,6 +39,33 @@ def _reflect(x: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     odd = np.floor(0.5 * k) * 2.0 != k  # k is integral; cheaper than k % 2
     folded = np.where(odd, hi - u, lo + u)
     return np.minimum(np.maximum(folded, lo), hi), odd
+
+
+def start_positions(uniform, region_min_m, region_max_m) -> np.ndarray:
+    """Users' start positions, uniform over their region.
+
+    uniform: (B, K, 2) float U[0, 1) draws (one per coordinate).
+    region_min_m, region_max_m: (2,) float, the region's corners in m (the area, or
+    a hot-spot square), max > min.
+    Returns (B, K, 2) float64 ``region_min + uniform * (region_max - region_min)``.
+    """
+    u = np.asarray(uniform, dtype=np.float64)
+    if u.ndim != 3 or u.shape[-1] != 2:
+        raise ValueError(f"uniform must have shape (B, K, 2), got {u.shape}")
+    if not np.all((u >= 0.0) & (u < 1.0)):
+        raise ValueError("uniform must lie in [0, 1)")
+    lo = np.asarray(region_min_m, dtype=np.float64)
+    hi = np.asarray(region_max_m, dtype=np.float64)
+    if lo.shape != (2,) or hi.shape != (2,) or not np.all(np.isfinite(lo) & np.isfinite(hi)):
+        raise ValueError("region_min_m and region_max_m must be 2 finite numbers each")
+    if not np.all(hi > lo):
+        raise ValueError("region_max_m must exceed region_min_m on both axes")
+    return start_unchecked(u, lo, hi)
+
+
+def start_unchecked(uniform, region_min_m, region_max_m) -> np.ndarray:
+    """:func:`start_positions` on trusted float64 arrays."""
+    return region_min_m + uniform * (region_max_m - region_min_m)
 
 
 def random_walk_step(
