@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from uavris_sim.physics.ris import (
     coherent_phases,
     combined_channel,
+    mrt_aligned_phases,
     phase_from_index,
     quantise_phase_index,
     reflection_coefficients,
@@ -85,3 +86,31 @@ def test_quantisation_error_bound(theta, levels):
     assert 0 <= idx[0] < levels
     err = np.angle(np.exp(1j * (theta - 2 * np.pi * idx[0] / levels)))  # wrapped difference
     assert abs(err) <= np.pi / levels + 1e-9
+
+
+def test_mrt_aligned_phases_reach_the_rank_one_closed_form_maximum():
+    # H = a b^T (pure-LoS UAV-RIS link): ||h_d + s b||^2 with s = sum_n h_s,n a_n phi_n is
+    # at most ||h_d||^2 + S^2 ||b||^2 + 2 S |b h_d^H|, S = sum_n |h_s,n a_n|, reached when
+    # every term is co-phased and s is aligned with conj(b h_d^H); no phase set beats it.
+    rng = np.random.default_rng(5)
+    B, M, N = 64, 4, 6
+    hd, hs, a, b = (_cn(rng, s).astype(np.complex128) for s in ((B, M), (B, N), (B, N), (B, M)))
+    H = a[:, :, None] * b[:, None, :]
+    theta = mrt_aligned_phases(hd, hs, H)
+    assert theta.shape == (B, N) and np.all((theta >= 0) & (theta < 2 * np.pi))
+
+    def gain(th):
+        row = hd + np.einsum("bn,bnm->bm", hs * np.exp(1j * th), H)
+        return np.sum(np.abs(row) ** 2, axis=1)
+
+    S = np.sum(np.abs(hs * a), axis=1)
+    bound = (np.sum(np.abs(hd) ** 2, axis=1) + S ** 2 * np.sum(np.abs(b) ** 2, axis=1)
+             + 2 * S * np.abs(np.sum(b * np.conj(hd), axis=1)))
+    np.testing.assert_allclose(gain(theta), bound, rtol=1e-9)
+    for _ in range(200):
+        assert np.all(gain(rng.uniform(0, 2 * np.pi, (B, N))) <= bound * (1 + 1e-12))
+
+
+def test_mrt_aligned_phases_bad_shapes():
+    with pytest.raises(ValueError, match="H_uav_ris"):
+        mrt_aligned_phases(np.ones((2, 4)), np.ones((2, 3)), np.ones((2, 4, 3)))

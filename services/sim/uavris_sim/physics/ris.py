@@ -112,3 +112,28 @@ def quantise_phase_index(theta_rad, num_levels: int) -> np.ndarray:
         raise ValueError("theta_rad must be finite")
     idx = np.rint(np.mod(theta, _TWO_PI) * (levels / _TWO_PI)).astype(np.int64)
     return np.mod(idx, levels)
+
+
+def mrt_aligned_phases(h_direct_row, h_ris_user_row, H_uav_ris) -> np.ndarray:
+    """The closed-form phases for one user: MRT beam on its direct link, every reflected
+    path rotated onto the direct one (Wu & Zhang, TWC 2019; the simulator's 'aligned' RIS).
+
+    h_direct_row: (B, M) complex, the user's row h_{U,k}^H; h_ris_user_row: (B, N) complex,
+    its row h_{S,k}^H; H_uav_ris: (B, N, M) complex.
+    Returns (B, N) float64 phases in [0, 2*pi) (quantise with :func:`quantise_phase_index`).
+    With a rank-one (pure LoS) UAV-RIS link these phases maximise the user's channel
+    gain ||h_k||^2 exactly: all reflected terms co-phased, their sum aligned with the
+    direct row's projection on the UAV-RIS direction.
+    """
+    hd = np.asarray(h_direct_row)
+    hs = np.asarray(h_ris_user_row)
+    H = np.asarray(H_uav_ris)
+    if hd.ndim != 2 or hs.ndim != 2 or H.shape != (hd.shape[0], hs.shape[1], hd.shape[1]):
+        raise ValueError("expected h_direct_row (B, M), h_ris_user_row (B, N), "
+                         "H_uav_ris (B, N, M)")
+    hd = hd.astype(np.complex128)
+    norm = np.linalg.norm(hd, axis=1, keepdims=True)
+    w = np.conj(hd) / np.maximum(norm, 1e-300)  # MRT beam, unit norm
+    direct_term = np.sum(hd * w, axis=1)
+    cascade = hs * np.einsum("bnm,bm->bn", H.astype(np.complex128), w)
+    return coherent_phases(direct_term, cascade)
