@@ -154,6 +154,15 @@ def test_greedy_runs_with_the_aligned_ris(tmp_path):
     assert math.isnan(res.metrics[0]["lr"]) and math.isnan(res.metrics[0]["loss"])
 
 
+def test_greedy_keeps_a_control_scenarios_ris_mode(tmp_path):
+    # ris-compact-random is the random-phase control: greedy must not turn it into 'aligned'
+    out = tmp_path / "greedy-random"
+    train("ris-compact-random", "greedy", 1, 0, out, num_envs=2, progress=False)
+    cfg = json.loads((out / CONFIG_NAME).read_text())
+    assert cfg["auto_overrides"] == {}
+    assert cfg["scenario"]["ris"]["mode"] == "random"
+
+
 def test_evaluate_is_greedy_and_does_not_learn(tmp_path):
     run_dir = tmp_path / "run"
     train("small", "ddqn", 2, 0, run_dir, num_envs=4, options=FAST, progress=False)

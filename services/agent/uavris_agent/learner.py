@@ -51,7 +51,8 @@ _FORMAT = "uavris-agentrun"
 
 
 def algo_needs_aligned_ris(algo: str) -> bool:
-    """The greedy reference only moves the UAV and powers: the RIS must be 'aligned'."""
+    """The greedy reference only moves the UAV and powers: a 'controlled' RIS is run
+    'aligned' for it (a scenario's 'random' or 'none' RIS, a control, is kept)."""
     return algo == "greedy"
 
 

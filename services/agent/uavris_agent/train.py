@@ -299,9 +299,11 @@ def train(
         options = dict(options or {})
         user_overrides = dict(overrides or {})
         auto_overrides = {}
+        # greedy cannot steer phases: a 'controlled' RIS becomes 'aligned'; a scenario whose
+        # RIS is 'random' or 'none' on purpose (a control, e.g. ris-compact-random) keeps it
         if algo_needs_aligned_ris(algo) and not any(
             k.replace("__", ".") == "ris.mode" for k in user_overrides
-        ):
+        ) and _resolve_scenario(scenario, user_overrides).ris.mode == "controlled":
             auto_overrides["ris.mode"] = "aligned"
         sc = _resolve_scenario(scenario, {**user_overrides, **auto_overrides})
         done = 0
