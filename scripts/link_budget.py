@@ -1,7 +1,7 @@
 """How much does the RIS add? Reflected vs direct channel power, printed as JSON.
 
-For each scenario, draws the channels of ``--batch`` random placements (UAV and
-users uniform in the area, as at reset) and reports, over all (placement,
+For each scenario, draws the channels of ``--batch`` random placements (UAV uniform
+in the area, users over their region, as at reset) and reports, over all (placement,
 user) pairs, the median and 90th/99th percentile of
 
     coherent reflected power / direct power
@@ -24,7 +24,8 @@ from uavris_sim.world import combined, draw_channels
 
 
 def budget(scenario: str, batch: int, seed: int) -> dict:
-    sim = BatchedSim(scenario, batch)
+    # 'random' keeps the reset's uniform phases (an 'aligned' RIS would align them at reset)
+    sim = BatchedSim(scenario, batch, ris__mode="random")
     sim.reset(seed)
     p, st = sim.params, sim.state
     ch = draw_channels(st.uav_xy_m, st.user_xy_m, p, sim.rng)
@@ -55,7 +56,8 @@ def budget(scenario: str, batch: int, seed: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="RIS link budget")
-    ap.add_argument("--scenario", nargs="+", default=["paper-default", "paper-3gpp", "small"])
+    ap.add_argument("--scenario", nargs="+",
+                    default=["paper-default", "paper-3gpp", "small", "ris-compact"])
     ap.add_argument("--batch", type=int, default=2048)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)

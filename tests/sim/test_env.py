@@ -79,7 +79,7 @@ def _same(a, b):
     return np.array_equal(np.asarray(a), np.asarray(b))
 
 
-@pytest.mark.parametrize("name", ["paper-default", "small", "paper-3gpp"])
+@pytest.mark.parametrize("name", ["paper-default", "small", "paper-3gpp", "ris-compact"])
 def test_same_seed_same_episode(name):
     a = _rollout(make_env(name), 7, 25)
     b = _rollout(make_env(name), 7, 25)
@@ -88,7 +88,8 @@ def test_same_seed_same_episode(name):
     assert not all(_same(x, y) for x, y in zip(a, c))
 
 
-@pytest.mark.parametrize("name", ["paper-default", "small", "paper-3gpp", "paper-oma", "three-clusters"])
+@pytest.mark.parametrize("name", ["paper-default", "small", "paper-3gpp", "paper-oma", "three-clusters",
+                                  "ris-compact", "ris-compact-random"])
 def test_batch_row_equals_single_env(name):
     b = 8  # paper-default: 8 x 9 links x 121 buildings takes the precomputed LoS maps
     seed = 11

@@ -1,5 +1,8 @@
 """``uavris reproduce FIGURE --budget quick|full --seeds N --out DIR``.
 
+(``ris-gain``, the map of where the RIS adds >= 3 dB, is a channel sweep of its own:
+:mod:`.ris_gain`.)
+
 Every point of a figure (see :mod:`.figures`) is an independent run: train
 (for learners) then evaluate greedily on fresh seeds. Points run in worker
 processes (``spawn``, one torch thread each); each finished point is written
@@ -29,6 +32,8 @@ import numpy as np
 
 from .figures import BUDGETS, FIGURE_TITLES, FIGURES, Point, points_for
 
+RIS_GAIN = "ris-gain"  # the RIS-gain map (uavris_agent.ris_gain), not a paper figure
+ALL_FIGURES = FIGURES + (RIS_GAIN,)
 EVAL_SEED_OFFSET = 100_000  # evaluation episodes never reuse training seeds
 
 # Student t quantiles t_{0.975, n-1} for n = 2..30 (n > 30: normal 1.96).
@@ -73,9 +78,10 @@ def run_point(point: Point, work_dir: str) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     overrides = dict(point.overrides)
-    if algo_needs_aligned_ris(point.algo):
-        overrides.setdefault("ris.mode", "aligned")
     scenario = load_scenario(point.scenario, overrides)
+    if (algo_needs_aligned_ris(point.algo) and "ris.mode" not in overrides
+            and scenario.ris.mode == "controlled"):  # a control scenario keeps its RIS mode
+        scenario = load_scenario(scenario, {"ris.mode": "aligned"})
     result: dict[str, Any] = {"point": point.key() | {"seed": point.seed},
                               "point_id": point.point_id, "config_id": point.config_id,
                               "scenario_hash": scenario.stable_hash()}
@@ -327,9 +333,11 @@ def reproduce(figure: str, budget: str, seeds: int, out_dir: str | Path, workers
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="uavris reproduce", description="Regenerate Figs. 6-11.")
-    ap.add_argument("figure", help=f"one of {', '.join(FIGURES)}, all")
-    ap.add_argument("--budget", default="quick", help="quick | full")
+    ap = argparse.ArgumentParser(prog="uavris reproduce", description="Regenerate Figs. 6-11 "
+                                 "and the RIS-gain map.")
+    ap.add_argument("figure", help=f"one of {', '.join(ALL_FIGURES)}, all")
+    ap.add_argument("--budget", default="quick",
+                    help="quick | full (for ris-gain: the coarse or the fine grid)")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--out", required=True)
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
@@ -338,11 +346,11 @@ def main(argv: list[str] | None = None) -> int:
         args = ap.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
-    figures = list(FIGURES) if args.figure == "all" else [args.figure]
+    figures = list(ALL_FIGURES) if args.figure == "all" else [args.figure]
     for name in figures:
-        if name not in FIGURES:
-            print(f"uavris reproduce: unknown figure {name!r}; allowed: {', '.join(FIGURES)}, all",
-                  file=sys.stderr)
+        if name not in ALL_FIGURES:
+            print(f"uavris reproduce: unknown figure {name!r}; allowed: "
+                  f"{', '.join(ALL_FIGURES)}, all", file=sys.stderr)
             return 2
     if args.budget not in BUDGETS:
         print(f"uavris reproduce: unknown budget {args.budget!r}; allowed: {', '.join(BUDGETS)}",
@@ -352,6 +360,14 @@ def main(argv: list[str] | None = None) -> int:
         print("uavris reproduce: --seeds must be >= 1", file=sys.stderr)
         return 2
     for name in figures:
+        if name == RIS_GAIN:  # a channel sweep, not train-and-evaluate points
+            from . import ris_gain
+
+            summary = ris_gain.reproduce(args.budget, args.seeds, args.out,
+                                         progress=not args.no_progress)
+            print(f"{name}: {summary['points']} grid points -> "
+                  f"{Path(args.out) / name}.{{csv,json,png}}")
+            continue
         try:
             summary = reproduce(name, args.budget, args.seeds, args.out, args.workers,
                                 progress=not args.no_progress)
