@@ -11,6 +11,7 @@ the most an ideally phased RIS could add to a user's channel gain (every
 element in phase with the others), next to the same ratio with random phases.
 
     python scripts/link_budget.py [--scenario paper-default ...] [--batch 2048]
+        [--set channel.blocked_ris_link_loss_db=0 ...]
 """
 
 from __future__ import annotations
@@ -19,13 +20,16 @@ import argparse
 import json
 
 import numpy as np
+import yaml
+from uavris_common.config import ScenarioError, load_scenario
 from uavris_sim import BatchedSim
 from uavris_sim.world import combined, draw_channels
 
 
-def budget(scenario: str, batch: int, seed: int) -> dict:
+def budget(scenario, batch: int, seed: int, overrides: dict | None = None) -> dict:
+    sc = load_scenario(scenario, overrides or None)
     # 'random' keeps the reset's uniform phases (an 'aligned' RIS would align them at reset)
-    sim = BatchedSim(scenario, batch, ris__mode="random")
+    sim = BatchedSim(sc, batch, ris__mode="random")
     sim.reset(seed)
     p, st = sim.params, sim.state
     ch = draw_channels(st.uav_xy_m, st.user_xy_m, p, sim.rng)
@@ -41,7 +45,8 @@ def budget(scenario: str, batch: int, seed: int) -> dict:
                 (("median_db", 50), ("p90_db", 90), ("p99_db", 99), ("max_db", 100))}
 
     return {
-        "scenario": scenario,
+        "scenario": sc.name,
+        "overrides": dict(overrides or {}),
         "num_elements": p.num_elements,
         "samples": int(direct.size),
         "coherent_reflected_over_direct": stats(coherent / direct),
@@ -60,8 +65,20 @@ def main(argv=None) -> int:
                     default=["paper-default", "paper-3gpp", "small", "ris-compact"])
     ap.add_argument("--batch", type=int, default=2048)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="scenario override for every scenario (dotted key), repeatable")
     args = ap.parse_args(argv)
-    print(json.dumps([budget(s, args.batch, args.seed) for s in args.scenario], indent=2))
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            ap.error(f"--set needs KEY=VALUE, got {item!r}")
+        overrides[key] = yaml.safe_load(value)
+    try:
+        out = [budget(s, args.batch, args.seed, overrides) for s in args.scenario]
+    except ScenarioError as exc:
+        ap.error(str(exc))
+    print(json.dumps(out, indent=2))
     return 0
 
 

@@ -209,7 +209,9 @@ def aggregate(rows: list[dict]) -> list[dict]:
                                "samples": int(sum(m["samples"] for m in members))}
         for metric in METRICS:
             vals = [m[metric] for m in members]
-            agg[metric] = {"mean": float(np.mean(vals)), "ci95": ci95_half_width(vals)}
+            ci = ci95_half_width(vals)
+            agg[metric] = {"mean": round(float(np.mean(vals)), 6),
+                           "ci95": None if ci is None else round(ci, 6)}
         out.append(agg)
     return out
 
@@ -248,10 +250,15 @@ def plot(aggregates: list[dict], path: Path, budget: str, marker=None,
                     key=lambda s: s[0] * s[1])
     zs = sorted({a["ris_height_m"] for a in aggregates})
     ds = sorted({a["hotspot_distance_m"] for a in aggregates})
-    fig, axes = plt.subplots(1, len(shapes), figsize=(3.6 * len(shapes) + 1.2, 3.9),
-                             squeeze=False)
+    cols = min(3, len(shapes))
+    rows = -(-len(shapes) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.8 * cols + 1.0, 3.8 * rows + 0.6),
+                             squeeze=False, gridspec_kw={"hspace": 0.35})
+    flat = axes.ravel().tolist()
+    for ax in flat[len(shapes):]:
+        ax.set_visible(False)
     im = None
-    for ax, (nh, nv) in zip(axes[0], shapes):
+    for ax, (nh, nv) in zip(flat, shapes):
         grid = np.full((len(zs), len(ds)), np.nan)
         for a in aggregates:
             if (a["num_elements_h"], a["num_elements_v"]) == (nh, nv):
@@ -269,9 +276,9 @@ def plot(aggregates: list[dict], path: Path, budget: str, marker=None,
         ax.set_xticks(range(len(ds)), [f"{d:g}" for d in ds], fontsize=7)
         ax.set_yticks(range(len(zs)), [f"{z:g}" for z in zs], fontsize=7)
         ax.set_xlabel("RIS-hot-spot distance (m)", fontsize=8)
+        ax.set_ylabel("RIS height (m)", fontsize=8)
         ax.set_title(f"N = {nh * nv} ({nh} x {nv})", fontsize=9)
-    axes[0][0].set_ylabel("RIS height (m)", fontsize=8)
-    cbar = fig.colorbar(im, ax=axes[0].tolist(), shrink=0.9)
+    cbar = fig.colorbar(im, ax=flat[:len(shapes)], shrink=0.9)
     cbar.set_label("user-slots where the aligned RIS adds >= 3 dB", fontsize=8)
     fig.suptitle(f"Where the RIS matters ({BASE_SCENARIO} family, budget: {budget}; "
                  f"blocks {BLOCK_HEIGHT_M:g} m"
@@ -281,27 +288,49 @@ def plot(aggregates: list[dict], path: Path, budget: str, marker=None,
     plt.close(fig)
 
 
-def reproduce(budget: str, seeds: int, out_dir: str | Path, progress: bool = True) -> dict:
-    """Run the sweep and write ris-gain.{csv,json,png} under ``out_dir``."""
+def read_csv(path: Path) -> list[dict]:
+    """The rows of a ``ris-gain.csv`` (inverse of :func:`write_csv`, floats rounded)."""
+    ints = {"num_elements_h", "num_elements_v", "num_elements", "seed", "samples"}
+    with Path(path).open(newline="") as f:
+        return [{k: (v if k == "scenario_hash" else int(v) if k in ints else float(v))
+                 for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _summary_text(summary: dict) -> str:
+    """JSON with one aggregate per line (384 of them in the full grid)."""
+    head = {k: v for k, v in summary.items() if k != "aggregates"}
+    lines = [f" {json.dumps(k)}: {json.dumps(v)}," for k, v in head.items()]
+    aggs = ",\n".join("  " + json.dumps(a) for a in summary["aggregates"])
+    return "{\n" + "\n".join(lines) + '\n "aggregates": [\n' + aggs + "\n ]\n}\n"
+
+
+def write_summary(out_dir: str | Path, budget: str, seeds: int, batch: int) -> dict:
+    """ris-gain.json and ris-gain.png from ``out_dir/ris-gain.csv`` (so the committed
+    aggregates and figure can be recomputed from the committed CSV)."""
     from uavris_common.config import load_scenario
 
+    out = Path(out_dir)
+    aggregates = aggregate(read_csv(out / "ris-gain.csv"))
+    base = load_scenario(BASE_SCENARIO)
+    marker = (base.ris.position_m[2], base.users.hotspot_center_m[1], base.ris.num_elements)
+    summary = {"figure": "ris-gain", "budget": budget, "seeds": seeds,
+               "batch_per_seed": batch, "base_scenario": BASE_SCENARIO,
+               "threshold_db": GAIN_THRESHOLD_DB,
+               "base_point": {"ris_height_m": marker[0], "hotspot_distance_m": marker[1],
+                              "num_elements": marker[2]},
+               "points": len(aggregates), "aggregates": aggregates}
+    _atomic_write(out / "ris-gain.json", _summary_text(summary))
+    plot(aggregates, out / "ris-gain.png", budget, marker, base.uav.altitude_m)
+    return summary
+
+
+def reproduce(budget: str, seeds: int, out_dir: str | Path, progress: bool = True) -> dict:
+    """Run the sweep and write ris-gain.{csv,json,png} under ``out_dir``."""
     if budget not in GRIDS:
         raise ValueError(f"unknown budget {budget!r}; allowed: {', '.join(GRIDS)}")
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     grid = GRIDS[budget]
-    out = Path(out_dir)
     rows = sweep(grid, seeds, progress=progress)
-    write_csv(out / "ris-gain.csv", rows)
-    aggregates = aggregate(rows)
-    base = load_scenario(BASE_SCENARIO)
-    marker = (base.ris.position_m[2], base.users.hotspot_center_m[1], base.ris.num_elements)
-    summary = {"figure": "ris-gain", "budget": budget, "seeds": seeds,
-               "batch_per_seed": grid.batch, "base_scenario": BASE_SCENARIO,
-               "threshold_db": GAIN_THRESHOLD_DB,
-               "base_point": {"ris_height_m": marker[0], "hotspot_distance_m": marker[1],
-                              "num_elements": marker[2]},
-               "points": len(aggregates), "aggregates": aggregates}
-    _atomic_write(out / "ris-gain.json", json.dumps(summary, indent=1) + "\n")
-    plot(aggregates, out / "ris-gain.png", budget, marker, base.uav.altitude_m)
-    return summary
+    write_csv(Path(out_dir) / "ris-gain.csv", rows)
+    return write_summary(out_dir, budget, seeds, grid.batch)
