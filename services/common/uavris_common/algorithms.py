@@ -33,6 +33,10 @@ _SCENARIO_OVERRIDES: dict[str, dict[str, Any]] = {
 
 def _applies(key: str, value: Any, base) -> bool:
     """Whether an algorithm's setting fits the scenario it would go onto."""
+    if key == "ris.mode":
+        # only a 'controlled' RIS is taken over; a scenario whose RIS is 'random' or 'none'
+        # on purpose (a control such as ris-compact-random) keeps it
+        return base.ris.mode == "controlled"
     if key == "access.power_action" and value == "transfer":
         return base.access.multiple_access == "noma" and base.access.power_allocation == "agent"
     return True

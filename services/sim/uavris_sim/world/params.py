@@ -35,6 +35,8 @@ class WorldParams:
     num_clusters: int
     area_min_m: np.ndarray
     area_max_m: np.ndarray
+    user_min_m: np.ndarray  # (2,) corners of the users' region (the area or a hot-spot)
+    user_max_m: np.ndarray
     altitude_m: float
     move_step_m: float
     slot_s: float
@@ -111,6 +113,8 @@ class WorldParams:
         p_max = s.access.max_tx_power_w
         noise_dbm = s.channel.noise_psd_dbm_hz + 10 * np.log10(s.channel.bandwidth_per_user_hz)
         k = s.users.num_users
+        user_min, user_max = (np.array(c, dtype=np.float64)
+                              for c in s.users.region_bounds_m(s.area))
         return cls(
             scenario=s,
             actions=ActionLayout.for_scenario(s),
@@ -121,6 +125,8 @@ class WorldParams:
             num_clusters=k // 2 if s.access.multiple_access == "noma" else 0,
             area_min_m=area_min,
             area_max_m=area_max,
+            user_min_m=user_min,
+            user_max_m=user_max,
             altitude_m=s.uav.altitude_m,
             move_step_m=s.uav.speed_mps * s.episode.slot_s,
             slot_s=s.episode.slot_s,

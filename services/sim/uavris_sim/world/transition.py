@@ -85,7 +85,8 @@ def reset_world(params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOut
     if params.trace is not None:
         user_xy = np.broadcast_to(params.trace.positions_at(0.0), (b, k, 2)).copy()
     else:
-        user_xy = params.area_min_m + rng.uniform((b, k, 2)) * span
+        user_xy = mobility.start_unchecked(rng.uniform((b, k, 2)), params.user_min_m,
+                                          params.user_max_m)
     heading = 2 * np.pi * rng.uniform((b, k))
     speed = s.users.speed_mps * (0.5 + rng.uniform((b, k)))
     if params.has_ris:
@@ -182,7 +183,7 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
     else:
         user_xy, heading = mobility.walk_unchecked(
             state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
-            s.users.turn_std_rad, params.area_min_m, params.area_max_m,
+            s.users.turn_std_rad, params.user_min_m, params.user_max_m,
             polar[0][cols["walk"]].T,
         )
     ris_user = None
