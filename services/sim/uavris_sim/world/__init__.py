@@ -8,9 +8,11 @@ of random draws depend on the scenario only, never on the data, so row ``i``
 of a batch evolves exactly like a one-row batch with the same seed.
 
 Order of one slot (paper Sec. II, Algorithm 1):
-1. apply the action: UAV move, RIS phase deltas, power deltas (eq. 21d, 21f);
+1. apply the action: UAV move, RIS phase deltas, power deltas or in-cluster
+   transfers (eq. 21d, 21f);
 2. users move (random walk or trace);
-3. draw the channels at the new positions (eqs. 1-4, 7-8);
+3. draw the channels at the new positions (eqs. 1-4, 7-8), the shadowing
+   continued along both ends' paths (physics/shadowing.py);
 4. ZF precoding and rates, OMA (eqs. 9-11) or NOMA with the decoding order
    (eqs. 15-21e);
 5. propulsion energy of the slot (eq. 5) and the reward (eqs. 24-25).

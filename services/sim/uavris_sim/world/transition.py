@@ -241,7 +241,8 @@ def step_world(
     slot = state.slot + 1
     user_xy, heading = prep.user_xy_m, prep.user_heading_rad
     moved_t = None
-    if state.shadow_normal.size:  # metres both ends of each UAV-user link moved
+    if state.shadow_normal.size and s.channel.shadowing_decorrelation_m > 0:
+        # metres both ends of each UAV-user link moved (i.i.d. shadowing needs none)
         d_user = user_xy - state.user_xy_m
         d_uav = new_uav - state.uav_xy_m
         moved_t = (np.sqrt((d_user * d_user).sum(axis=2))
