@@ -119,6 +119,15 @@ def test_compare_trains_resumes_and_writes_the_table(tmp_path, capsys):
     assert eval_main(["--checkpoint", str(slim.parent), "--episodes", "1", "--seed", "99",
                       "--no-progress", "--out", str(tmp_path / "ev")]) == 0
     assert json.loads((tmp_path / "ev" / "eval.json").read_text())["trained_episodes"] == 3
+    # a fresh clone holds only the slim copies: the run continues from its copy
+    import shutil
+
+    shutil.rmtree(out / "runs")
+    assert compare_main(base + ["--algos", "ddqn-tuned", "--rounds", "4"]) == 0
+    cfg = json.loads((out / "runs" / "ddqn-tuned-seed0" / "config.json").read_text())
+    assert cfg["resumed_at_episodes"] == [2, 3]
+    rows = (out / "runs" / "ddqn-tuned-seed0" / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 1 + 4
 
 
 @pytest.mark.parametrize("args, match", [

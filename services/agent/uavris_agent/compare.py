@@ -6,9 +6,11 @@ The headline experiment of issue #13. For one scenario it
    ``OUT/runs/ALGO-seedN/`` (``uavris train`` run directories; a second call continues
    each run from its checkpoint up to ``--rounds``, so a budget may span sittings);
 2. writes a small copy of each trained run, without its replay memory, to
-   ``OUT/checkpoints/ALGO-seedN/`` (``checkpoint.pt``, ``config.json``, ``metrics.csv``):
-   ``uavris eval --checkpoint`` reads it, and ``uavris train --resume`` continues from it
-   with an empty replay (not bit-identical to an unbroken run; said in its config);
+   ``CHECKPOINTS/ALGO-seedN/`` (default OUT/checkpoints; ``checkpoint.pt``,
+   ``config.json``, ``metrics.csv``, or SB3's ``ppo.zip``): ``uavris eval --checkpoint``
+   reads it, and where ``OUT/runs/ALGO-seedN`` is missing (a fresh clone holds only the
+   committed copies) the run continues from it, with an empty replay (not bit-identical
+   to an unbroken run; said in its config);
 3. evaluates every trained policy greedily, and every reference (``static``, ``weakest``,
    ``greedy``) and ceiling (``causal``, ``oracle``), on the same held-out seed
    (``--eval-seed``, never a training seed), into ``OUT/eval/NAME/eval.json``;
@@ -72,11 +74,22 @@ def slim_checkpoint(run_dir: Path, dest: Path) -> Path:
 # -- one policy -------------------------------------------------------------------------
 
 
+def _adopt_slim(run_dir: Path, slim_dir: Path, files: tuple[str, ...]) -> None:
+    """Start a missing run directory from its slim copy (a later sitting on a fresh clone,
+    where only the committed copies exist): the run then continues from there."""
+    if run_dir.exists() or not all((slim_dir / f).is_file() for f in files):
+        return
+    run_dir.mkdir(parents=True)
+    for f in files:
+        shutil.copyfile(slim_dir / f, run_dir / f)
+
+
 def _train_learner(algo: str, scenario, seed: int, rounds: int, run_dir: Path, num_envs: int,
-                   overrides: dict, options: dict, progress: bool) -> None:
-    from .run_files import CHECKPOINT_NAME, load_checkpoint
+                   overrides: dict, options: dict, progress: bool, slim_dir: Path) -> None:
+    from .run_files import CHECKPOINT_NAME, CONFIG_NAME, METRICS_NAME, load_checkpoint
     from .train import train
 
+    _adopt_slim(run_dir, slim_dir, (CHECKPOINT_NAME, CONFIG_NAME, METRICS_NAME))
     ckpt = run_dir / CHECKPOINT_NAME
     if ckpt.is_file():
         if int(load_checkpoint(ckpt)["episodes_done"]) >= rounds:
@@ -127,13 +140,18 @@ def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 1
             eval_rounds: int = 4, eval_seed: int = 12345, out: str | Path = "out/compare",
             num_envs: int = 16, overrides: dict[str, Any] | None = None,
             options: dict[str, dict[str, Any]] | None = None, ceiling_samples: int = 4,
-            progress: bool = True, plots: bool = True) -> dict[str, Any]:
-    """Run (or continue) the comparison; returns the summary (also in OUT/summary.json)."""
+            progress: bool = True, plots: bool = True,
+            checkpoints: str | Path | None = None) -> dict[str, Any]:
+    """Run (or continue) the comparison; returns the summary (also in OUT/summary.json).
+
+    ``checkpoints``: where the slim copies go (default OUT/checkpoints); a run whose
+    directory under OUT/runs is missing continues from its copy there."""
     from uavris_common.algorithms import ALGORITHMS
 
     from .ceilings import CEILINGS, CeilingPolicy
 
     out = Path(out)
+    ckpt_root = out / "checkpoints" if checkpoints is None else Path(checkpoints)
     overrides = dict(overrides or {})
     options = dict(options or {})
     allowed = set(ALGORITHMS) | {PPO} | set(CEILINGS)
@@ -149,7 +167,7 @@ def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 1
                 name = f"{algo}-seed{seed}"
                 rows.append(_learner_row(algo, name, scenario, seed, rounds, eval_rounds,
                                          eval_seed, out, num_envs, overrides,
-                                         options.get(algo, {}), progress))
+                                         options.get(algo, {}), progress, ckpt_root / name))
         else:
             if algo in CEILINGS:
                 def factory(sim, spec, kind=algo):
@@ -166,9 +184,10 @@ def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 1
                          "train_env_episodes": 0, "eval_rounds": eval_rounds,
                          "rounds": [m["reward"] for m in res["metrics"]]})
         _write_table(out, rows)
-    summary = _summarise(rows, scenario, rounds, num_envs, eval_rounds, eval_seed, seeds)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out / "table.md").write_text(_markdown(summary) + "\n")
+        # the summary as it stands after every policy: an interrupted sitting keeps it
+        summary = _summarise(rows, scenario, rounds, num_envs, eval_rounds, eval_seed, seeds)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (out / "table.md").write_text(_markdown(summary) + "\n")
     if plots:
         _plot_curves(out, [a for a in algos if a in LEARNED], seeds, summary)
         _plot_trajectories(out, scenario, algos, seeds, eval_seed, overrides)
@@ -176,7 +195,7 @@ def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 1
 
 
 def _learner_row(algo, name, scenario, seed, rounds, eval_rounds, eval_seed, out, num_envs,
-                 overrides, options, progress) -> dict[str, Any]:
+                 overrides, options, progress, slim_dir: Path) -> dict[str, Any]:
     run_dir = out / "runs" / name
     if algo == PPO:
         from uavris_common.algorithms import algo_scenario_overrides
@@ -189,8 +208,11 @@ def _learner_row(algo, name, scenario, seed, rounds, eval_rounds, eval_seed, out
         base = load_scenario(scenario, overrides or None)
         env_overrides = {**overrides,
                          **algo_scenario_overrides("ddqn-tuned", overrides, base=base)}
+        _adopt_slim(run_dir, slim_dir, ("ppo.zip",))
         model = train_ppo(scenario, rounds, seed, run_dir, num_envs=num_envs,
                           overrides=env_overrides, options=options, resume=True)
+        slim_dir.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(run_dir / "ppo.zip", slim_dir / "ppo.zip")  # SB3's file: no replay
         res = _rollout_eval(lambda sim, spec: SB3Policy(model, spec["action_nvec"]),
                             scenario, "static", eval_rounds, eval_seed, num_envs, env_overrides)
         res["algo"] = PPO
@@ -199,8 +221,8 @@ def _learner_row(algo, name, scenario, seed, rounds, eval_rounds, eval_seed, out
         from .train import evaluate
 
         _train_learner(algo, scenario, seed, rounds, run_dir, num_envs, overrides, options,
-                       progress)
-        slim_checkpoint(run_dir, out / "checkpoints" / name)
+                       progress, slim_dir)
+        slim_checkpoint(run_dir, slim_dir)
         result = evaluate(run_dir, eval_rounds, eval_seed, out_dir=out / "eval" / name,
                           force=True)
         body = result.config
@@ -405,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ceiling-samples", type=int, default=4)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--checkpoints", default=None,
+                    help="where the small run copies go (default OUT/checkpoints)")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
     try:
@@ -423,7 +447,8 @@ def main(argv: list[str] | None = None) -> int:
         summary = compare(args.scenario, _csv_list(args.algos), _csv_list(args.seeds, int),
                           args.rounds, args.eval_rounds, args.eval_seed, args.out,
                           args.num_envs, overrides, ceiling_samples=args.ceiling_samples,
-                          progress=not args.no_progress, plots=not args.no_plots)
+                          progress=not args.no_progress, plots=not args.no_plots,
+                          checkpoints=args.checkpoints)
     except (ValueError, _UsageError) as exc:
         return _fail("uavris compare", str(exc))
     print(_markdown(summary))
