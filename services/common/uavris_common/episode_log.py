@@ -5,7 +5,8 @@ Channels (message encoding ``json``, schema encoding ``jsonschema``)::
     /state      uavris.State      (messages.State as JSON)
     /action     uavris.Action
     /telemetry  uavris.Telemetry
-    /scene      foxglove.SceneUpdate   (3D view of env 0 in Foxglove)
+    /scene      foxglove.SceneUpdate   (3D view of env 0 in Foxglove; built and schema'd
+                                        by uavris_common.scene, Foxglove's own schema)
 
 Crash safety: the writer writes ``<final>.part`` and flushes (closes the open chunk)
 every ``flush_every`` messages, so a SIGKILL loses at most that many messages and
@@ -34,14 +35,17 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from .messages import Action, State, Telemetry, json_schemas
+from .scene import SCHEMA_NAME as SCENE_SCHEMA_NAME
+from .scene import scene_update, scene_update_schema_bytes
+
+__all__ = ["EpisodeLogError", "EpisodeWriter", "EpisodeSummary", "LoggedMessage",
+           "RecoveredEpisode", "iter_episode", "read_episode", "recover_truncated",
+           "part_path", "package_versions", "scene_update", "MEDIA_TYPE", "TOPICS"]
 
 PART_SUFFIX = ".part"
 MEDIA_TYPE = "application/vnd.mcap"
 TOPICS = ("/state", "/action", "/telemetry", "/scene")
 _PACKAGES = ("uavris-twin", "numpy", "pydantic", "eclipse-zenoh", "mcap", "torch", "gymnasium")
-
-GREEN = {"r": 0.1, "g": 0.8, "b": 0.2, "a": 1.0}
-RED = {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}
 
 
 class EpisodeLogError(ValueError):
@@ -63,162 +67,6 @@ def package_versions() -> dict[str, str]:
         except importlib.metadata.PackageNotFoundError:
             pass
     return out
-
-
-# --- Foxglove SceneUpdate --------------------------------------------------------------
-# JSON schema written from the field list of Foxglove's SceneUpdate message (docs:
-# "SceneUpdate", "SceneEntity", "CubePrimitive", "SpherePrimitive", "LinePrimitive",
-# "TriangleListPrimitive"); only the fields this module emits.
-
-_NUM = {"type": "number"}
-_VEC3 = {"type": "object", "properties": {"x": _NUM, "y": _NUM, "z": _NUM}}
-_QUAT = {"type": "object", "properties": {"x": _NUM, "y": _NUM, "z": _NUM, "w": _NUM}}
-_COLOR = {"type": "object", "properties": {"r": _NUM, "g": _NUM, "b": _NUM, "a": _NUM}}
-_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
-                                          "nsec": {"type": "integer", "minimum": 0}}}
-_SHAPE = {"type": "object", "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR}}
-_POINTS = {"type": "array", "items": _VEC3}
-SCENE_UPDATE_SCHEMA: dict[str, Any] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "foxglove.SceneUpdate",
-    "description": "An update to the entities displayed in a 3D scene (subset used here)",
-    "type": "object",
-    "properties": {
-        "deletions": {"type": "array", "items": {"type": "object", "properties": {
-            "timestamp": _TIME, "type": {"type": "integer", "enum": [0, 1]},
-            "id": {"type": "string"}}}},
-        "entities": {"type": "array", "items": {"type": "object", "properties": {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "id": {"type": "string"},
-            "lifetime": _TIME,
-            "frame_locked": {"type": "boolean"},
-            "metadata": {"type": "array", "items": {"type": "object", "properties": {
-                "key": {"type": "string"}, "value": {"type": "string"}}}},
-            "cubes": {"type": "array", "items": _SHAPE},
-            "spheres": {"type": "array", "items": _SHAPE},
-            "lines": {"type": "array", "items": {"type": "object", "properties": {
-                "type": {"type": "integer", "enum": [0, 1, 2],
-                         "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST"},
-                "pose": _POSE, "thickness": _NUM, "scale_invariant": {"type": "boolean"},
-                "points": _POINTS, "color": _COLOR,
-                "colors": {"type": "array", "items": _COLOR},
-                "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}}}},
-            "triangles": {"type": "array", "items": {"type": "object", "properties": {
-                "pose": _POSE, "points": _POINTS, "color": _COLOR,
-                "colors": {"type": "array", "items": _COLOR},
-                "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}}}},
-        }}},
-    },
-}
-
-_IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
-             "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
-
-
-def _time(ns: int) -> dict[str, int]:
-    return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
-
-
-def _vec(p: Sequence[float]) -> dict[str, float]:
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
-
-
-def _pose_at(p: Sequence[float]) -> dict[str, Any]:
-    return {"position": _vec(p), "orientation": dict(_IDENTITY["orientation"])}
-
-
-def _points3(name: str, value: Any, allow_2d: bool = False) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim == 1:
-        arr = arr[None, :]
-    if allow_2d and arr.ndim == 2 and arr.shape[1] == 2:
-        arr = np.concatenate([arr, np.zeros((arr.shape[0], 1))], axis=1)
-    if arr.ndim != 2 or arr.shape[1] != 3 or not np.isfinite(arr).all():
-        raise ValueError(f"{name} must be finite (n, 3){' or (n, 2)' if allow_2d else ''} "
-                         f"metres, got shape {arr.shape}")
-    return arr
-
-
-def _entity(eid: str, ts: dict[str, int], frame_id: str, **prims: list) -> dict[str, Any]:
-    entity: dict[str, Any] = {"timestamp": ts, "frame_id": frame_id, "id": eid,
-                              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-                              "metadata": []}
-    for kind in ("cubes", "spheres", "lines", "triangles"):
-        entity[kind] = prims.get(kind, [])
-    return entity
-
-
-def scene_update(buildings_lo_hi: Any, ris_corners_m: Any, uav_m: Any, users_m: Any,
-                 links: Sequence[tuple[Any, Any, bool]], *, timestamp_ns: int = 0,
-                 frame_id: str = "world", include_static: bool = True,
-                 uav_diameter_m: float = 4.0, user_diameter_m: float = 2.0,
-                 link_thickness_m: float = 0.5) -> dict[str, Any]:
-    """Foxglove ``SceneUpdate`` JSON dict for ONE env (pass env 0 of the batch).
-
-    Args:
-        buildings_lo_hi: (n_buildings, 2, 3) float, metres: min and max corner (x, y, z)
-            of each axis-aligned building; drawn as grey cubes.
-        ris_corners_m: (4, 3) float, metres: RIS panel corners in order around the panel;
-            drawn as two triangles.
-        uav_m: (3,) float, metres: UAV position; blue sphere.
-        users_m: (K, 3) or (K, 2) float, metres (z = 0 for 2-D); orange spheres.
-        links: (start_xyz_m, end_xyz_m, los) per link; one LINE_LIST in green for LoS
-            and one in red for NLoS.
-        timestamp_ns: scene time in ns (same clock as the log times).
-        include_static: False omits buildings and RIS (they persist in Foxglove once
-            sent: lifetime 0 means "until replaced"), to keep per-step updates small.
-
-    Entity ids are stable ("buildings", "ris", "uav", "users", "links") so each update
-    replaces the previous one.
-    """
-    ts = _time(timestamp_ns)
-    entities = []
-    if include_static:
-        b = np.asarray(buildings_lo_hi, dtype=np.float64)
-        if b.size == 0:
-            b = b.reshape(0, 2, 3)
-        if b.ndim != 3 or b.shape[1:] != (2, 3) or not np.isfinite(b).all() \
-                or (b[:, 1] < b[:, 0]).any():
-            raise ValueError(f"buildings_lo_hi must be finite (n, 2, 3) [lo, hi] corners with "
-                             f"hi >= lo, got shape {b.shape}")
-        grey = {"r": 0.6, "g": 0.6, "b": 0.65, "a": 0.8}
-        cubes = [{"pose": _pose_at((lo + hi) / 2), "size": _vec(hi - lo), "color": grey}
-                 for lo, hi in b]
-        entities.append(_entity("buildings", ts, frame_id, cubes=cubes))
-        ris = _points3("ris_corners_m", ris_corners_m)
-        if ris.shape != (4, 3):
-            raise ValueError(f"ris_corners_m must be (4, 3) metres, got shape {ris.shape}")
-        tri = {"pose": dict(_IDENTITY), "points": [_vec(p) for p in ris],
-               "color": {"r": 0.8, "g": 0.7, "b": 0.1, "a": 0.9}, "colors": [],
-               "indices": [0, 1, 2, 0, 2, 3]}
-        entities.append(_entity("ris", ts, frame_id, triangles=[tri]))
-    uav = _points3("uav_m", uav_m)
-    if uav.shape != (1, 3):
-        raise ValueError(f"uav_m must be (3,) metres, got shape {np.shape(uav_m)}")
-    d = float(uav_diameter_m)
-    entities.append(_entity("uav", ts, frame_id, spheres=[{
-        "pose": _pose_at(uav[0]), "size": _vec((d, d, d)),
-        "color": {"r": 0.2, "g": 0.4, "b": 1.0, "a": 1.0}}]))
-    users = _points3("users_m", users_m, allow_2d=True) if np.size(users_m) else np.zeros((0, 3))
-    u = float(user_diameter_m)
-    entities.append(_entity("users", ts, frame_id, spheres=[{
-        "pose": _pose_at(p), "size": _vec((u, u, u)),
-        "color": {"r": 1.0, "g": 0.6, "b": 0.1, "a": 1.0}} for p in users]))
-    lines = []
-    for los, color in ((True, GREEN), (False, RED)):
-        pts = []
-        for start, end, link_los in links:
-            if bool(link_los) == los:
-                seg = _points3("links", [start, end])
-                pts += [_vec(seg[0]), _vec(seg[1])]
-        if pts:
-            lines.append({"type": 2, "pose": dict(_IDENTITY), "thickness": float(link_thickness_m),
-                          "scale_invariant": False, "points": pts, "color": color,
-                          "colors": [], "indices": []})
-    entities.append(_entity("links", ts, frame_id, lines=lines))
-    return {"deletions": [], "entities": entities}
 
 
 # --- writer ----------------------------------------------------------------------------
@@ -261,8 +109,9 @@ class EpisodeWriter:
                     data=json.dumps(schemas[name]).encode())
                 self._channels[topic] = self._writer.register_channel(
                     topic=topic, message_encoding="json", schema_id=sid)
-            sid = self._writer.register_schema(name="foxglove.SceneUpdate", encoding="jsonschema",
-                                               data=json.dumps(SCENE_UPDATE_SCHEMA).encode())
+            # Foxglove's own schema, vendored unchanged (uavris_common.scene).
+            sid = self._writer.register_schema(name=SCENE_SCHEMA_NAME, encoding="jsonschema",
+                                               data=scene_update_schema_bytes())
             self._channels["/scene"] = self._writer.register_channel(
                 topic="/scene", message_encoding="json", schema_id=sid)
             self._writer.add_metadata("episode", {**meta, **package_versions()})

@@ -26,11 +26,13 @@ from typing import Any
 
 import numpy as np
 from uavris_common.config import ScenarioConfig, load_scenario
-from uavris_common.episode_log import EpisodeWriter, scene_update
+from uavris_common.episode_log import EpisodeWriter
 from uavris_common.messages import Action, State, Telemetry
+from uavris_common.scene import telemetry_scene
 from uavris_common.settings import episode_path
 
 from .runner import StepRecord
+from .scene_layout import static_scene_entities
 from .world import WorldParams
 
 __all__ = ["DEFAULT_LOG_ENVS", "EpisodeLogger", "state_message", "action_message",
@@ -39,7 +41,6 @@ __all__ = ["DEFAULT_LOG_ENVS", "EpisodeLogger", "state_message", "action_message
 DEFAULT_LOG_ENVS = 4
 # Four messages per step: a crash loses at most the last ~10 steps of the episode.
 DEFAULT_FLUSH_EVERY = 40
-RIS_DISPLAY_WIDTH_M = 8.0  # the real panel is centimetres wide: drawn enlarged, not to scale
 
 
 def slot_ns(scenario: ScenarioConfig) -> int:
@@ -88,32 +89,14 @@ def telemetry_message(run_id: str, record: StepRecord, rows: int | None = None) 
     )
 
 
-def _ris_corners_m(params: WorldParams) -> np.ndarray:
-    s = params.scenario.ris
-    w = RIS_DISPLAY_WIDTH_M
-    h = w * s.num_elements_v / s.num_elements_h
-    c, ah, av = params.ris_position_m, params.ris_axis_h, params.ris_axis_v
-    return np.array([c - ah * w / 2 - av * h / 2, c + ah * w / 2 - av * h / 2,
-                     c + ah * w / 2 + av * h / 2, c - ah * w / 2 + av * h / 2])
-
-
-def scene_of(params: WorldParams, record: StepRecord, timestamp_ns: int,
+def scene_of(params: WorldParams, telemetry: Telemetry, timestamp_ns: int,
              include_static: bool) -> dict[str, Any]:
-    """Foxglove SceneUpdate of env 0: UAV, users, UAV-user links and (static) the
-    buildings and RIS. A link is green when LoS (``los_uav_user`` in the record's info),
-    or, when the record carries no LoS flags, when that user meets R_min."""
-    info = record.info
-    uav = np.asarray(info["uav_position_m"][0], dtype=np.float64)
-    users = np.asarray(info["user_positions_m"][0], dtype=np.float64)
-    users3 = np.concatenate([users, np.zeros((users.shape[0], 1))], axis=1)
-    flags = info.get("los_uav_user", info["satisfied"])[0]
-    links = [(uav, users3[k], bool(flags[k])) for k in range(users3.shape[0])]
-    if params.buildings is not None:
-        boxes = np.stack([params.buildings.lo_m, params.buildings.hi_m], axis=1)
-    else:
-        boxes = np.zeros((0, 2, 3))
-    return scene_update(boxes, _ris_corners_m(params), uav, users3, links,
-                        timestamp_ns=timestamp_ns, include_static=include_static)
+    """Foxglove SceneUpdate of env 0 from the step's Telemetry (the same builder as the
+    live Foxglove bridge: ``uavris_common.scene.telemetry_scene``), with the buildings
+    and the RIS when ``include_static``. A link is green when LoS (``los["uav_user"]``),
+    or, when the simulator reports no LoS flags, when that user meets R_min."""
+    static = static_scene_entities(params, timestamp_ns) if include_static else None
+    return telemetry_scene(telemetry, timestamp_ns=timestamp_ns, static=static)
 
 
 class EpisodeLogger:
@@ -201,8 +184,9 @@ class EpisodeLogger:
             self._reward_sum += record.rewards
             self._energy_sum += np.asarray(record.info.get("energy_j", 0.0), dtype=np.float64)
         writer.write_state(state_message(self.run_id, record, self.log_envs), t)
-        writer.write_telemetry(self.telemetry(record), t)
-        writer.write_scene(scene_of(self.params, record, t, include_static=record.step == 0), t)
+        tel = self.telemetry(record)
+        writer.write_telemetry(tel, t)
+        writer.write_scene(scene_of(self.params, tel, t, include_static=record.step == 0), t)
 
     def on_episode_end(self, episode: int) -> None:
         writer = self._writer

@@ -1,0 +1,225 @@
+"""Foxglove ``SceneUpdate`` of one env: the ``/scene`` of MCAP files and of the live bridge.
+
+The schema is Foxglove's own, vendored unchanged from the ``@foxglove/schemas`` npm
+package (``foxglove_schemas/SceneUpdate.json``, see the README there). It lists every
+primitive array of an entity as required (``arrows``, ``cubes``, ``spheres``,
+``cylinders``, ``lines``, ``triangles``, ``texts``, ``models``), so every entity built
+here carries all of them, empty where unused.
+
+One builder serves both paths: :func:`telemetry_scene` turns a Telemetry message (env 0
+by default) into the dynamic entities (UAV, users, UAV-user links); the simulator's
+episode logger and ``uavris foxglove`` both call it, so a logged and a live scene of the
+same step are the same JSON. The static entities (buildings, the RIS panel and the way
+it faces) come from :func:`static_entities`, built from the scenario by
+``uavris_sim.scene_layout`` and served by the gateway at ``GET /runs/{id}/scene``.
+
+Entity ids are stable (``buildings``, ``ris``, ``uav``, ``users``, ``links``) and
+``lifetime`` is 0 ("until replaced"), so each update replaces the previous one and the
+static entities, sent once, stay.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+from collections.abc import Mapping, Sequence
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+SCHEMA_NAME = "foxglove.SceneUpdate"
+PRIMITIVE_KINDS = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts",
+                   "models")
+STATIC_IDS = ("buildings", "ris")
+DYNAMIC_IDS = ("uav", "users", "links")
+
+GREEN = {"r": 0.1, "g": 0.8, "b": 0.2, "a": 1.0}
+RED = {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}
+BUILDING_GREY = {"r": 0.6, "g": 0.6, "b": 0.65, "a": 0.8}
+RIS_GOLD = {"r": 0.8, "g": 0.7, "b": 0.1, "a": 0.9}
+UAV_BLUE = {"r": 0.2, "g": 0.4, "b": 1.0, "a": 1.0}
+USER_ORANGE = {"r": 1.0, "g": 0.6, "b": 0.1, "a": 1.0}
+
+_IDENTITY_Q = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+
+
+@functools.cache
+def _schema_text() -> str:
+    return resources.files("uavris_common").joinpath(
+        "foxglove_schemas", "SceneUpdate.json").read_text(encoding="utf-8")
+
+
+def scene_update_schema() -> dict[str, Any]:
+    """Foxglove's SceneUpdate JSON schema (a fresh copy; the vendored file, unchanged)."""
+    return json.loads(_schema_text())
+
+
+def scene_update_schema_bytes() -> bytes:
+    """The schema as registered on a channel (compact JSON of the vendored file)."""
+    return json.dumps(scene_update_schema(), separators=(",", ":")).encode()
+
+
+def _time(ns: int) -> dict[str, int]:
+    ns = int(ns)
+    if ns < 0:
+        raise ValueError(f"timestamp_ns must be >= 0, got {ns}")
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _vec(p: Sequence[float]) -> dict[str, float]:
+    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+
+def _pose(p: Sequence[float], q: Mapping[str, float] = _IDENTITY_Q) -> dict[str, Any]:
+    return {"position": _vec(p), "orientation": dict(q)}
+
+
+def _points3(name: str, value: Any, allow_2d: bool = False) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if allow_2d and arr.ndim == 2 and arr.shape[1] == 2:
+        arr = np.concatenate([arr, np.zeros((arr.shape[0], 1))], axis=1)
+    if arr.ndim != 2 or arr.shape[1] != 3 or not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite (n, 3){' or (n, 2)' if allow_2d else ''} "
+                         f"metres, got shape {arr.shape}")
+    return arr
+
+
+def entity(eid: str, timestamp_ns: int, frame_id: str = "world", **prims: list) -> dict:
+    """A SceneEntity with every primitive array the schema requires (empty unless given)."""
+    unknown = set(prims) - set(PRIMITIVE_KINDS)
+    if unknown:
+        raise ValueError(f"unknown primitive kinds {sorted(unknown)}; known: {PRIMITIVE_KINDS}")
+    out: dict[str, Any] = {"timestamp": _time(timestamp_ns), "frame_id": frame_id, "id": eid,
+                           "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+                           "metadata": []}
+    for kind in PRIMITIVE_KINDS:
+        out[kind] = list(prims.get(kind, []))
+    return out
+
+
+def _yaw_quaternion(direction: Sequence[float]) -> dict[str, float]:
+    """Rotation about z taking +x to the horizontal part of ``direction`` (an arrow
+    primitive points along its pose's +x)."""
+    yaw = math.atan2(float(direction[1]), float(direction[0]))
+    return {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
+
+
+def static_entities(buildings_lo_hi: Any, ris_corners_m: Any, ris_normal: Any = None, *,
+                    timestamp_ns: int = 0, frame_id: str = "world",
+                    ris_arrow_length_m: float = 12.0) -> list[dict[str, Any]]:
+    """The entities that do not change during a run.
+
+    Args:
+        buildings_lo_hi: (n, 2, 3) float, metres: min and max corner of each axis-aligned
+            building; grey cubes.
+        ris_corners_m: (4, 3) float, metres: the RIS panel's corners in order around it;
+            two triangles.
+        ris_normal: (3,) unit vector the RIS faces, or None; drawn as an arrow from the
+            panel's centre.
+    """
+    b = np.asarray(buildings_lo_hi, dtype=np.float64)
+    if b.size == 0:
+        b = b.reshape(0, 2, 3)
+    if b.ndim != 3 or b.shape[1:] != (2, 3) or not np.isfinite(b).all() \
+            or (b[:, 1] < b[:, 0]).any():
+        raise ValueError(f"buildings_lo_hi must be finite (n, 2, 3) [lo, hi] corners with "
+                         f"hi >= lo, got shape {b.shape}")
+    cubes = [{"pose": _pose((lo + hi) / 2), "size": _vec(hi - lo), "color": BUILDING_GREY}
+             for lo, hi in b]
+    ris = _points3("ris_corners_m", ris_corners_m)
+    if ris.shape != (4, 3):
+        raise ValueError(f"ris_corners_m must be (4, 3) metres, got shape {ris.shape}")
+    tri = {"pose": _pose((0.0, 0.0, 0.0)), "points": [_vec(p) for p in ris], "color": RIS_GOLD,
+           "colors": [], "indices": [0, 1, 2, 0, 2, 3]}
+    arrows = []
+    if ris_normal is not None:
+        n = np.asarray(ris_normal, dtype=np.float64).reshape(-1)
+        if n.shape != (3,) or not np.isfinite(n).all() or np.hypot(n[0], n[1]) < 1e-9:
+            raise ValueError(f"ris_normal must be a finite (3,) vector with a horizontal "
+                             f"part, got {np.asarray(ris_normal).tolist()!r}")
+        length = float(ris_arrow_length_m)
+        arrows.append({"pose": _pose(ris.mean(axis=0), _yaw_quaternion(n)),
+                       "shaft_length": 0.7 * length, "shaft_diameter": 0.08 * length,
+                       "head_length": 0.3 * length, "head_diameter": 0.2 * length,
+                       "color": RIS_GOLD})
+    return [entity("buildings", timestamp_ns, frame_id, cubes=cubes),
+            entity("ris", timestamp_ns, frame_id, triangles=[tri], arrows=arrows)]
+
+
+def dynamic_entities(uav_m: Any, users_m: Any, links: Sequence[tuple[Any, Any, bool]], *,
+                     timestamp_ns: int = 0, frame_id: str = "world",
+                     uav_diameter_m: float = 4.0, user_diameter_m: float = 2.0,
+                     link_thickness_m: float = 0.5) -> list[dict[str, Any]]:
+    """UAV (blue sphere), users (orange spheres) and links: one LINE_LIST in green for
+    the LoS links and one in red for the others. ``links``: (start_m, end_m, los)."""
+    uav = _points3("uav_m", uav_m)
+    if uav.shape != (1, 3):
+        raise ValueError(f"uav_m must be (3,) metres, got shape {np.shape(uav_m)}")
+    d, u = float(uav_diameter_m), float(user_diameter_m)
+    users = _points3("users_m", users_m, allow_2d=True) if np.size(users_m) else np.zeros((0, 3))
+    lines = []
+    for los, color in ((True, GREEN), (False, RED)):
+        pts = []
+        for start, end, link_los in links:
+            if bool(link_los) == los:
+                seg = _points3("links", [start, end])
+                pts += [_vec(seg[0]), _vec(seg[1])]
+        if pts:
+            lines.append({"type": 2, "pose": _pose((0.0, 0.0, 0.0)),
+                          "thickness": float(link_thickness_m), "scale_invariant": False,
+                          "points": pts, "color": color, "colors": [], "indices": []})
+    return [
+        entity("uav", timestamp_ns, frame_id, spheres=[
+            {"pose": _pose(uav[0]), "size": _vec((d, d, d)), "color": UAV_BLUE}]),
+        entity("users", timestamp_ns, frame_id, spheres=[
+            {"pose": _pose(p), "size": _vec((u, u, u)), "color": USER_ORANGE} for p in users]),
+        entity("links", timestamp_ns, frame_id, lines=lines),
+    ]
+
+
+def scene_update(buildings_lo_hi: Any, ris_corners_m: Any, uav_m: Any, users_m: Any,
+                 links: Sequence[tuple[Any, Any, bool]], *, timestamp_ns: int = 0,
+                 frame_id: str = "world", include_static: bool = True,
+                 ris_normal: Any = None, **sizes: float) -> dict[str, Any]:
+    """SceneUpdate dict of ONE env: :func:`static_entities` (unless ``include_static`` is
+    False: they persist in Foxglove once sent) followed by :func:`dynamic_entities`."""
+    entities = []
+    if include_static:
+        entities += static_entities(buildings_lo_hi, ris_corners_m, ris_normal,
+                                    timestamp_ns=timestamp_ns, frame_id=frame_id)
+    entities += dynamic_entities(uav_m, users_m, links, timestamp_ns=timestamp_ns,
+                                 frame_id=frame_id, **sizes)
+    return {"deletions": [], "entities": entities}
+
+
+def link_flags(telemetry: Any, env: int = 0) -> list[bool]:
+    """Per user of ``env``: is its UAV link LoS? From ``los["uav_user"]`` when the
+    simulator reports it, else whether the user meets R_min."""
+    los = getattr(telemetry, "los", None) or {}
+    flags = los.get("uav_user")
+    rows = flags if flags is not None else telemetry.satisfied
+    return [bool(v) for v in rows[env]]
+
+
+def telemetry_scene(telemetry: Any, *, timestamp_ns: int, env: int = 0,
+                    static: Sequence[Mapping[str, Any]] | None = None,
+                    frame_id: str = "world") -> dict[str, Any]:
+    """SceneUpdate of env ``env`` of a Telemetry message: ``static`` entities (e.g. from
+    :func:`static_entities`, or those of ``GET /runs/{id}/scene``) first, when given,
+    then the UAV, the users and their links."""
+    n = len(telemetry.uav_position_m)
+    if not 0 <= env < n:
+        raise ValueError(f"env must be in [0, {n}), got {env}")
+    uav = np.asarray(telemetry.uav_position_m[env], dtype=np.float64)
+    users = np.asarray(telemetry.user_positions_m[env], dtype=np.float64).reshape(-1, 2)
+    users3 = np.concatenate([users, np.zeros((users.shape[0], 1))], axis=1)
+    flags = link_flags(telemetry, env)
+    links = [(uav, users3[k], flags[k]) for k in range(users3.shape[0])]
+    entities = [dict(e) for e in static] if static else []
+    entities += dynamic_entities(uav, users3, links, timestamp_ns=timestamp_ns,
+                                 frame_id=frame_id)
+    return {"deletions": [], "entities": entities}
