@@ -20,9 +20,11 @@ from uavris_common.settings import Settings
 
 from . import __version__
 from .catalog import ConfigInvalid
+from .dashboard import mount_dashboard
 from .gateway import ApiOptions, Gateway
 from .limits import BodySizeLimit
 from .routes import episodes, events, health, runs, scenarios
+from .routes import replay, scene
 
 DESCRIPTION = """\
 REST gateway of the uavris digital twin: scenario configuration, run control (runs are
@@ -82,5 +84,9 @@ def create_app(settings: Settings | None = None, *, options: ApiOptions | None =
 
     for module in (health, scenarios, runs, episodes, events):
         app.include_router(module.router)
+    # The dashboard (issue 16): its two read-only routes and the page itself.
+    for module in (scene, replay):
+        app.include_router(module.router)
+    mount_dashboard(app)
     app.add_middleware(BodySizeLimit, max_body_bytes=options.max_body_bytes)
     return app

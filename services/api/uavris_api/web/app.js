@@ -1,0 +1,394 @@
+// The dashboard: a hash router over views. Every view is {name, tab?, match(path) -> params,
+// mount(root, params) -> unmount()}; it reads the gateway's public REST API and a run's
+// server-sent events and nothing else. A new view (e.g. the sweeps of issue #15, once
+// the gateway has them) is one more entry in VIEWS, with a tab if it is a top-level one.
+
+import { ApiError, get, getToken, post, setToken } from "./api.js";
+import { Curves } from "./curves.js";
+import { SceneView, frameFromTelemetry, layoutFromScene } from "./scene.js";
+
+const $ = (sel, root = document) => root.querySelector(sel);
+const TERMINAL = new Set(["completed", "failed", "stopped"]);
+
+// --- shared page furniture --------------------------------------------------------------
+
+function showError(err) {
+  const box = $("#error");
+  if (!err) {
+    box.hidden = true;
+    box.textContent = "";
+    return;
+  }
+  box.textContent = err instanceof ApiError ? err.message : String(err);
+  box.hidden = false;
+  if (err instanceof ApiError && err.status === 401) {
+    openTokenPanel("This gateway needs a token for starting and stopping runs.");
+  }
+}
+
+function openTokenPanel(why) {
+  const panel = $("#token-panel");
+  panel.hidden = false;
+  if (why) panel.dataset.reason = why;
+  $("#token-input").focus();
+}
+
+function setupToken() {
+  $("#token-button").addEventListener("click", () => {
+    const panel = $("#token-panel");
+    panel.hidden = !panel.hidden;
+  });
+  $("#token-form").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    setToken($("#token-input").value.trim());
+    $("#token-input").value = "";
+    $("#token-panel").hidden = true;
+    updateTokenButton();
+    showError(null);
+  });
+  $("#token-clear").addEventListener("click", () => {
+    setToken("");
+    updateTokenButton();
+  });
+  updateTokenButton();
+}
+
+function updateTokenButton() {
+  $("#token-button").textContent = getToken() ? "token ✓" : "token";
+}
+
+async function refreshHealth() {
+  try {
+    const h = await get("/health");
+    const nodes = h.nodes.map((n) => `${n.node_id}${n.state ? ` (${n.state})` : ""}`);
+    $("#health").textContent = `zenoh ${h.zenoh} · ${nodes.length ? nodes.join(", ") : "no nodes"}`;
+    $("#health").classList.toggle("warn", !h.run_control || !nodes.length);
+  } catch (err) {
+    $("#health").textContent = "gateway unreachable";
+    $("#health").classList.add("warn");
+  }
+}
+
+function every(ms, fn) {
+  // fn now, then every ms while the view lives; pauses while the tab is hidden
+  let stopped = false;
+  let timer = null;
+  const tick = async () => {
+    if (stopped) return;
+    if (!document.hidden) await fn();
+    if (!stopped) timer = setTimeout(tick, ms);
+  };
+  tick();
+  return () => { stopped = true; clearTimeout(timer); };
+}
+
+const fmt = (v, digits = 3) => (typeof v === "number" && Number.isFinite(v)
+  ? (Math.abs(v) >= 1000 ? v.toFixed(0) : v.toPrecision(digits)) : "–");
+
+function stepsPerS(run) {
+  const m = run.metrics || {};
+  return m.env_steps_per_s ?? m.run_env_steps_per_s;
+}
+
+function el(tag, attrs = {}, ...children) {
+  const node = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "dataset") Object.assign(node.dataset, v);
+    else if (k in node) node[k] = v;
+    else node.setAttribute(k, v);
+  }
+  for (const c of children) node.append(c instanceof Node ? c : String(c));
+  return node;
+}
+
+// --- runs: the table and the start form -------------------------------------------------
+
+async function stopRun(id) {
+  try {
+    await post(`/runs/${id}/stop`);
+    showError(null);
+  } catch (err) {
+    showError(err);
+  }
+}
+
+const runsView = {
+  name: "runs",
+  tab: "Runs",
+  match: (path) => (path === "" || path === "runs" ? {} : null),
+  mount(root) {
+    root.append($("#tpl-runs").content.cloneNode(true));
+    const form = $("#start-form", root);
+    const body = $("#runs-table tbody", root);
+
+    get("/scenarios").then((list) => {
+      const select = form.elements.scenario;
+      for (const s of list) {
+        select.append(el("option", { value: s.name, title: s.description },
+          `${s.name}${s.builtin ? "" : " (stored)"}`));
+      }
+    }).catch(showError);
+
+    form.addEventListener("submit", async (ev) => {
+      ev.preventDefault();
+      const f = form.elements;
+      const button = form.querySelector("button");
+      button.disabled = true;
+      try {
+        const run = await post("/runs", {
+          scenario: f.scenario.value, algorithm: f.algorithm.value,
+          episodes: Number(f.episodes.value), seed: Number(f.seed.value),
+          num_envs: Number(f.num_envs.value),
+        });
+        showError(null);
+        location.hash = `#/runs/${run.id}`;
+      } catch (err) {
+        showError(err);
+      } finally {
+        button.disabled = false;
+      }
+    });
+
+    const render = (runs) => {
+      body.replaceChildren(...runs.map((r) => {
+        const stop = el("button", { type: "button", disabled: TERMINAL.has(r.status) }, "Stop");
+        stop.addEventListener("click", () => stopRun(r.id));
+        const bar = el("progress", { max: 1, value: r.progress.fraction });
+        return el("tr", { dataset: { run: r.id, status: r.status } },
+          el("td", {}, el("a", { href: `#/runs/${r.id}` }, r.id)),
+          el("td", {}, el("span", { className: `badge ${r.status}` }, r.status)),
+          el("td", {}, r.algorithm), el("td", {}, r.scenario),
+          el("td", {}, bar, ` ${r.progress.episode}/${r.progress.episodes}`),
+          el("td", {}, fmt(stepsPerS(r))),
+          el("td", {}, new Date(r.created_at).toLocaleString()),
+          el("td", {}, stop));
+      }));
+      $("#runs-empty", root).hidden = runs.length > 0;
+    };
+    return every(2000, async () => {
+      try {
+        render((await get("/runs?limit=50")).runs);
+      } catch (err) {
+        showError(err);
+      }
+    });
+  },
+};
+
+// --- one run: live scene, curves, episodes ------------------------------------------------
+
+const runView = {
+  name: "run",
+  match: (path) => {
+    const m = /^runs\/([A-Za-z0-9][A-Za-z0-9_-]{0,63})$/.exec(path);
+    return m ? { id: m[1] } : null;
+  },
+  mount(root, { id }) {
+    root.append($("#tpl-run").content.cloneNode(true));
+    let closed = false;
+    let events = null;
+    let view = null;
+    let episodesDone = -1;
+    let refreshTimer = null;
+    const curves = new Curves($("#curves", root));
+    $("#run-title", root).textContent = id;
+    $("#run-stop", root).addEventListener("click", () => stopRun(id));
+
+    const showRun = (run) => {
+      $("#run-status", root).textContent = run.status;
+      $("#run-status", root).className = `badge ${run.status}`;
+      root.dataset.status = run.status;
+      $("#run-progress", root).textContent = `${run.algorithm} on ${run.scenario} · episode ` +
+        `${run.progress.episode}/${run.progress.episodes} · ${fmt(stepsPerS(run))} env-steps/s`;
+      $("#run-bar", root).value = run.progress.fraction;
+      $("#run-stop", root).disabled = TERMINAL.has(run.status);
+      const reason = $("#run-reason", root);
+      reason.hidden = !run.reason;
+      reason.textContent = run.reason || "";
+      if (run.progress.episode !== episodesDone) {
+        episodesDone = run.progress.episode;
+        scheduleRefresh();
+      }
+    };
+
+    const refresh = async () => {
+      const [metrics, episodes] = await Promise.all([
+        get(`/runs/${id}/metrics`), get(`/runs/${id}/episodes`)]);
+      if (closed) return;
+      curves.update(metrics.rows);
+      const tbody = $("#episodes-table tbody", root);
+      tbody.replaceChildren(...episodes.episodes.slice().reverse().map((e) => el("tr", {},
+        el("td", {}, e.index), el("td", {}, e.steps), el("td", {}, fmt(e.reward)),
+        el("td", {}, fmt(e.energy_j)),
+        el("td", {}, el("a", { href: `/runs/${id}/episodes/${e.index}`, download: "" },
+          `${(e.bytes / 1024).toFixed(1)} KiB`)),
+        el("td", {}, el("a", { href: `#/runs/${id}/replay/${e.index}`,
+          dataset: { replay: e.index } }, "replay")))));
+      $("#episodes-empty", root).hidden = episodes.total > 0;
+    };
+    // A finished run: its last finished episode's final slot, from the MCAP file.
+    const showLastEpisode = async (v) => {
+      const list = await get(`/runs/${id}/episodes?offset=0&limit=10000`);
+      const last = list.episodes[list.episodes.length - 1];
+      if (!last) {
+        v.placeholder = "the run is over and logged no episode";
+        v.request();
+        return;
+      }
+      const file = await get(`/runs/${id}/episodes/${last.index}/messages?topic=/telemetry&limit=20000`);
+      const frames = file.messages.map((m) => frameFromTelemetry(m.data));
+      if (!frames.length || closed) return;
+      v.show(frames[frames.length - 1], frames.map((f) => f.uav));
+      $("#scene-caption", root).textContent += ` · end of episode ${last.index}`;
+    };
+    // At most one metrics/episodes refetch per second, whatever the event rate.
+    const scheduleRefresh = () => {
+      if (refreshTimer) return;
+      refreshTimer = setTimeout(() => {
+        refreshTimer = null;
+        if (!closed) refresh().catch(showError);
+      }, 300);
+    };
+
+    (async () => {
+      try {
+        const [run, scene] = await Promise.all([get(`/runs/${id}`), get(`/runs/${id}/scene`)]);
+        if (closed) return;
+        $("#run-config", root).textContent = JSON.stringify(run.scenario_config, null, 2);
+        view = new SceneView($("#map", root), $("#rates", root), run.scenario_config.area);
+        view.setLayout(layoutFromScene(scene));
+        const nb = view.layout.buildings.length;
+        $("#scene-caption", root).textContent =
+          `${run.scenario_config.channel.mode}${nb ? `, ${nb} buildings` : ""}`;
+        showRun(run);
+        if (TERMINAL.has(run.status)) {
+          await showLastEpisode(view);
+          return;
+        }
+        events = new EventSource(`/runs/${id}/events`);
+        const onRun = (ev) => showRun(JSON.parse(ev.data));
+        events.addEventListener("run", onRun);
+        events.addEventListener("end", (ev) => {
+          onRun(ev);
+          events.close(); // the stream is over; EventSource would reconnect otherwise
+          scheduleRefresh();
+        });
+        events.addEventListener("telemetry", (ev) => view.show(frameFromTelemetry(JSON.parse(ev.data))));
+      } catch (err) {
+        showError(err);
+      }
+    })();
+    return () => {
+      closed = true;
+      if (events) events.close();
+      clearTimeout(refreshTimer);
+      curves.destroy();
+    };
+  },
+};
+
+// --- replay of a finished episode (its MCAP file, decoded by the gateway) ---------------
+
+const replayView = {
+  name: "replay",
+  match: (path) => {
+    const m = /^runs\/([A-Za-z0-9][A-Za-z0-9_-]{0,63})\/replay\/(\d{1,9})$/.exec(path);
+    return m ? { id: m[1], index: Number(m[2]) } : null;
+  },
+  mount(root, { id, index }) {
+    root.append($("#tpl-replay").content.cloneNode(true));
+    let timer = null;
+    $("#replay-title", root).textContent = `${id}, episode ${index}`;
+    $("#replay-back", root).href = `#/runs/${id}`;
+    (async () => {
+      try {
+        const [run, file] = await Promise.all([get(`/runs/${id}`),
+          get(`/runs/${id}/episodes/${index}/messages?topic=/telemetry&topic=/scene&limit=20000`)]);
+        const frames = file.messages.filter((m) => m.topic === "/telemetry")
+          .map((m) => frameFromTelemetry(m.data));
+        const first = file.messages.find((m) => m.topic === "/scene" &&
+          m.data.entities.some((e) => e.id === "buildings"));
+        const view = new SceneView($("#map", root), $("#rates", root), run.scenario_config.area);
+        view.setLayout(layoutFromScene(first ? first.data : null));
+        const slider = $("#replay-slider", root);
+        slider.max = String(Math.max(0, frames.length - 1));
+        const show = (k) => {
+          const f = frames[k];
+          if (!f) return;
+          view.show(f, frames.slice(0, k + 1).map((x) => x.uav));
+          $("#replay-step", root).textContent = `slot ${f.step} of ${frames.length - 1}`;
+          $("#replay-info", root).textContent = `propulsion ${fmt(f.power)} W · radiated ` +
+            `${fmt(f.txPower)} W · reward ${fmt(f.reward)} · ` +
+            `${f.satisfied.filter(Boolean).length}/${f.satisfied.length} users at R_min`;
+          root.dataset.slot = String(f.step);
+        };
+        slider.addEventListener("input", () => show(Number(slider.value)));
+        $("#replay-play", root).addEventListener("click", (ev) => {
+          if (timer) {
+            clearInterval(timer); timer = null; ev.target.textContent = "Play";
+            return;
+          }
+          ev.target.textContent = "Pause";
+          if (Number(slider.value) >= frames.length - 1) slider.value = "0";
+          timer = setInterval(() => {
+            const k = Number(slider.value) + 1;
+            if (k >= frames.length) {
+              clearInterval(timer); timer = null; ev.target.textContent = "Play";
+              return;
+            }
+            slider.value = String(k);
+            show(k);
+          }, 250);
+        });
+        root.dataset.frames = String(frames.length);
+        show(0);
+      } catch (err) {
+        showError(err);
+      }
+    })();
+    return () => clearInterval(timer);
+  },
+};
+
+// --- router ------------------------------------------------------------------------------
+
+// Order matters: the first view whose match() accepts the path is shown.
+const VIEWS = [runsView, runView, replayView];
+let unmount = null;
+
+function route() {
+  const path = location.hash.replace(/^#\/?/, "").replace(/\/$/, "");
+  const root = $("#view");
+  if (unmount) unmount();
+  unmount = null;
+  root.replaceChildren();
+  delete root.dataset.status;
+  for (const view of VIEWS) {
+    const params = view.match(path);
+    if (params) {
+      root.dataset.view = view.name;
+      unmount = view.mount(root, params) || null;
+      break;
+    }
+  }
+  if (!unmount && !root.childElementCount) root.append(el("p", {}, "Nothing here: ",
+    el("a", { href: "#/runs" }, "back to the runs")));
+  for (const a of document.querySelectorAll("#tabs a")) {
+    a.classList.toggle("active", a.dataset.path === (path.split("/")[0] || "runs"));
+  }
+}
+
+function main() {
+  const tabs = $("#tabs");
+  for (const view of VIEWS) {
+    if (!view.tab) continue;
+    const path = view.tab.toLowerCase();
+    tabs.append(el("a", { href: `#/${path}`, dataset: { path } }, view.tab));
+  }
+  setupToken();
+  every(5000, refreshHealth);
+  window.addEventListener("hashchange", route);
+  route();
+}
+
+main();

@@ -1,0 +1,67 @@
+// Learning curves from GET /runs/{id}/metrics: one small uPlot chart per quantity, one
+// point per finished episode. Charts are rebuilt only from new rows (setData), never
+// per telemetry event.
+
+/* global uPlot */
+
+export const CURVES = [
+  { key: "reward", alt: "episode_reward", label: "return (reward per episode)" },
+  { key: "energy_j", label: "energy per episode (J)" },
+  { key: "satisfied_fraction", label: "satisfied fraction" },
+  { key: "loss", label: "loss" },
+  { key: "lr", label: "learning rate" },
+  { key: "epsilon", label: "ε (exploration)" },
+];
+
+export class Curves {
+  constructor(container) {
+    this.container = container;
+    this.charts = new Map();
+    this.rows = 0;
+  }
+
+  _chart(curve) {
+    let entry = this.charts.get(curve.key);
+    if (entry) return entry;
+    const box = document.createElement("div");
+    box.className = "curve";
+    box.id = `curve-${curve.key}`;
+    box.dataset.testid = `curve-${curve.key}`;
+    box.dataset.points = "0";
+    this.container.appendChild(box);
+    const width = Math.max(220, Math.floor(this.container.clientWidth / 2) - 12);
+    const plot = new uPlot({
+      title: curve.label, width, height: 150, legend: { show: false },
+      scales: { x: { time: false } },
+      axes: [{ label: "episode", size: 30, labelSize: 14 }, { size: 52 }],
+      series: [{}, { stroke: "#2f63e6", width: 1.5, points: { size: 4 } }],
+    }, [[], []], box);
+    entry = { box, plot };
+    this.charts.set(curve.key, entry);
+    return entry;
+  }
+
+  /** rows: [{episode, metrics}] of the whole run, oldest first. */
+  update(rows) {
+    this.rows = rows.length;
+    for (const curve of CURVES) {
+      const xs = [], ys = [];
+      for (const row of rows) {
+        const v = row.metrics[curve.key] ?? (curve.alt ? row.metrics[curve.alt] : undefined);
+        if (typeof v === "number" && Number.isFinite(v)) {
+          xs.push(row.episode);
+          ys.push(v);
+        }
+      }
+      if (!xs.length && !this.charts.has(curve.key)) continue; // e.g. no loss for "random"
+      const { box, plot } = this._chart(curve);
+      plot.setData([xs, ys]);
+      box.dataset.points = String(xs.length);
+    }
+  }
+
+  destroy() {
+    for (const { plot } of this.charts.values()) plot.destroy();
+    this.charts.clear();
+  }
+}
