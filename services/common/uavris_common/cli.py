@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("uavris_agent.node:main", "run an agent node"),
     "api": ("uavris_api.__main__:main", "run the FastAPI gateway"),
     "router": ("uavris_common.launcher:router_main", "run an embedded Zenoh router"),
+    "foxglove": ("uavris_common.foxglove_bridge:main",
+                 "serve live telemetry to Foxglove/Lichtblick (ws://127.0.0.1:8765)"),
     "run": ("uavris_common.launcher:run_main", "start a run on the live nodes"),
     "up": ("uavris_common.launcher:up_main", "start the whole twin on this machine"),
     "scenarios": ("uavris_common.cli:scenarios_main", "list packaged scenarios"),

@@ -401,6 +401,8 @@ def up_main(argv: list[str]) -> int:
     _add_run_args(parser, defaults=True)
     parser.add_argument("--router", default=DEFAULT_ROUTER, help="router endpoint")
     parser.add_argument("--no-api", action="store_true", help="do not start the API")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="also serve live telemetry to Foxglove (uavris foxglove)")
     parser.add_argument("--no-run", action="store_true", help="start the twin, run nothing")
     parser.add_argument("--exit-when-done", action="store_true",
                         help="stop everything when the run ends (default when no API runs)")
@@ -442,6 +444,9 @@ def up_main(argv: list[str]) -> int:
         elif not args.no_api:
             print("uavris up: no API (uavris_api.__main__ not importable); running without",
                   file=sys.stderr)
+        if args.foxglove:
+            children.append(Child("foxglove", [py, "-m", "uavris_common.cli", "foxglove"], env,
+                                   logs / "foxglove.log"))
         from .control import ControlError, RunController, open_bus
 
         bus = open_bus(Settings(zenoh_mode="client", zenoh_connect=[args.router],
@@ -463,7 +468,11 @@ def up_main(argv: list[str]) -> int:
         print(f"twin up: {names}; logs in {logs}", file=sys.stderr)
         api = any(c.name == "api" for c in children)
         if api:
-            print(f"API: http://{settings.api_host}:{settings.api_port}", file=sys.stderr)
+            print(f"API: http://{settings.api_host}:{settings.api_port}  (dashboard: open "
+                  f"it in a browser)", file=sys.stderr)
+        if args.foxglove:
+            print("Foxglove: open connection ws://127.0.0.1:8765 (docs/telemetry.md)",
+                  file=sys.stderr)
         if request is not None:
             try:
                 assignment = controller.start_run(request)
