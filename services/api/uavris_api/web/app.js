@@ -308,7 +308,9 @@ const replayView = {
           .map((m) => frameFromTelemetry(m.data));
         const first = file.messages.find((m) => m.topic === "/scene" &&
           m.data.entities.some((e) => e.id === "buildings"));
-        const view = new SceneView($("#map", root), $("#rates", root), run.scenario_config.area);
+        // no throttle: a frame per slider move
+        const view = new SceneView($("#map", root), $("#rates", root), run.scenario_config.area,
+          { minIntervalMs: 0 });
         view.setLayout(layoutFromScene(first ? first.data : null));
         const slider = $("#replay-slider", root);
         slider.max = String(Math.max(0, frames.length - 1));

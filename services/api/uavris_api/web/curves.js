@@ -33,7 +33,9 @@ export class Curves {
     const plot = new uPlot({
       title: curve.label, width, height: 150, legend: { show: false },
       scales: { x: { time: false } },
-      axes: [{ label: "episode", size: 30, labelSize: 14 }, { size: 52 }],
+      // 4 significant digits: uPlot's default shows a slowly decaying rate as "0.1, 0.1"
+      axes: [{ label: "episode", size: 30, labelSize: 14 },
+        { size: 56, values: (_u, splits) => splits.map((v) => String(+v.toPrecision(4))) }],
       series: [{}, { stroke: "#2f63e6", width: 1.5, points: { size: 4 } }],
     }, [[], []], box);
     entry = { box, plot };

@@ -2,8 +2,11 @@
 //
 // Static: a foxglove.SceneUpdate from GET /runs/{id}/scene (cubes = buildings, the RIS
 // triangles and its arrow). Dynamic: Telemetry messages (SSE live, or an MCAP episode's
-// /telemetry in replay): env 0's UAV, users, LoS flags and rates. Drawing is coalesced
-// to one animation frame however fast telemetry arrives.
+// /telemetry in replay): env 0's UAV, users, LoS flags and rates. Live drawing is
+// throttled to ``minIntervalMs`` (4 frames/s) however fast telemetry arrives, and the
+// static layer (area, grid, buildings, RIS) is drawn once into an offscreen canvas and
+// copied: an open dashboard must not take CPU from the training it shows
+// (benchmarks/bench_dashboard.py).
 
 const COLORS = {
   area: "#f7f8fa", grid: "#e3e6ea", building: "#9aa0ab", ris: "#c9a400",
@@ -72,19 +75,23 @@ export function frameFromTelemetry(t) {
 
 export class SceneView {
   /** area: {x_min_m, x_max_m, y_min_m, y_max_m} of the scenario. */
-  constructor(mapCanvas, ratesCanvas, area) {
+  constructor(mapCanvas, ratesCanvas, area, { minIntervalMs = 250 } = {}) {
     this.map = mapCanvas;
     this.rates = ratesCanvas;
     this.area = area;
+    this.minIntervalMs = minIntervalMs;
     this.layout = { buildings: [], ris: null };
     this.frame = null;
     this.trail = [];
     this.framesDrawn = 0;
     this._pending = false;
+    this._lastDraw = -Infinity;
+    this._static = null; // {canvas, key}
   }
 
   setLayout(layout) {
     this.layout = layout;
+    this._static = null;
     this.request();
   }
 
@@ -105,10 +112,14 @@ export class SceneView {
   request() {
     if (this._pending) return;
     this._pending = true;
-    requestAnimationFrame(() => {
+    const wait = Math.max(0, this._lastDraw + this.minIntervalMs - performance.now());
+    const go = () => requestAnimationFrame(() => {
       this._pending = false;
+      this._lastDraw = performance.now();
       this.draw();
     });
+    if (wait > 0) setTimeout(go, wait);
+    else go();
   }
 
   draw() {
@@ -116,8 +127,7 @@ export class SceneView {
     this.drawRates();
   }
 
-  drawMap() {
-    const { ctx, w, h } = setupCanvas(this.map);
+  _geometry(w, h) {
     const a = this.area;
     const pad = 18;
     const spanX = a.x_max_m - a.x_min_m;
@@ -125,9 +135,24 @@ export class SceneView {
     const s = Math.min((w - 2 * pad) / spanX, (h - 2 * pad) / spanY);
     const ox = (w - s * spanX) / 2;
     const oy = (h - s * spanY) / 2;
-    const X = (x) => ox + (x - a.x_min_m) * s;
-    const Y = (y) => h - oy - (y - a.y_min_m) * s; // north up
-    ctx.clearRect(0, 0, w, h);
+    return {
+      s, spanX, spanY,
+      X: (x) => ox + (x - a.x_min_m) * s,
+      Y: (y) => h - oy - (y - a.y_min_m) * s, // north up
+    };
+  }
+
+  _staticLayer(w, h) {
+    const ratio = window.devicePixelRatio || 1;
+    const key = `${w}x${h}@${ratio}`;
+    if (this._static && this._static.key === key) return this._static.canvas;
+    const canvas = document.createElement("canvas");
+    canvas.width = Math.round(w * ratio);
+    canvas.height = Math.round(h * ratio);
+    const ctx = canvas.getContext("2d");
+    ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+    const a = this.area;
+    const { s, spanX, spanY, X, Y } = this._geometry(w, h);
     ctx.fillStyle = COLORS.area;
     ctx.fillRect(X(a.x_min_m), Y(a.y_max_m), spanX * s, spanY * s);
     ctx.strokeStyle = COLORS.grid;
@@ -182,6 +207,16 @@ export class SceneView {
       ctx.fillText("RIS", X(ris.centre.x) + 6, Y(ris.centre.y) - 6);
     }
 
+    this._static = { canvas, key };
+    return canvas;
+  }
+
+  drawMap() {
+    const { ctx, w, h } = setupCanvas(this.map);
+    const { X, Y } = this._geometry(w, h);
+    ctx.clearRect(0, 0, w, h);
+    ctx.drawImage(this._staticLayer(w, h), 0, 0, w, h);
+    ctx.font = "11px sans-serif";
     const f = this.frame;
     if (!f) {
       ctx.fillStyle = COLORS.text;
@@ -257,7 +292,10 @@ export class SceneView {
     ctx.lineWidth = 1.5;
     ctx.beginPath(); ctx.moveTo(left, Yr(rmin)); ctx.lineTo(w - right, Yr(rmin)); ctx.stroke();
     ctx.setLineDash([]);
-    ctx.fillText(`R_min ${rmin.toFixed(2)}`, w - right - 80, Yr(rmin) - 4);
+    ctx.fillStyle = "rgba(255, 255, 255, 0.85)";
+    ctx.fillRect(w - right - 84, Yr(rmin) - 16, 82, 13);
+    ctx.fillStyle = COLORS.text;
+    ctx.fillText(`R_min ${rmin.toFixed(2)}`, w - right - 80, Yr(rmin) - 5);
     this.rates.dataset.users = String(n);
   }
 }
