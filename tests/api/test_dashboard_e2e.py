@@ -4,8 +4,8 @@ Router, sim, agent, gateway (uvicorn) and ``uavris foxglove`` run as OS processe
 127.0.0.1 (free ports, multicast scouting off). The page is driven by Playwright in
 Debian's headless Chromium (``/usr/bin/chromium``; ``.ci/run`` installs it); every
 console error or uncaught page error fails the test. A screenshot of each view is
-written under the test's tmp dir; with ``UAVRIS_UPDATE_SCREENSHOTS=1`` the run view is
-also copied to ``docs/img/dashboard.png`` (the README's picture).
+written under the test's tmp dir; with ``UAVRIS_UPDATE_SCREENSHOTS=1`` the top of the
+run view is also copied to ``docs/img/dashboard.png`` (the README's picture).
 """
 
 from __future__ import annotations
@@ -171,9 +171,10 @@ def test_dashboard_start_watch_stop_replay(twin, browser, tmp_path):
     assert "buildings" in page.text_content("#scene-caption")
     page.wait_for_selector("#episodes-table a[data-replay]")
     page.screenshot(path=str(tmp_path / "run.png"), full_page=True)
+    page.screenshot(path=str(tmp_path / "run-top.png"))  # the viewport: scene and curves
     if os.environ.get("UAVRIS_UPDATE_SCREENSHOTS") == "1":
         README_SHOT.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(tmp_path / "run.png", README_SHOT)
+        shutil.copyfile(tmp_path / "run-top.png", README_SHOT)
 
     # The runs table lists it as running, with its env-steps/s.
     page.click("#tabs a[data-path=runs]")

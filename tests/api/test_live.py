@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import threading
+import time
 
 import pytest
 from uavris_common import topics
@@ -142,3 +143,30 @@ def test_sse_client_limit(settings):
         with c.stream("GET", f"/runs/{rid}/events") as r:
             Events(r).read(until="run", limit=1)
             assert c.get(f"/runs/{rid}/events").status_code == 503
+
+
+def test_sse_telemetry_thinned_to_a_rate_keeps_the_newest(settings, twin):
+    """``?telemetry_hz=``: one client's telemetry at most that often, the newest kept;
+    other events are untouched. 200 samples in two bursts a gap apart."""
+    with client_for(settings, bus=twin.gateway_bus) as c:
+        rid = c.post("/runs", json=SMALL).json()["id"]
+        pub = InMemoryBus(twin.network)
+        with c.stream("GET", f"/runs/{rid}/events", params={"telemetry_hz": 2}) as r:
+            ev = Events(r)
+            ev.read(until="run", limit=1)
+            t0 = time.monotonic()
+            got = []
+            for burst in range(2):
+                for i in range(100):
+                    pub.publish(topics.telemetry(rid),
+                                json.dumps({"step": 100 * burst + i}).encode(),
+                                reliable_block=False)
+                events = ev.read(until="telemetry")
+                while events[-1][0] != "telemetry" or events[-1][1]["step"] != 100 * burst + 99:
+                    events += ev.read(until="telemetry")
+                got += [d["step"] for n, d in events if n == "telemetry"]
+            elapsed = time.monotonic() - t0
+        # The newest of each burst arrives; at 2 per second, few others can.
+        assert got[-1] == 199 and 99 in got and got == sorted(got)
+        assert len(got) <= 2 * elapsed + 2, (got, elapsed)
+        assert c.get(f"/runs/{rid}/events", params={"telemetry_hz": 0}).status_code == 422

@@ -10,17 +10,20 @@ Events (``event:`` name, ``data:`` JSON):
 * ``end`` - the run is completed, failed or stopped (the ``Run`` body); the stream ends.
 
 Each client has a bounded queue (``ApiOptions.sse_queue_size``): a slow reader loses
-its oldest events, it never slows the run or the other clients.
+its oldest events, it never slows the run or the other clients. ``?telemetry_hz=``
+thins this client's telemetry to at most that rate, the newest kept: a browser pays a
+few ms of CPU per event it receives, and a live map needs only a few frames a second.
 """
 
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import AsyncIterator
 from typing import Annotated
 
 import anyio
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Query
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from ..deps import GatewayDep, RunDep
@@ -49,9 +52,14 @@ async def live_queue(run: RunDep, gw: GatewayDep) -> AsyncIterator[ClientQueue]:
             summary="Live status and telemetry of a run (server-sent events)",
             responses=as_json(responses(NOT_FOUND, INVALID, UNAVAILABLE)))
 async def run_events(run: RunDep, gw: GatewayDep,
-                     q: Annotated[ClientQueue, Depends(live_queue)]
+                     q: Annotated[ClientQueue, Depends(live_queue)],
+                     telemetry_hz: Annotated[float | None, Query(
+                         gt=0, le=1000, description="At most this many telemetry events "
+                         "per second (the newest kept); all when absent.")] = None,
                      ) -> AsyncIterator[ServerSentEvent]:
     reported_drops = 0
+    tel_gap_s = 1.0 / telemetry_hz if telemetry_hz else 0.0
+    tel_sent, tel_held = -float("inf"), None
     try:
         # Subscribed first, then the snapshot: nothing that changes after it is missed.
         current = await anyio.to_thread.run_sync(gw.store.get_run, run.id)
@@ -70,9 +78,17 @@ async def run_events(run: RunDep, gw: GatewayDep,
                 yield ServerSentEvent(event="dropped", raw_data=json.dumps({"dropped": dropped}))
             ended = None
             for event, data in batch:
+                if event == "telemetry" and tel_gap_s:
+                    tel_held = data  # thinned: sent below once the gap has passed
+                    continue
                 yield ServerSentEvent(event=event, raw_data=data)
                 if event == "run" and json.loads(data).get("status") in TERMINAL:
                     ended = data
+            if tel_held is not None and (ended is not None
+                                         or time.monotonic() - tel_sent >= tel_gap_s):
+                tel_sent = time.monotonic()
+                yield ServerSentEvent(event="telemetry", raw_data=tel_held)
+                tel_held = None
             if ended is None and not batch:
                 # Quiet: re-check the store (the run may have changed with no event for
                 # this client, e.g. through another gateway worker).

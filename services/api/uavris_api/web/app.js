@@ -189,6 +189,7 @@ const runView = {
     let events = null;
     let view = null;
     let episodesDone = -1;
+    let episodesTotal = 0;
     let refreshTimer = null;
     const curves = new Curves($("#curves", root));
     $("#run-title", root).textContent = id;
@@ -212,12 +213,14 @@ const runView = {
     };
 
     const refresh = async () => {
-      const [metrics, episodes] = await Promise.all([
-        get(`/runs/${id}/metrics`), get(`/runs/${id}/episodes`)]);
+      // the newest 50 episode files only: the table is for downloads and replays
+      const [metrics, episodes] = await Promise.all([get(`/runs/${id}/metrics`),
+        get(`/runs/${id}/episodes?offset=${Math.max(0, episodesTotal - 50)}&limit=100`)]);
+      episodesTotal = episodes.total;
       if (closed) return;
       curves.update(metrics.rows);
       const tbody = $("#episodes-table tbody", root);
-      tbody.replaceChildren(...episodes.episodes.slice().reverse().map((e) => el("tr", {},
+      tbody.replaceChildren(...episodes.episodes.slice(-50).reverse().map((e) => el("tr", {},
         el("td", {}, e.index), el("td", {}, e.steps), el("td", {}, fmt(e.reward)),
         el("td", {}, fmt(e.energy_j)),
         el("td", {}, el("a", { href: `/runs/${id}/episodes/${e.index}`, download: "" },
@@ -241,13 +244,17 @@ const runView = {
       v.show(frames[frames.length - 1], frames.map((f) => f.uav));
       $("#scene-caption", root).textContent += ` · end of episode ${last.index}`;
     };
-    // At most one metrics/episodes refetch per second, whatever the event rate.
+    // Curves and episodes refetched when an episode finishes, at most every 5 s: on a
+    // fast run episodes end every second or two, and each refetch redraws every chart.
+    let lastRefresh = -Infinity;
     const scheduleRefresh = () => {
       if (refreshTimer) return;
+      const wait = Math.max(300, lastRefresh + 5000 - performance.now());
       refreshTimer = setTimeout(() => {
         refreshTimer = null;
+        lastRefresh = performance.now();
         if (!closed) refresh().catch(showError);
-      }, 300);
+      }, wait);
     };
 
     (async () => {
@@ -265,7 +272,9 @@ const runView = {
           await showLastEpisode(view);
           return;
         }
-        events = new EventSource(`/runs/${id}/events`);
+        // 3 telemetry events/s are plenty for a map redrawn twice a second; each event
+        // costs the browser a few ms (bench_dashboard.py)
+        events = new EventSource(`/runs/${id}/events?telemetry_hz=3`);
         const onRun = (ev) => showRun(JSON.parse(ev.data));
         events.addEventListener("run", onRun);
         events.addEventListener("end", (ev) => {

@@ -3,7 +3,7 @@
 // Static: a foxglove.SceneUpdate from GET /runs/{id}/scene (cubes = buildings, the RIS
 // triangles and its arrow). Dynamic: Telemetry messages (SSE live, or an MCAP episode's
 // /telemetry in replay): env 0's UAV, users, LoS flags and rates. Live drawing is
-// throttled to ``minIntervalMs`` (4 frames/s) however fast telemetry arrives, and the
+// throttled to ``minIntervalMs`` (2 frames/s) however fast telemetry arrives, and the
 // static layer (area, grid, buildings, RIS) is drawn once into an offscreen canvas and
 // copied: an open dashboard must not take CPU from the training it shows
 // (benchmarks/bench_dashboard.py).
@@ -75,7 +75,7 @@ export function frameFromTelemetry(t) {
 
 export class SceneView {
   /** area: {x_min_m, x_max_m, y_min_m, y_max_m} of the scenario. */
-  constructor(mapCanvas, ratesCanvas, area, { minIntervalMs = 250 } = {}) {
+  constructor(mapCanvas, ratesCanvas, area, { minIntervalMs = 500 } = {}) {
     this.map = mapCanvas;
     this.rates = ratesCanvas;
     this.area = area;
@@ -252,7 +252,10 @@ export class SceneView {
     ctx.beginPath(); ctx.arc(X(f.uav[0]), Y(f.uav[1]), 7, 0, 2 * Math.PI); ctx.fill();
     ctx.fillStyle = COLORS.text;
     ctx.font = "11px sans-serif";
-    ctx.fillText(`UAV ${f.uav[2].toFixed(0)} m`, X(f.uav[0]) + 9, Y(f.uav[1]) - 8);
+    const label = `UAV ${f.uav[2].toFixed(0)} m`;
+    const lx = X(f.uav[0]) + 9 + ctx.measureText(label).width > w
+      ? X(f.uav[0]) - 9 - ctx.measureText(label).width : X(f.uav[0]) + 9;
+    ctx.fillText(label, lx, Y(f.uav[1]) - 8);
     this.framesDrawn += 1;
     this.map.dataset.frames = String(this.framesDrawn);
     this.map.dataset.uav = f.uav.map((v) => v.toFixed(1)).join(",");
