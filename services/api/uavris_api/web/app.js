@@ -214,8 +214,14 @@ const runView = {
 
     const refresh = async () => {
       // the newest 50 episode files only: the table is for downloads and replays
-      const [metrics, episodes] = await Promise.all([get(`/runs/${id}/metrics`),
-        get(`/runs/${id}/episodes?offset=${Math.max(0, episodesTotal - 50)}&limit=100`)]);
+      const page = () => get(`/runs/${id}/episodes?offset=${Math.max(0, episodesTotal - 50)}` +
+        "&limit=100");
+      const [metrics, first] = await Promise.all([get(`/runs/${id}/metrics`), page()]);
+      let episodes = first;
+      if (episodes.total > episodes.offset + episodes.episodes.length) {
+        episodesTotal = episodes.total; // more than one page behind: fetch the newest
+        episodes = await page();
+      }
       episodesTotal = episodes.total;
       if (closed) return;
       curves.update(metrics.rows);
@@ -231,7 +237,8 @@ const runView = {
     };
     // A finished run: its last finished episode's final slot, from the MCAP file.
     const showLastEpisode = async (v) => {
-      const list = await get(`/runs/${id}/episodes?offset=0&limit=10000`);
+      const { total } = await get(`/runs/${id}/episodes?limit=1`);
+      const list = await get(`/runs/${id}/episodes?offset=${Math.max(0, total - 1)}&limit=1`);
       const last = list.episodes[list.episodes.length - 1];
       if (!last) {
         v.placeholder = "the run is over and logged no episode";
