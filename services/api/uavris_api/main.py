@@ -10,8 +10,9 @@ from __future__ import annotations
 
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
@@ -20,6 +21,7 @@ from uavris_common.settings import Settings
 
 from . import __version__
 from .catalog import ConfigInvalid
+from .finite import jsonable_errors, reject_non_finite
 from .gateway import ApiOptions, Gateway
 from .limits import BodySizeLimit
 from .routes import episodes, events, health, runs, scenarios
@@ -63,8 +65,14 @@ def create_app(settings: Settings | None = None, *, options: ApiOptions | None =
         finally:
             await gw.close()
 
+    # reject_non_finite on every route: NaN / Infinity in a body is a 422 naming the field.
     app = FastAPI(title="uavris-twin gateway", version=__version__, description=DESCRIPTION,
-                  lifespan=lifespan)
+                  lifespan=lifespan, dependencies=[Depends(reject_non_finite)])
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler echoes the input, which cannot be sent when it is NaN.
+        return JSONResponse(status_code=422, content={"detail": jsonable_errors(exc.errors())})
 
     @app.exception_handler(ConfigInvalid)
     async def _config_invalid(_request: Request, exc: ConfigInvalid) -> JSONResponse:
