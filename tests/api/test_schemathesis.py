@@ -87,8 +87,12 @@ def test_api_contract(case):
     # Scenario bodies also pass physics rules no schema can state (NOMA needs an even
     # number of users, the UMi-AV channel an altitude in (22.5, 300] m, ...): a schema-
     # valid config may rightly get 422, so "positive data is accepted" does not apply.
-    excluded = [positive_data_acceptance] if case.operation.path.startswith("/scenarios") \
-        and case.method in ("POST", "PUT") else []
+    # Run options likewise follow the algorithm's own config model, with rules across
+    # fields (lr_floor <= lr0, 'lr' or 'lr0', the schedule an algorithm fixes) and keys
+    # that depend on the algorithm: the schema can only say "an object".
+    excluded = [positive_data_acceptance] if (
+        case.operation.path.startswith("/scenarios") and case.method in ("POST", "PUT")
+        or case.operation.path == "/runs" and case.method == "POST") else []
     response = case.call_and_validate(headers=AUTH, excluded_checks=excluded)
     CASES["n"] += 1
     CASES["by_status"][response.status_code] = CASES["by_status"].get(response.status_code, 0) + 1

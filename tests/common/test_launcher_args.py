@@ -6,12 +6,14 @@ import json
 import pytest
 
 from uavris_common.launcher import (
+    UsageError,
     _add_run_args,
     _endpoint_port,
     _saved_request,
     build_request,
     node_env,
     port_free,
+    run_main,
     up_main,
 )
 from uavris_common.settings import run_dir
@@ -107,3 +109,19 @@ def test_up_starts_the_nodes_as_peers_on_their_own_loopback_port():
         assert node["UAVRIS_ZENOH_MODE"] == "peer"
         assert node["UAVRIS_ZENOH_LISTEN"] == "tcp/127.0.0.1:0"
         assert node["UAVRIS_ZENOH_CONNECT"] == "tcp/127.0.0.1:7447"  # still to the router
+
+
+@pytest.mark.parametrize("opt, name", [("hidden=10000000", "hidden"), ("lr0=abc", "lr0"),
+                                       ("bogus=1", "bogus")])
+def test_agent_options_are_checked_before_anything_starts(opt, name, capsys):
+    args = parse("--scenario", "small", "--algo", "ddqn", "--episodes", "1", "--opt", opt)
+    with pytest.raises(UsageError, match=name) as err:
+        build_request(args, None, False)
+    assert err.value.code == 2
+    # `uavris run` says so and exits 2 without looking for a router or nodes
+    assert run_main(["--scenario", "small", "--algo", "ddqn", "--episodes", "1",
+                     "--opt", opt, "--wait-nodes", "0"]) == 2
+    assert name in capsys.readouterr().err
+    with pytest.raises(UsageError, match="unknown algorithm 'alphazero'"):
+        build_request(parse("--scenario", "small", "--algo", "alphazero", "--episodes", "1"),
+                      None, False)

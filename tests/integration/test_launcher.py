@@ -107,7 +107,7 @@ def test_run_reports_success_and_failure_with_exit_codes(twin, tmp_path):
     proc = subprocess.run([*UAVRIS, "run", *common, "--algo", "ddqn", "--opt", "bogus=1",
                            "--run-id", "cli-bad"],
                           env=env, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 1 and "bogus" in proc.stderr
+    assert proc.returncode == 2 and "bogus" in proc.stderr  # checked before any node
     proc = subprocess.run([*UAVRIS, "run", "--algo", "ddqn", "--episodes", "1",
                            "--scenario", "no-such-scenario"],
                           env=env, capture_output=True, text=True, timeout=30)

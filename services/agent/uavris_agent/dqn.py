@@ -31,15 +31,13 @@ Decisions (see also docs/model.md):
 from __future__ import annotations
 
 import copy
-from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
+from .configs import DQNConfig  # torch-free, so that the gateway can validate options
 from .networks import (
-    DEFAULT_MAX_JOINT_ACTIONS,
     BranchingQNetwork,
     JointQNetwork,
     branches_to_joint,
@@ -48,7 +46,6 @@ from .networks import (
 from .replay import ReplayBuffer
 from .schedules import (
     EpsilonGreedy,
-    check_learning_rate_schedule,
     learning_rate_for_episode,
     validate_nvec,
 )
@@ -61,47 +58,6 @@ _STRUCTURAL = (
     "head", "dueling", "hidden", "num_hidden_layers", "max_joint_actions", "optimizer",
     "replay_capacity",
 )
-
-
-class DQNConfig(BaseModel):
-    """Hyper-parameters. Defaults from Table II where the paper gives them."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    gamma: float = Field(0.7, ge=0.0, le=1.0, description="discount factor (Table II)")
-    batch_size: int = Field(128, ge=1, description="minibatch size (Table II)")
-    replay_capacity: int = Field(10000, ge=1, description="replay memory size (Table II)")
-    epsilon: float = Field(0.1, ge=0.0, le=1.0, description="exploration ratio, eq. (27)")
-    exploration: Literal["per_branch", "joint"] = "per_branch"
-    lr0: float = Field(0.1, gt=0.0, description="initial learning rate alpha_0 (Table II)")
-    lr_decay_eta: float = Field(0.001, ge=0.0, description="eta of eq. (28) (Table II)")
-    lr_floor: float | None = Field(0.001, ge=0.0, description="'decays from 0.1 to 0.001'")
-    lr_schedule: Literal["decaying", "fixed"] = "decaying"
-    target_update_every: int = Field(
-        100, ge=1, description="gradient steps between theta* <- theta (not in the paper)"
-    )
-    updates_per_step: int = Field(1, ge=1, description="update() calls per env step")
-    learning_starts: int = Field(
-        1000, ge=1, description="stored transitions before the first gradient step"
-    )
-    random_warmup: bool = Field(
-        True, description="uniform exploring actions until learning_starts transitions"
-    )
-    head: Literal["branching", "joint"] = "branching"
-    dueling: bool = False
-    hidden: int = Field(50, ge=1, description="hidden width (Section V: 50)")
-    num_hidden_layers: int = Field(2, ge=1)
-    max_joint_actions: int = Field(DEFAULT_MAX_JOINT_ACTIONS, ge=1)
-    optimizer: Literal["sgd", "adam"] = "sgd"
-    grad_clip_norm: float | None = Field(10.0, gt=0.0)
-    loss: Literal["mse", "huber"] = "mse"
-    reward_scale: float = Field(1.0, gt=0.0, description="rewards are multiplied before storing")
-    seed: int = Field(0, ge=0)
-
-    @model_validator(mode="after")
-    def _check(self):
-        check_learning_rate_schedule(self)
-        return self
 
 
 def joint_td_target(rewards, dones, next_q, gamma: float) -> torch.Tensor:

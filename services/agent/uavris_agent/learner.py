@@ -21,16 +21,16 @@ import time
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
+from .algorithms import ALGORITHMS, agent_config
 from .baselines import RandomPolicy, StaticPolicy
-from .dqn import DQNAgent, DQNConfig
+from .dqn import DQNAgent
 from .greedy import GreedyPolicy
-from .qlearning import QLearningAgent, QLearningConfig
+from .qlearning import QLearningAgent
 
 __all__ = ["ALGOS", "METRIC_COLUMNS", "make_policy", "AgentRun", "algo_needs_aligned_ris"]
 
-ALGOS = ("ddqn", "dqn", "qlearning", "random", "static", "greedy")
+ALGOS = tuple(ALGORITHMS)  # the registry's names, in its order
 
 # One row per episode; the units are in the names (reward is unitless).
 METRIC_COLUMNS = (
@@ -52,78 +52,33 @@ _FORMAT = "uavris-agentrun"
 
 def algo_needs_aligned_ris(algo: str) -> bool:
     """The greedy reference only moves the UAV and powers: the RIS must be 'aligned'."""
-    return algo == "greedy"
-
-
-def _check_algo(algo: str) -> str:
-    if algo not in ALGOS:
-        raise ValueError(f"unknown algo {algo!r}; allowed: {', '.join(ALGOS)}")
-    return algo
-
-
-def _one_line(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "<root>"
-        parts.append(f"{loc}: {e['msg']}")
-    return "; ".join(parts)
-
-
-def _learner_config(algo: str, options: dict[str, Any], seed: int, cls):
-    """DQNConfig / QLearningConfig from options; ``lr`` is an alias of ``lr0``."""
-    opts = dict(options)
-    if "seed" in opts:
-        raise ValueError("options must not contain 'seed' (pass the seed argument)")
-    if "lr" in opts:
-        if "lr0" in opts:
-            raise ValueError("give either options['lr'] or options['lr0'], not both")
-        opts["lr0"] = opts.pop("lr")
-    if algo == "dqn":
-        if opts.get("lr_schedule", "fixed") != "fixed":
-            raise ValueError("algo 'dqn' is DQN with a fixed learning rate; use 'ddqn' to decay")
-        opts["lr_schedule"] = "fixed"
-    elif algo == "ddqn" and opts.get("lr_schedule", "decaying") != "decaying":
-        raise ValueError("algo 'ddqn' has a decaying learning rate; use 'dqn' for a fixed one")
-    # The floor only matters for a decaying rate; never let it exceed a small lr0.
-    lr0 = float(opts.get("lr0", cls.model_fields["lr0"].default))
-    floor = opts.get("lr_floor", cls.model_fields["lr_floor"].default)
-    if floor is not None and floor > lr0:
-        opts["lr_floor"] = lr0
-    unknown = sorted(set(opts) - set(cls.model_fields))
-    if unknown:
-        allowed = ", ".join(["lr"] + [k for k in cls.model_fields if k != "seed"])
-        raise ValueError(f"unknown option(s) {', '.join(unknown)} for algo {algo!r}; "
-                         f"allowed: {allowed}")
-    try:
-        return cls(seed=int(seed), **opts)
-    except ValidationError as err:
-        raise ValueError(f"invalid options for algo {algo!r}: {_one_line(err)}") from None
+    a = ALGORITHMS.get(algo)
+    return a is not None and a.needs_aligned_ris
 
 
 def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None, seed: int):
     """A controller for ``spec`` (a SimRun / EnvSpec dict).
 
-    algo: 'ddqn' (DQNAgent, eq. (28) decaying rate), 'dqn' (fixed rate ``options['lr']``,
-    e.g. 0.1, 0.01 or 0.005 as in Fig. 3), 'qlearning' (tabular, eq. (22)), 'random',
-    'static' (the no-op: hover, keep phases and powers), 'greedy' (GreedyPolicy; the
-    scenario must run with ``ris.mode = aligned``). ``options``: config fields of
-    DQNConfig / QLearningConfig (``lr`` = ``lr0``); the baselines take none.
+    ``algo`` names an entry of ``algorithms.ALGORITHMS``: 'ddqn' (DQNAgent, eq. (28)
+    decaying rate), 'dqn' (fixed rate ``options['lr']``, e.g. 0.1, 0.01 or 0.005 as in
+    Fig. 3), 'qlearning' (tabular, eq. (22)), 'random', 'static' (the no-op: hover, keep
+    phases and powers), 'greedy' (GreedyPolicy; the scenario must run with ``ris.mode =
+    aligned``). ``options``: fields of the algorithm's config model (``lr`` = ``lr0``),
+    validated by ``algorithms.agent_config``; the baselines take none.
     """
-    _check_algo(algo)
-    options = dict(options or {})
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    config = agent_config(algo, options, int(seed))  # ValueError naming the option
+    kind = ALGORITHMS[algo].policy
     obs_dim = int(spec["observation_dim"])
     nvec = [int(n) for n in spec["action_nvec"]]
-    if algo in ("ddqn", "dqn"):
-        return DQNAgent(obs_dim, nvec, _learner_config(algo, options, seed, DQNConfig))
-    if algo == "qlearning":
-        return QLearningAgent(obs_dim, nvec, _learner_config(algo, options, seed, QLearningConfig))
-    if options:
-        raise ValueError(f"algo {algo!r} takes no options, got {', '.join(sorted(options))}")
-    if algo == "random":
+    if kind == "dqn":
+        return DQNAgent(obs_dim, nvec, config)
+    if kind == "qlearning":
+        return QLearningAgent(obs_dim, nvec, config)
+    if kind == "random":
         return RandomPolicy(nvec, seed=int(seed))
-    if algo == "static":
+    if kind == "static":
         return StaticPolicy(np.asarray(spec["noop_action"], dtype=np.int64), nvec)
     return GreedyPolicy(list(spec["action_branch_names"]), list(spec["noop_action"]), nvec)
 
@@ -156,7 +111,7 @@ class AgentRun:
         explore: bool = True,
     ):
         self.spec = dict(spec)
-        self.algo = _check_algo(algo)
+        self.algo = algo  # checked by make_policy
         self.options = dict(options or {})
         self.seed = int(seed)
         self.learn = bool(learn)

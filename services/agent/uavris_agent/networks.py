@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .configs import DEFAULT_MAX_JOINT_ACTIONS
 from .schedules import validate_nvec
 
 __all__ = [
@@ -29,8 +30,6 @@ __all__ = [
     "branches_to_joint",
     "DEFAULT_MAX_JOINT_ACTIONS",
 ]
-
-DEFAULT_MAX_JOINT_ACTIONS = 4096
 
 
 def _mlp_trunk(obs_dim: int, hidden: int, num_hidden_layers: int) -> nn.Sequential:

@@ -24,16 +24,14 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .networks import DEFAULT_MAX_JOINT_ACTIONS, branches_to_joint, joint_to_branches
+from .configs import QLearningConfig  # torch-free, so that the gateway can validate options
+from .networks import branches_to_joint, joint_to_branches
 from .schedules import (
     EpsilonGreedy,
-    check_learning_rate_schedule,
     learning_rate_for_episode,
     validate_nvec,
 )
@@ -79,29 +77,6 @@ class StateDiscretiser:
     def keys(self, obs) -> list[bytes]:
         """Hashable table keys, one per row."""
         return [row.tobytes() for row in self(obs)]
-
-
-class QLearningConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    gamma: float = Field(0.7, ge=0.0, le=1.0)
-    epsilon: float = Field(0.1, ge=0.0, le=1.0)
-    exploration: Literal["per_branch", "joint"] = "per_branch"
-    lr0: float = Field(0.1, gt=0.0, le=1.0)
-    lr_decay_eta: float = Field(0.001, ge=0.0)
-    lr_floor: float | None = Field(0.001, ge=0.0)
-    lr_schedule: Literal["decaying", "fixed"] = "decaying"
-    table: Literal["factored", "joint"] = "factored"
-    max_joint_actions: int = Field(DEFAULT_MAX_JOINT_ACTIONS, ge=1)
-    bins_per_dim: int | list[int] = 10
-    init_q: float = 0.0
-    reward_scale: float = Field(1.0, gt=0.0)
-    seed: int = Field(0, ge=0)
-
-    @model_validator(mode="after")
-    def _check(self):
-        check_learning_rate_schedule(self)
-        return self
 
 
 class QLearningAgent:

@@ -9,7 +9,17 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, JsonValue, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    JsonValue,
+    WithJsonSchema,
+    model_validator,
+)
+from uavris_agent.algorithms import ALGORITHMS
 from uavris_common.config import ScenarioConfig
 from uavris_common.topics import ID_PATTERN
 
@@ -34,8 +44,19 @@ def json_int(ge: int, le: int) -> Any:
     """
     return Annotated[int, Field(ge=ge, le=le), BeforeValidator(_json_int)]
 
+def _known_algorithm(name: str) -> str:
+    # Read at request time: an algorithm added to the agent's registry is accepted
+    # without a change here.
+    if name not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {name!r}; allowed: {', '.join(ALGORITHMS)}")
+    return name
+
+
 RunStatus = Literal["queued", "running", "completed", "failed", "stopped"]
-Algorithm = Literal["ddqn", "dqn", "qlearning", "random", "static", "greedy"]
+Algorithm = Annotated[str, AfterValidator(_known_algorithm),
+                      WithJsonSchema({"type": "string", "enum": list(ALGORITHMS),
+                                      "description": "An algorithm of the agent's registry "
+                                      "(uavris_agent.algorithms)."})]
 
 MAX_EPISODES = 100_000
 MAX_NUM_ENVS = 4096
@@ -139,7 +160,10 @@ class RunCreate(_Request):
     seed: json_int(0, MAX_SEED) = 0
     num_envs: json_int(1, MAX_NUM_ENVS) = Field(16, description="Batch of worlds B.")
     options: dict[str, JsonValue] = Field(
-        default_factory=dict, description="Agent options (DQNConfig / QLearningConfig fields).")
+        default_factory=dict, description="Agent options: fields of the algorithm's config "
+        "model (uavris_agent.configs: DQNConfig for ddqn/dqn, QLearningConfig for qlearning; "
+        "'lr' = 'lr0'), with their bounds; the baselines take none. Checked before the run "
+        "is queued (422 naming the option).")
     telemetry_every: json_int(0, 1_000_000) | None = Field(
         None, description="Steps between Telemetry samples (0 = none; "
         "node default 1).")

@@ -45,6 +45,18 @@ UP_SCENARIO, UP_ALGO, UP_EPISODES, UP_NUM_ENVS = "paper-default", "ddqn", 60, 16
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_UNAVAILABLE, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
+class UsageError(SystemExit):
+    """Bad command-line input: the message (``str(exc)``) goes to stderr and the exit
+    status is 2. A SystemExit, so a caller that does not catch it still exits."""
+
+    def __init__(self, message: str):
+        super().__init__(EXIT_USAGE)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
 class _Shutdown(Exception):
     """SIGTERM / SIGINT arrived (raised in the main thread by the handler)."""
 
@@ -69,7 +81,7 @@ def _pairs(items: list[str], flag: str) -> dict[str, Any]:
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise SystemExit(f"uavris: {flag} expects key=value, got {item!r}")
+            raise UsageError(f"uavris: {flag} expects key=value, got {item!r}")
         out[key.strip()] = _parse_value(value)
     return out
 
@@ -78,7 +90,7 @@ def _endpoint_port(endpoint: str) -> tuple[str, int]:
     proto, _, address = endpoint.partition("/")
     host, _, port = address.rpartition(":")
     if proto != "tcp" or not host or not port.isdigit():
-        raise SystemExit(f"uavris: router endpoint must look like tcp/HOST:PORT, got {endpoint!r}")
+        raise UsageError(f"uavris: router endpoint must look like tcp/HOST:PORT, got {endpoint!r}")
     return host.strip("[]"), int(port)
 
 
@@ -126,8 +138,10 @@ def router_main(argv: list[str]) -> int:
 def _add_run_args(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
     parser.add_argument("--scenario", default=UP_SCENARIO if defaults else None,
                         help="packaged scenario name or scenario file")
+    from uavris_agent.algorithms import algorithm_names  # torch-free
+
     parser.add_argument("--algo", default=UP_ALGO if defaults else None,
-                        help="ddqn, dqn, qlearning, random, static, greedy")
+                        help=", ".join(algorithm_names()))
     parser.add_argument("--episodes", type=int, default=UP_EPISODES if defaults else None)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--num-envs", type=int, default=UP_NUM_ENVS)
@@ -147,7 +161,9 @@ def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) ->
     from .control import RunRequest
 
     if not args.scenario or not args.algo or not args.episodes:
-        raise SystemExit("uavris: --scenario, --algo and --episodes are required")
+        raise UsageError("uavris: --scenario, --algo and --episodes are required")
+    options = _pairs(args.opt, "--opt")
+    check_agent_options(args.algo, options)
     overrides = _pairs(args.set, "--set")
     auto = {}
     if args.algo == "greedy" and not any(k.replace("__", ".") == "ris.mode" for k in overrides):
@@ -155,16 +171,27 @@ def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) ->
     try:
         scenario = load_scenario(args.scenario, {**overrides, **auto} or None)
     except ScenarioError as exc:
-        raise SystemExit(f"uavris: scenario: {exc}") from None
+        raise UsageError(f"uavris: scenario: {exc}") from None
     try:
         return RunRequest(run_id=run_id, scenario=scenario.model_dump(mode="json"),
                           algorithm=args.algo, episodes=args.episodes, seed=args.seed,
-                          num_envs=args.num_envs, options=_pairs(args.opt, "--opt"),
+                          num_envs=args.num_envs, options=options,
                           overrides=overrides, resume=resume,
                           checkpoint_every=args.checkpoint_every, log_envs=args.log_envs,
                           log_episodes=not args.no_log)
     except ValueError as exc:
-        raise SystemExit(f"uavris: {exc}") from None
+        raise UsageError(f"uavris: {exc}") from None
+
+
+def check_agent_options(algo: str, options: dict[str, Any]) -> None:
+    """``--algo`` and ``--opt`` against the algorithm's config model (the registry the
+    agent node builds from, ``uavris_agent.algorithms``): UsageError naming the option."""
+    from uavris_agent.algorithms import check_options  # torch-free
+
+    try:
+        check_options(algo, options)
+    except ValueError as exc:  # UnknownAlgorithm, OptionsInvalid
+        raise UsageError(f"uavris: {exc}") from None
 
 
 class _Progress:
@@ -241,10 +268,14 @@ def run_main(argv: list[str]) -> int:
         parser.error("--resume needs --run-id")
     settings = Settings()
     logging.basicConfig(level=max(logging.WARNING, logging.getLevelName(settings.log_level)))
-    if args.resume and args.scenario is None:
-        request = _saved_request(settings.data_dir, args.run_id, args.episodes)
-    else:
-        request = build_request(args, args.run_id, args.resume)
+    try:
+        if args.resume and args.scenario is None:
+            request = _saved_request(settings.data_dir, args.run_id, args.episodes)
+        else:
+            request = build_request(args, args.run_id, args.resume)
+    except UsageError as exc:
+        print(exc, file=sys.stderr)
+        return EXIT_USAGE
     from .control import ControlError, RunController, open_bus
 
     _install_signal_handlers()
@@ -292,7 +323,7 @@ def _saved_request(data_dir: Path, run_id: str, episodes: int | None) -> Any:
     try:
         saved = json.loads(path.read_text())["request"]
     except (OSError, ValueError, KeyError):
-        raise SystemExit(f"uavris: {path} not readable; give --scenario/--algo/--episodes "
+        raise UsageError(f"uavris: {path} not readable; give --scenario/--algo/--episodes "
                          f"as for the original run") from None
     saved["resume"] = True
     if episodes is not None:
@@ -411,12 +442,16 @@ def up_main(argv: list[str]) -> int:
         parser.error(f"bad UAVRIS_* setting: {exc}")
     logging.basicConfig(level=logging.getLevelName(settings.log_level),
                         format="%(asctime)s up %(levelname)s: %(message)s")
-    host, port = _endpoint_port(args.router)
+    try:
+        host, port = _endpoint_port(args.router)
+        request = None if args.no_run else build_request(args, None, False)
+    except UsageError as exc:
+        print(exc, file=sys.stderr)
+        return EXIT_USAGE
     if not port_free(host, port):
         print(f"uavris up: {host}:{port} is in use (another twin running?); pass "
               f"--router tcp/127.0.0.1:<port>", file=sys.stderr)
         return EXIT_UNAVAILABLE
-    request = None if args.no_run else build_request(args, None, False)
     data_dir = Path(settings.data_dir).resolve()
     logs = data_dir / "logs"
     env = {**os.environ, "UAVRIS_DATA_DIR": str(data_dir), "UAVRIS_ZENOH_MODE": "client",

@@ -8,6 +8,8 @@ from typing import Annotated
 
 import anyio
 from fastapi import APIRouter, Depends, Header, Query, Response, status
+from fastapi.exceptions import RequestValidationError
+from uavris_agent.algorithms import OptionsInvalid, check_options
 from uavris_common.config import ScenarioConfig
 from uavris_common.control import new_run_id
 
@@ -40,6 +42,19 @@ from ..store import TERMINAL, RunRecord, RunUpdate
 router = APIRouter(prefix="/runs", tags=["runs"])
 
 
+def check_run_options(algorithm: str, options: dict) -> None:
+    """The options against the algorithm's own config model (uavris_agent.algorithms),
+    so a run that the agent would refuse, or that would not fit the machine, is never
+    queued: 422 with one entry per option."""
+    try:
+        check_options(algorithm, options)
+    except OptionsInvalid as exc:
+        raise RequestValidationError([
+            {"loc": ("body", "options", *e["loc"]), "type": e["type"],
+             "msg": f"options.{'.'.join(map(str, e['loc']))}: {e['msg']}" if e["loc"]
+             else f"options: {e['msg']}"} for e in exc.errors]) from None
+
+
 def detail(run: RunRecord) -> RunDetail:
     return RunDetail(**Run.from_record(run).model_dump(),
                      scenario_config=ScenarioConfig.model_validate(run.scenario_config))
@@ -51,6 +66,7 @@ def detail(run: RunRecord) -> RunDetail:
              responses=responses(BAD_BODY, UNAUTHORIZED, NOT_FOUND, CONFLICT, TOO_LARGE,
                                  INVALID))
 async def create_run(body: RunCreate, gw: GatewayDep, response: Response) -> RunDetail:
+    check_run_options(body.algorithm, body.options)
     try:
         resolved = await anyio.to_thread.run_sync(gw.catalog.resolve, body.scenario)
     except UnknownScenario as exc:

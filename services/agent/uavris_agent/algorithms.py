@@ -1,0 +1,184 @@
+"""The algorithms an agent can run, each with the config model of its options.
+
+One registry, :data:`ALGORITHMS`, is read by everything that takes an algorithm name:
+the agent node and the in-process trainer build the learner from it
+(``learner.make_policy``), and the REST gateway and ``uavris run`` / ``uavris up``
+check a request's options against it before anything is queued
+(:func:`check_options`). A new algorithm is one :class:`Algorithm` entry below; a new
+option is one field of its config model (``configs.py``): both are then validated
+everywhere without touching the gateway.
+
+Torch-free (the gateway's image has no torch): only pydantic models are imported.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from pydantic import BaseModel, ValidationError
+
+from .configs import DQNConfig, QLearningConfig
+
+__all__ = ["Algorithm", "ALGORITHMS", "OptionsInvalid", "agent_config", "check_options",
+           "algorithm_names"]
+
+PolicyKind = Literal["dqn", "qlearning", "random", "static", "greedy"]
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """``config``: the model of the options (None: takes none). ``fixed``: fields the
+    algorithm sets itself (a user may repeat, not change them); ``defaults``: presets a
+    user may override. ``policy`` says which learner ``learner.make_policy`` builds."""
+
+    name: str
+    policy: PolicyKind
+    description: str
+    config: type[BaseModel] | None = None
+    fixed: Mapping[str, Any] = field(default_factory=dict)
+    defaults: Mapping[str, Any] = field(default_factory=dict)
+    needs_aligned_ris: bool = False
+
+
+ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
+    Algorithm("ddqn", "dqn", "D-DQN, Algorithm 1 (decaying learning rate, eq. (28))",
+              DQNConfig, fixed={"lr_schedule": "decaying"}),
+    Algorithm("dqn", "dqn", "DQN with a fixed learning rate (Fig. 3)", DQNConfig,
+              fixed={"lr_schedule": "fixed"}),
+    Algorithm("qlearning", "qlearning", "tabular Q-learning, eq. (22)", QLearningConfig),
+    Algorithm("random", "random", "uniform random actions"),
+    Algorithm("static", "static", "the no-op: hover, keep phases and powers"),
+    Algorithm("greedy", "greedy", "greedy reference (needs ris.mode = aligned)",
+              needs_aligned_ris=True),
+)}
+
+
+def algorithm_names() -> tuple[str, ...]:
+    return tuple(ALGORITHMS)
+
+
+class OptionsInvalid(ValueError):
+    """Options that the algorithm's config model refuses. ``errors``: one entry per
+    problem, ``{"loc": (option, ...), "msg", "type"}`` (``loc`` empty for the whole)."""
+
+    def __init__(self, algo: str, errors: list[dict[str, Any]]):
+        self.algo = algo
+        self.errors = errors
+        parts = [f"{'.'.join(map(str, e['loc']))}: {e['msg']}" if e["loc"] else e["msg"]
+                 for e in errors]
+        super().__init__(f"invalid options for algo {algo!r}: {'; '.join(parts)}")
+
+
+class UnknownAlgorithm(ValueError):
+    pass
+
+
+def _get(algo: str) -> Algorithm:
+    try:
+        return ALGORITHMS[algo]
+    except (KeyError, TypeError):
+        raise UnknownAlgorithm(f"unknown algorithm {algo!r}; allowed: "
+                               f"{', '.join(ALGORITHMS)}") from None
+
+
+def _error(loc: tuple, msg: str, type_: str) -> dict[str, Any]:
+    return {"loc": loc, "msg": msg, "type": type_}
+
+
+def _prepared(a: Algorithm, options: Mapping[str, Any]) -> dict[str, Any]:
+    """The options as the config model takes them: ``lr`` -> ``lr0``, the fixed fields
+    set, a default floor lowered to a smaller ``lr0``. Raises OptionsInvalid."""
+    opts = dict(options)
+    cls = a.config
+    assert cls is not None
+    if "seed" in opts:
+        raise OptionsInvalid(a.name, [_error(("seed",), "must not be an option (pass the "
+                                             "run's seed instead)", "extra_forbidden")])
+    if "lr" in opts:
+        if "lr0" in opts:
+            raise OptionsInvalid(a.name, [_error(("lr",), "give either 'lr' or 'lr0', not "
+                                                 "both", "value_error")])
+        opts["lr0"] = opts.pop("lr")
+    unknown = sorted(set(opts) - set(cls.model_fields))
+    if unknown:
+        allowed = ", ".join(["lr"] + [k for k in cls.model_fields if k != "seed"])
+        raise OptionsInvalid(a.name, [_error((k,), f"unknown option for algo {a.name!r}; "
+                                             f"allowed: {allowed}", "extra_forbidden")
+                                      for k in unknown])
+    for key, value in a.fixed.items():
+        if key in opts and opts[key] != value:
+            other = [b.name for b in ALGORITHMS.values() if b.fixed.get(key) == opts[key]]
+            hint = f"; use {' or '.join(map(repr, other))} for that" if other else ""
+            raise OptionsInvalid(a.name, [_error((key,), f"algo {a.name!r} has {key}="
+                                                 f"{value!r}, not {opts[key]!r}{hint}",
+                                                 "value_error")])
+    opts = {**a.defaults, **opts, **a.fixed}
+    # The floor only matters for a decaying rate; never let the default exceed a small lr0.
+    if "lr_floor" in cls.model_fields and "lr0" in opts and "lr_floor" not in options:
+        floor = cls.model_fields["lr_floor"].default
+        lr0 = opts["lr0"]
+        if floor is not None and isinstance(lr0, int | float) and not isinstance(lr0, bool) \
+                and floor > lr0:
+            opts["lr_floor"] = lr0
+    return opts
+
+
+def _errors(err: ValidationError) -> list[dict[str, Any]]:
+    return [_error(tuple(e["loc"]), e["msg"], e["type"]) for e in err.errors(include_url=False)]
+
+
+def agent_config(algo: str, options: Mapping[str, Any] | None, seed: int = 0
+                 ) -> BaseModel | None:
+    """The validated config of ``algo`` (None for an algorithm without options).
+
+    Raises UnknownAlgorithm, OptionsInvalid (both ValueError)."""
+    a = _get(algo)
+    options = dict(options or {})
+    if a.config is None:
+        if options:
+            raise OptionsInvalid(algo, [_error((k,), f"algo {algo!r} takes no options",
+                                               "extra_forbidden") for k in sorted(options)])
+        return None
+    opts = _prepared(a, options)
+    try:
+        return a.config(seed=int(seed), **opts)
+    except ValidationError as err:
+        raise OptionsInvalid(algo, _errors(err)) from None
+
+
+def check_options(algo: str, options: Mapping[str, Any] | None) -> None:
+    """Validate a request's options at the door, strictly: JSON types only (``"0.1"``
+    is not a number, ``true`` not an int), NaN and infinities refused, and every bound
+    of the config model (sizes have upper bounds, ``configs.MAX_*``).
+
+    Raises UnknownAlgorithm or OptionsInvalid (both ValueError), naming the option."""
+    a = _get(algo)
+    options = dict(options or {})
+    if a.config is None:
+        agent_config(algo, options)
+        return
+    opts = _prepared(a, options)
+    try:
+        text = json.dumps({**opts, "seed": 0}, allow_nan=False)
+    except ValueError:
+        raise OptionsInvalid(algo, [_error((k,), "Input should be a finite number",
+                                           "finite_number")
+                                    for k, v in opts.items() if not _finite(v)]) from None
+    except TypeError as exc:  # not JSON at all (a Python object from a caller)
+        raise OptionsInvalid(algo, [_error((), f"options must be JSON values: {exc}",
+                                           "json_type")]) from None
+    try:
+        a.config.model_validate_json(text, strict=True)
+    except ValidationError as err:
+        raise OptionsInvalid(algo, _errors(err)) from None
+
+
+def _finite(value: Any) -> bool:
+    try:
+        json.dumps(value, allow_nan=False)
+    except (ValueError, TypeError):
+        return False
+    return True
