@@ -14,6 +14,7 @@ from fastapi import Depends, FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from fastapi_offline import FastAPIOffline
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from uavris_common.bus import Bus
@@ -26,6 +27,7 @@ from .gateway import ApiOptions, Gateway
 from .limits import BodySizeLimit
 from .routes import episodes, events, health, runs, scenarios
 
+DOCS_ASSETS = "/docs/assets"
 DESCRIPTION = """\
 REST gateway of the uavris digital twin: scenario configuration, run control (runs are
 handed to idle simulator/agent node pairs over Eclipse Zenoh), per-episode metrics, MCAP
@@ -66,8 +68,11 @@ def create_app(settings: Settings | None = None, *, options: ApiOptions | None =
             await gw.close()
 
     # reject_non_finite on every route: NaN / Infinity in a body is a 422 naming the field.
-    app = FastAPI(title="uavris-twin gateway", version=__version__, description=DESCRIPTION,
-                  lifespan=lifespan, dependencies=[Depends(reject_non_finite)])
+    # FastAPIOffline: /docs and /redoc load their scripts and styles from the package
+    # fastapi-offline (served under DOCS_ASSETS), not from a CDN, so they work offline.
+    app = FastAPIOffline(title="uavris-twin gateway", version=__version__,
+                         description=DESCRIPTION, lifespan=lifespan,
+                         dependencies=[Depends(reject_non_finite)], static_url=DOCS_ASSETS)
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
