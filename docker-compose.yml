@@ -90,6 +90,9 @@ services:
       UAVRIS_NODE_ID: api-1
       UAVRIS_API_HOST: 0.0.0.0  # inside the container; the host side is 127.0.0.1 only
       UAVRIS_API_PORT: "8000"
+      # The gateway refuses a non-loopback address without a token: here the port is
+      # published on the host's 127.0.0.1 only, so serving without one is meant.
+      UAVRIS_API_INSECURE: "1"
       # UAVRIS_API_TOKEN: set it (e.g. from an .env file) to require a bearer token
     ports:
       - "127.0.0.1:8000:8000"

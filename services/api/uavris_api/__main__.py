@@ -2,14 +2,22 @@
 
 Settings come from ``UAVRIS_*`` environment variables (``uavris_common.settings``);
 the flags below override the few that matter here. Binds 127.0.0.1:8000 by default.
+
+Without ``UAVRIS_API_TOKEN`` every mutating endpoint is open: that is fine on loopback
+(only this machine's users reach it) and is said with a warning at start; a
+non-loopback address without a token is refused unless ``--insecure``
+(``UAVRIS_API_INSECURE=1``) says it is meant.
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import os
 import sys
+import threading
+import time
 from pathlib import Path
 
 
@@ -24,7 +32,59 @@ def _parser() -> argparse.ArgumentParser:
                    "UAVRIS_API_NICENESS or 10: training nodes on the same machine go first)")
     p.add_argument("--no-zenoh", action="store_true",
                    help="no Zenoh session: scenarios, stored runs and episodes only")
+    p.add_argument("--insecure", action="store_true",
+                   help="serve a non-loopback address without UAVRIS_API_TOKEN (every "
+                   "POST/PUT/DELETE open to the network; or UAVRIS_API_INSECURE=1)")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="stop when the parent process goes away (used by uavris up)")
     return p
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is reachable from this machine only. A name other than
+    ``localhost`` may resolve anywhere, so it does not count."""
+    if host.strip().lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip().strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def exposure(settings, insecure: bool) -> tuple[bool, str | None]:
+    """``(ok, message)`` for serving ``settings`` without or with a token: not ok is a
+    non-loopback address without a token and without ``insecure``; the message is the
+    error, or the warning to print at start (None when a token is set)."""
+    token = settings.api_token.get_secret_value() if settings.api_token is not None else ""
+    if token:
+        return True, None
+    where = f"{settings.api_host}:{settings.api_port}"
+    if not is_loopback(settings.api_host) and not insecure:
+        return False, (f"refusing to serve {where} (not a loopback address) without "
+                       f"UAVRIS_API_TOKEN: every POST, PUT and DELETE would be open to the "
+                       f"network. Set UAVRIS_API_TOKEN, bind 127.0.0.1, or pass --insecure")
+    who = "this machine" if is_loopback(settings.api_host) else "the network"
+    return True, (f"WARNING: UAVRIS_API_TOKEN is not set: every POST, PUT and DELETE on "
+                  f"{where} is open to anyone on {who} (set UAVRIS_API_TOKEN to require "
+                  f"'Authorization: Bearer <token>')")
+
+
+def _exit_with_parent(server, parent: int) -> None:
+    """Stop the server (gracefully) once the parent that started us is gone: SIGTERM
+    from the kernel (``parent.die_with_parent``), which uvicorn handles, and a poll of
+    the parent pid as a second way."""
+    from uavris_common.parent import die_with_parent
+
+    die_with_parent(parent)
+
+    def watch() -> None:
+        while not server.should_exit:
+            if os.getppid() != parent:
+                logging.getLogger(__name__).warning("parent process gone: stopping")
+                server.should_exit = True
+                return
+            time.sleep(0.5)
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def lower_priority(niceness: int) -> int:
@@ -40,6 +100,7 @@ def lower_priority(niceness: int) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    parent = os.getppid()  # before anything slow: the parent may die meanwhile
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
     from pydantic import ValidationError
     from uavris_common.settings import Settings
@@ -61,6 +122,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uavris api: error: {exc.errors()[0]['loc']}: {exc.errors()[0]['msg']}",
               file=sys.stderr)
         return 2
+    ok, message = exposure(settings, args.insecure or settings.api_insecure)
+    if not ok:
+        print(f"uavris api: error: {message}", file=sys.stderr)
+        return 2
+    if message:
+        print(f"uavris api: {message}", file=sys.stderr)
     logging.basicConfig(level=settings.log_level,
                         format="%(asctime)s api %(levelname)s %(name)s: %(message)s")
     # Before any thread starts: on Linux a thread inherits its creator's niceness.
@@ -75,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
                             log_level=settings.log_level.lower(), lifespan="on",
                             timeout_graceful_shutdown=5, access_log=False)
     server = uvicorn.Server(config)
+    if args.exit_with_parent:
+        _exit_with_parent(server, parent)
     server.run()
     # uvicorn sets should_exit on SIGINT/SIGTERM; a failed startup leaves started False.
     return 0 if server.started else 1

@@ -54,6 +54,8 @@ class Settings(BaseSettings):
     api_host: str = "127.0.0.1"
     api_port: int = Field(8000, ge=1, le=65535)
     api_token: SecretStr | None = None
+    # Serve a non-loopback address without a token (uavris api --insecure).
+    api_insecure: bool = False
     # The gateway lowers its CPU priority to this niceness (never raises it): on a shared
     # machine the simulator/agent loop then wins the CPU over dashboard polling. 0 = off.
     api_niceness: int = Field(10, ge=0, le=19)
