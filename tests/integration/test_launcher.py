@@ -3,9 +3,12 @@
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
+import threading
 
+import httpx
 import pytest
 
 from uavris_common.episode_log import read_episode
@@ -76,7 +79,7 @@ def test_up_sigterm_stops_children_cleanly_with_finished_episodes_intact(tmp_pat
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, err
+    assert proc.returncode == 0, err  # a requested stop is a clean exit
     pids = child_pids(err)
     assert len(pids) == 3 and all(gone(pid) for pid in pids)
     finished = list_episodes(data, run)
@@ -112,3 +115,161 @@ def test_run_reports_success_and_failure_with_exit_codes(twin, tmp_path):
                            "--scenario", "no-such-scenario"],
                           env=env, capture_output=True, text=True, timeout=30)
     assert proc.returncode != 0 and "scenario" in proc.stderr
+
+
+# --- restart, parent death, crash recovery (issue #12) ----------------------------------
+
+
+def free_port():
+    return int(free_endpoint().rsplit(":", 1)[1])
+
+
+class Up:
+    """``uavris up --no-run`` as a user starts it, its stderr read line by line. Every
+    instance is stopped, and its children killed, when the test ends (``_cleanup``)."""
+
+    started: list = []
+
+    def __init__(self, tmp_path, router, api_port=None, extra=()):
+        env = env_for(tmp_path)
+        self.data_dir = env["UAVRIS_DATA_DIR"]
+        args = [*UAVRIS, "up", "--router", router, "--no-run", "--no-progress", *extra]
+        if api_port is None:
+            args.append("--no-api")
+        else:
+            env["UAVRIS_API_PORT"] = str(api_port)
+        self.proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.PIPE, text=True)
+        self.lines = []
+        # A thread reads stderr: a select() on the pipe misses lines already buffered.
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        Up.started.append(self)
+
+    def _read(self):
+        for line in self.proc.stderr:
+            self.lines.append(line)
+
+    def read_until(self, needle, timeout=60):
+        try:
+            return wait_for(lambda: next((ln for ln in list(self.lines) if needle in ln), None),
+                            timeout, f"{needle!r} from uavris up")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; it said:\n{''.join(self.lines)}") from None
+
+    def pids(self):
+        return {name: int(pid) for name, pid in
+                re.findall(r"(\w+) \(pid (\d+)\)", self.read_until("twin up:"))}
+
+    def finish(self, timeout=60):
+        try:
+            self.proc.wait(timeout)
+            self._reader.join(10)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+
+def _plain_bind_fails(port):
+    """The old free-port check: a bind without SO_REUSEADDR."""
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return True
+    return False
+
+
+@pytest.fixture(autouse=True)
+def _cleanup():
+    yield
+    for up in Up.started:
+        if up.proc.poll() is None:
+            up.proc.terminate()
+            try:
+                up.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                up.proc.kill()
+        for pid in (int(p) for p in re.findall(r"\(pid (\d+)", "".join(up.lines))):
+            if not gone(pid) and _ours(pid, up.data_dir):
+                os.kill(pid, signal.SIGKILL)
+    Up.started.clear()
+
+
+def _ours(pid, data_dir):
+    """Whether ``pid`` is still a process of that twin (pids get reused)."""
+    try:
+        with open(f"/proc/{pid}/environ", "rb") as f:
+            return f"UAVRIS_DATA_DIR={data_dir}".encode() in f.read().split(b"\0")
+    except OSError:
+        return False
+
+
+def test_up_starts_again_at_once_while_its_router_port_is_in_time_wait(tmp_path):
+    router, api_port = free_endpoint(), free_port()
+    first = Up(tmp_path, router, api_port)
+    pids = first.pids()
+    first.read_until("twin running")
+    # A router that dies holding its links leaves them in TIME-WAIT on its own port
+    # for a minute (a stop in order does not: the clients close first).
+    os.kill(pids["router"], signal.SIGKILL)
+    first.read_until("router restarted")  # the twin stays up (restarted, not stopped)
+    first.proc.send_signal(signal.SIGINT)  # Ctrl-C
+    assert first.finish() == 0, "".join(first.lines)  # a clean stop is not a failure
+    assert _plain_bind_fails(int(router.rsplit(":", 1)[1])), "no TIME-WAIT: test is moot"
+    again = Up(tmp_path, router, api_port)
+    try:
+        again.read_until("twin running")
+        assert not any("in use" in line for line in again.lines)
+    finally:
+        again.proc.send_signal(signal.SIGTERM)
+        assert again.finish() == 0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM, signal.SIGKILL])
+def test_no_child_outlives_the_launcher(tmp_path, sig):
+    up = Up(tmp_path, free_endpoint(), free_port())
+    pids = up.pids()
+    assert set(pids) == {"router", "sim", "agent", "api"}
+    up.read_until("twin running")
+    up.proc.send_signal(sig)
+    code = up.finish()
+    if sig != signal.SIGKILL:
+        assert code == 0, "".join(up.lines)
+    wait_for(lambda: all(gone(p) for p in pids.values()), 30,
+             f"every child of the launcher gone after {sig.name}: {pids}")
+
+
+def test_a_crashed_node_is_restarted_and_the_gateway_stays_up(tmp_path):
+    api_port = free_port()
+    url = f"http://127.0.0.1:{api_port}"
+    up = Up(tmp_path, free_endpoint(), api_port)
+    try:
+        pids = up.pids()
+        up.read_until("twin running")
+        run = httpx.post(f"{url}/runs", json={
+            "scenario": "small", "algorithm": "ddqn", "episodes": 200, "num_envs": 2,
+            "options": {"learning_starts": 16, "batch_size": 8}}, timeout=30).json()
+        rid = run["id"]
+        wait_for(lambda: httpx.get(f"{url}/runs/{rid}").json()["progress"]["episode"] >= 2,
+                 60, "two episodes of the run")
+        os.kill(pids["sim"], signal.SIGKILL)
+        line = up.read_until("restarting it in")
+        assert line.startswith("uavris up: sim") and "SIGKILL" in line
+        failed = wait_for(lambda: (r := httpx.get(f"{url}/runs/{rid}").json())["status"]
+                          == "failed" and r, 15, "the run failed")
+        assert "sim" in failed["reason"]
+        restarted = up.read_until("sim restarted")
+        new_pid = int(re.search(r"pid (\d+)", restarted).group(1))
+        assert new_pid != pids["sim"] and not gone(new_pid)
+        # the gateway never went away, and sees the new sim
+        assert not gone(pids["api"])
+        wait_for(lambda: {(n["kind"], n["node_id"]) for n in
+                          httpx.get(f"{url}/health").json()["nodes"]} >=
+                 {("sim", "sim-local"), ("agent", "agent-local")}, 60,
+                 "both nodes back in /health")
+    finally:
+        up.proc.send_signal(signal.SIGTERM)
+        assert up.finish() == 0, "".join(up.lines)

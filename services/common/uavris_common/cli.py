@@ -19,7 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "api": ("uavris_api.__main__:main", "run the FastAPI gateway"),
     "router": ("uavris_common.launcher:router_main", "run an embedded Zenoh router"),
     "run": ("uavris_common.launcher:run_main", "start a run on the live nodes"),
-    "up": ("uavris_common.launcher:up_main", "start the whole twin on this machine"),
+    "up": ("uavris_common.up:main", "start the whole twin on this machine"),
     "scenarios": ("uavris_common.cli:scenarios_main", "list packaged scenarios"),
 }
 

@@ -951,6 +951,10 @@ def serve_node(node_cls: type[RunNode], argv: list[str] | None = None) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     parent = os.getppid()
+    if args.exit_with_parent:
+        from .parent import die_with_parent
+
+        die_with_parent(parent)  # SIGTERM from the kernel when the launcher dies
     keep_freed_memory()  # before the session's threads: see uavris_common.memory
     bus = open_bus(settings)
     try:

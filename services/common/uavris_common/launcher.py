@@ -4,13 +4,9 @@
   on ``tcp/127.0.0.1:7447`` (or ``--listen`` / ``UAVRIS_ZENOH_LISTEN``).
 * ``run``: hand a run to the live nodes (``RunController.start_run``), show progress
   from their Status, exit 0 when it completes, 1 with the reason when it fails.
-* ``up``: router, sim node, agent node (and the API, when ``uavris_api.__main__``
-  exists) as separate OS processes with the same Python, settings passed as
-  ``UAVRIS_*`` variables; waits for their liveliness, starts a default training run,
-  shows progress; Ctrl-C / SIGTERM stops the run, then each child (SIGTERM, SIGKILL
-  after a grace period). Finished episode files are complete at every moment (written
-  as ``.part``, renamed when done), so nothing finished is lost. The sim and agent
-  nodes are Zenoh peers with a direct link (:func:`peer_env`).
+* ``up``: the whole twin as separate OS processes (``up.py``; the processes:
+  ``supervisor.py``). The sim and agent nodes are Zenoh peers with a direct link
+  (:func:`peer_env`).
 
 Nothing here imports the simulator or torch.
 """
@@ -23,22 +19,20 @@ import json
 import logging
 import os
 import signal
-import socket
-import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from .parent import die_with_parent
 from .settings import Settings, run_dir
+from .supervisor import GRACE_S, Child, port_free, stop_children, wait_port  # noqa: F401
 
 log = logging.getLogger(__name__)
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
-GRACE_S = 10.0  # SIGTERM -> SIGKILL
 # `uavris up` default run: the paper's scenario, D-DQN, a few minutes on 2 cores.
 UP_SCENARIO, UP_ALGO, UP_EPISODES, UP_NUM_ENVS = "paper-default", "ddqn", 60, 16
 
@@ -64,8 +58,9 @@ class _Shutdown(Exception):
 def _install_signal_handlers() -> None:
     def handler(signum: int, _frame: Any) -> None:
         raise _Shutdown(signal.Signals(signum).name)
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
+    # SIGHUP: the terminal closed; stop the run as Ctrl-C would.
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, handler)
 
 
 def _parse_value(text: str) -> Any:
@@ -98,6 +93,7 @@ def _endpoint_port(endpoint: str) -> tuple[str, int]:
 
 
 def router_main(argv: list[str]) -> int:
+    parent = os.getppid()  # first: the parent may die while zenoh loads
     parser = argparse.ArgumentParser(prog="uavris router",
                                      description="Run an embedded Zenoh router (no plugins).")
     parser.add_argument("--listen", help=f"endpoint (default: UAVRIS_ZENOH_LISTEN or "
@@ -116,13 +112,14 @@ def router_main(argv: list[str]) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
+    if args.exit_with_parent:
+        die_with_parent(parent)  # SIGTERM from the kernel when the launcher dies
     try:
         session = open_router(endpoint)
     except zenoh.ZError as exc:
         print(f"uavris router: cannot listen on {endpoint}: {exc}", file=sys.stderr)
         return EXIT_UNAVAILABLE
     log.info("router listening on %s", endpoint)
-    parent = os.getppid()
     try:
         while not stop.wait(0.5):
             if args.exit_with_parent and os.getppid() != parent:
@@ -331,71 +328,7 @@ def _saved_request(data_dir: Path, run_id: str, episodes: int | None) -> Any:
     return RunRequest.model_validate(saved)
 
 
-# --- up --------------------------------------------------------------------------------
-
-
-class Child:
-    def __init__(self, name: str, cmd: list[str], env: dict[str, str], log_path: Path):
-        self.name = name
-        self.log_path = log_path
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
-        # Own session: the terminal's Ctrl-C reaches only the launcher, which stops the
-        # children in order.
-        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
-
-    @property
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def terminate(self) -> None:
-        if self.alive:
-            self.proc.send_signal(signal.SIGTERM)
-
-    def kill(self) -> None:
-        """SIGKILL (crash tests): no cleanup of any kind in the child."""
-        if self.alive:
-            self.proc.kill()
-            self.proc.wait(5.0)
-
-    def wait(self, grace_s: float) -> int:
-        try:
-            return self.proc.wait(grace_s)
-        except subprocess.TimeoutExpired:
-            log.warning("%s did not stop within %.0f s: killing it", self.name, grace_s)
-            self.proc.kill()
-            return self.proc.wait(5.0)
-        finally:
-            self._log.close()
-
-    def tail(self, lines: int = 15) -> str:
-        try:
-            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
-        except OSError:
-            return ""
-
-
-def port_free(host: str, port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind((host, port))
-        except OSError:
-            return False
-    return True
-
-
-def wait_port(host: str, port: int, child: Child, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if not child.alive:
-            raise RuntimeError(f"router exited ({child.proc.returncode}):\n{child.tail()}")
-        with socket.socket() as s:
-            s.settimeout(0.2)
-            if s.connect_ex((host, port)) == 0:
-                return
-        time.sleep(0.05)
-    raise RuntimeError(f"router not listening on {host}:{port} after {timeout_s:g} s")
+# --- up (uavris_common/up.py) -----------------------------------------------------------
 
 
 def api_available() -> bool:
@@ -426,126 +359,7 @@ def node_env(env: dict[str, str], kind: str) -> dict[str, str]:
 
 
 def up_main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(
-        prog="uavris up", description="Start router, sim node, agent node (and the API) as "
-        "separate processes and run a default training run.")
-    _add_run_args(parser, defaults=True)
-    parser.add_argument("--router", default=DEFAULT_ROUTER, help="router endpoint")
-    parser.add_argument("--no-api", action="store_true", help="do not start the API")
-    parser.add_argument("--no-run", action="store_true", help="start the twin, run nothing")
-    parser.add_argument("--exit-when-done", action="store_true",
-                        help="stop everything when the run ends (default when no API runs)")
-    args = parser.parse_args(argv)
-    try:
-        settings = Settings()
-    except ValueError as exc:  # pydantic's ValidationError names the UAVRIS_ setting
-        parser.error(f"bad UAVRIS_* setting: {exc}")
-    logging.basicConfig(level=logging.getLevelName(settings.log_level),
-                        format="%(asctime)s up %(levelname)s: %(message)s")
-    try:
-        host, port = _endpoint_port(args.router)
-        request = None if args.no_run else build_request(args, None, False)
-    except UsageError as exc:
-        print(exc, file=sys.stderr)
-        return EXIT_USAGE
-    if not port_free(host, port):
-        print(f"uavris up: {host}:{port} is in use (another twin running?); pass "
-              f"--router tcp/127.0.0.1:<port>", file=sys.stderr)
-        return EXIT_UNAVAILABLE
-    data_dir = Path(settings.data_dir).resolve()
-    logs = data_dir / "logs"
-    env = {**os.environ, "UAVRIS_DATA_DIR": str(data_dir), "UAVRIS_ZENOH_MODE": "client",
-           "UAVRIS_ZENOH_CONNECT": args.router, "UAVRIS_ZENOH_LISTEN": "",
-           "PYTHONUNBUFFERED": "1"}
-    py = sys.executable
-    children: list[Child] = []
-    _install_signal_handlers()
-    code = EXIT_OK
-    bus = controller = assignment = None
-    try:
-        children.append(Child("router", [py, "-m", "uavris_common.cli", "router", "--listen",
-                                          args.router, "--exit-with-parent"],
-                               env, logs / "router.log"))
-        wait_port(host, port, children[0], 15.0)
-        for kind in ("sim", "agent"):
-            children.append(Child(kind, [py, "-m", "uavris_common.cli", kind,
-                                          "--exit-with-parent"],
-                                   node_env(env, kind), logs / f"{kind}.log"))
-        if not args.no_api and api_available():
-            children.append(Child("api", [py, "-m", "uavris_common.cli", "api"], env,
-                                   logs / "api.log"))
-        elif not args.no_api:
-            print("uavris up: no API (uavris_api.__main__ not importable); running without",
-                  file=sys.stderr)
-        from .control import ControlError, RunController, open_bus
+    """``uavris up`` (``up.py``)."""
+    from .up import main
 
-        bus = open_bus(Settings(zenoh_mode="client", zenoh_connect=[args.router],
-                                zenoh_listen=[]), retry_s=10.0)
-        controller = RunController(bus, telemetry=False)  # the bar reads Status only
-        deadline = time.monotonic() + 60.0
-        while True:
-            dead = [c for c in children if not c.alive]
-            if dead:
-                raise RuntimeError(f"{dead[0].name} exited ({dead[0].proc.returncode}):\n"
-                                   f"{dead[0].tail()}")
-            try:
-                controller.wait_for_nodes(1, 1, 1.0)
-                break
-            except TimeoutError:
-                if time.monotonic() > deadline:
-                    raise
-        names = ", ".join(f"{c.name} (pid {c.proc.pid})" for c in children)
-        print(f"twin up: {names}; logs in {logs}", file=sys.stderr)
-        api = any(c.name == "api" for c in children)
-        if api:
-            print(f"API: http://{settings.api_host}:{settings.api_port}", file=sys.stderr)
-        if request is not None:
-            try:
-                assignment = controller.start_run(request)
-            except ControlError as exc:
-                print(f"uavris up: {exc}", file=sys.stderr)
-                return EXIT_UNAVAILABLE
-            outcome = follow_run(controller, assignment, progress=not args.no_progress)
-            code = _report(outcome, data_dir)
-        if (api and not args.exit_when_done) or request is None:
-            print("twin running; Ctrl-C to stop", file=sys.stderr)
-            while all(c.alive for c in children):
-                time.sleep(0.5)
-            dead = [c.name for c in children if not c.alive]
-            print(f"uavris up: {', '.join(dead)} exited; stopping", file=sys.stderr)
-            code = EXIT_FAILED
-    except _Shutdown:
-        code = EXIT_INTERRUPTED
-        if controller is not None and assignment is not None:
-            try:
-                controller.stop_run(assignment.run_id, "interrupted (uavris up)")
-            except Exception:  # noqa: BLE001 - shutting down anyway
-                pass
-        print("\nstopping the twin", file=sys.stderr)
-    except Exception as exc:  # noqa: BLE001 - report, then clean up the children
-        print(f"uavris up: {type(exc).__name__}: {exc}", file=sys.stderr)
-        code = EXIT_FAILED
-    finally:
-        # Ignore further signals while stopping: a second Ctrl-C must not orphan children.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        if controller is not None:
-            controller.close()
-        if bus is not None:
-            bus.close()
-        stop_children(children)
-    return code
-
-
-def stop_children(children: list[Child], grace_s: float = GRACE_S) -> None:
-    """SIGTERM every child (last started first), then SIGKILL those still alive."""
-    for child in reversed(children):
-        if child.name != "router":
-            child.terminate()
-    for child in reversed(children):
-        if child.name != "router":
-            child.wait(grace_s)
-    for child in children:  # the router last: the nodes publish their final Status
-        if child.name == "router":
-            child.terminate()
-            child.wait(grace_s)
+    return main(argv)
