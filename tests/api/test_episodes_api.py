@@ -122,3 +122,17 @@ def test_listing_follows_new_files_and_metric_rows(client, run_id, settings):
     assert [e["index"] for e in page["episodes"]] == [1] and page["total"] == 3
     empty = client.get(f"/runs/{run_id}/episodes", params={"offset": 5}).json()
     assert empty["episodes"] == [] and empty["total"] == 3
+
+
+def test_a_recovered_episode_is_listed_and_summarised_as_partial(client, run_id, settings):
+    from uavris_common.episode_log import recover_part
+
+    part = settings.data_dir / "runs" / run_id / "episodes" / "000002.mcap.part"
+    recover_part(part)  # what `uavris recover` does with the torn episode
+    eps = client.get(f"/runs/{run_id}/episodes").json()["episodes"]
+    assert [(e["index"], e["partial"]) for e in eps] == [(0, False), (1, False), (2, True)]
+    assert eps[2]["steps"] == 3
+    summary = client.get(f"/runs/{run_id}/episodes/2/summary").json()
+    assert summary["partial"] is True and summary["metadata"]["recovered"]["partial"] == "true"
+    assert client.get(f"/runs/{run_id}/episodes/0/summary").json()["partial"] is False
+    assert client.get(f"/runs/{run_id}/episodes/2").status_code == 200

@@ -14,9 +14,11 @@ from mcap.reader import make_reader
 from uavris_common.episode_log import (
     EpisodeLogError,
     EpisodeWriter,
+    is_partial,
     iter_episode,
     part_path,
     read_episode,
+    recover_part,
     recover_truncated,
     scene_update,
 )
@@ -53,7 +55,7 @@ def scene(step):
 
 
 def write_episode(path, steps=10, flush_every=200):
-    w = EpisodeWriter(path, META, flush_every=flush_every)
+    w = EpisodeWriter(path, META, flush_every=flush_every, flush_interval_s=None)
     for i in range(steps):
         t = 1_000 + i * 10**8
         w.write_state(state(i), t)
@@ -180,7 +182,8 @@ def test_recover_after_sigkill_at_random_offsets(tmp_path):
     # in order, and nothing invented.
     final = tmp_path / "e.mcap"
     flush_every = 8
-    w = EpisodeWriter(final, META, flush_every=flush_every)
+    # By count only: a flush by time would move the offsets this test checks.
+    w = EpisodeWriter(final, META, flush_every=flush_every, flush_interval_s=None)
     written, flushed_at = [], [(os.path.getsize(w.part), 0)]  # (file size, messages) per flush
     for i in range(60):
         w.write_state(state(i), 10 + i)
@@ -239,7 +242,8 @@ def test_real_sigkill_loses_at_most_flush_every(tmp_path):
         "import sys, time, numpy as np\n"
         "from uavris_common.episode_log import EpisodeWriter\n"
         "from uavris_common.messages import Action\n"
-        f"w = EpisodeWriter({str(final)!r}, {{'seed': '1'}}, flush_every=10)\n"
+        f"w = EpisodeWriter({str(final)!r}, {{'seed': '1'}}, flush_every=10,"
+        " flush_interval_s=None)\n"
         "for i in range(95):\n"
         "    w.write_action(Action(run_id='r', episode=0, step=i,"
         " actions=np.zeros((2, 2), np.int64)), i)\n"
@@ -256,3 +260,51 @@ def test_real_sigkill_loses_at_most_flush_every(tmp_path):
     rec = recover_truncated(part_path(final))
     assert [m.data["step"] for m in rec.messages] == list(range(90))
     assert rec.metadata["episode"]["seed"] == "1"
+
+
+def test_a_quiet_writer_flushes_by_time(tmp_path):
+    """Messages older than flush_interval_s are on disk at the next write, however few."""
+    now = [0.0]
+    w = EpisodeWriter(tmp_path / "t.mcap", META, flush_every=1000, flush_interval_s=1.0,
+                      clock=lambda: now[0])
+    snap = tmp_path / "snap.mcap.part"
+    for i in range(3):
+        w.write_state(state(i), i)
+    shutil.copyfile(w.part, snap)
+    assert recover_truncated(snap).messages == []  # under a second: not flushed yet
+    now[0] = 1.5
+    w.write_state(state(3), 3)
+    shutil.copyfile(w.part, snap)
+    assert [m.data["step"] for m in recover_truncated(snap).messages] == [0, 1, 2, 3]
+    w.close()
+
+
+def test_recover_part_writes_a_finished_file_marked_partial(tmp_path):
+    final = tmp_path / "000003.mcap"
+    w = write_episode(final, steps=6, flush_every=4)  # 28 messages, 28 flushed
+    w.write_state(state(99), 10**9)  # unflushed: lost
+    raw = w.part.read_bytes()
+    w.abort()
+    part = part_path(final)
+    part.write_bytes(raw[:-5])  # and a torn last chunk, as a SIGKILL mid-write leaves
+    r = recover_part(part)
+    assert r.final == final and not part.exists() and r.error
+    summary = read_episode(final)  # a finished, indexed file now
+    assert 24 <= summary.message_count <= 28 and summary.message_count == r.messages
+    assert summary.metadata["episode"] == {**META, **summary.metadata["episode"]}
+    assert is_partial(summary.metadata)
+    assert summary.metadata["recovered"]["source"] == "000003.mcap.part"
+    steps = [m.data["step"] for m in iter_episode(final, "/state")]
+    assert steps == list(range(len(steps)))
+    # never over a finished episode
+    again = part_path(final)
+    again.write_bytes(raw)
+    with pytest.raises(FileExistsError):
+        recover_part(again)
+    assert again.exists()
+    # a .part without any message is an error, and is left alone
+    empty = tmp_path / "000004.mcap.part"
+    empty.write_bytes(raw[:40])
+    with pytest.raises(EpisodeLogError):
+        recover_part(empty)
+    assert empty.exists() and not (tmp_path / "000004.mcap").exists()

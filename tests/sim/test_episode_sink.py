@@ -131,3 +131,28 @@ def test_explicit_folder(tmp_path):
     assert [p.name for p in logger.finished] == ["000000.mcap"]
     assert logger.finished[0].parent == tmp_path / "out" / "episodes"
     assert not (tmp_path / "unused").exists()
+
+
+def test_a_kill_at_any_step_loses_at_most_two_steps(tmp_path):
+    """The .part on disk after every step (what a SIGKILL would leave) holds all but at
+    most the last two steps' messages (four a step) of the episode."""
+    import shutil
+
+    logger = EpisodeLogger(tmp_path, "k1", "small", seed=1, algorithm="static", num_envs=2,
+                           episodes_total=1, log_envs=2, flush_interval_s=None)  # by count
+    run = SimRun("small", 2, 1, 1, episode_sink=logger)
+    nvec = np.asarray(run.spec()["action_nvec"])
+    rng = np.random.default_rng(0)
+    rec = run.start()
+    snap = tmp_path / "snap.mcap.part"
+    worst = 0
+    while True:
+        rec = run.advance(rng.integers(0, nvec, size=(2, len(nvec))))
+        writer = logger._writer
+        if writer is None:  # the episode ended: its file is finished
+            break
+        shutil.copyfile(writer.part, snap)
+        lost = writer.message_count - len(recover_truncated(snap).messages)
+        worst = max(worst, lost)
+    assert 0 < worst <= 2 * 4 - 1, worst
+    logger.abort()

@@ -2,7 +2,8 @@
 
 Only complete files are ever served: the simulator writes ``<n>.mcap.part`` and renames
 it when the episode is finished (``uavris_common.episode_log``), and the listing and the
-path lookup here only see ``NNNNNN.mcap`` names. Paths are built by
+path lookup here only see ``NNNNNN.mcap`` names. A torn ``.part`` turned into a finished
+file by ``uavris recover`` is listed too, marked ``partial``. Paths are built by
 ``uavris_common.settings.episode_path`` from a validated run id and an int index, so a
 request can never name a file outside the run's folder.
 
@@ -18,7 +19,7 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
-from uavris_common.episode_log import EpisodeLogError, EpisodeSummary, read_episode
+from uavris_common.episode_log import EpisodeLogError, EpisodeSummary, is_partial, read_episode
 from uavris_common.settings import MAX_EPISODE, episode_path, episodes_dir, list_episodes
 
 # Result metadata the simulator's EpisodeLogger writes when an episode ends.
@@ -32,6 +33,11 @@ class EpisodeFile:
     path: Path
     bytes: int
     summary: EpisodeSummary | None  # None: unreadable (reported, never a 500)
+
+    @property
+    def partial(self) -> bool:
+        """Recovered from a torn ``.part`` (``uavris recover``): the episode is cut short."""
+        return self.summary is not None and is_partial(self.summary.metadata)
 
     @property
     def steps(self) -> int:

@@ -252,6 +252,8 @@ class EpisodeInfo(_Response):
     bytes: int = Field(ge=0)
     energy_j: float | None = None
     reward: float | None = None
+    partial: bool = Field(False, description="Recovered from the torn file of a killed "
+                          "simulator (uavris recover): the episode stops short.")
 
 
 class EpisodeList(_Response):
@@ -275,5 +277,7 @@ class EpisodeSummaryOut(_Response):
     metadata: dict[str, dict[str, str]]
     energy_j: float | None = None
     reward: float | None = None
+    partial: bool = Field(False, description="Recovered from a torn file (metadata "
+                          "'recovered'): the episode stops short.")
 
 

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("uavris_common.launcher:router_main", "run an embedded Zenoh router"),
     "run": ("uavris_common.launcher:run_main", "start a run on the live nodes"),
     "up": ("uavris_common.up:main", "start the whole twin on this machine"),
+    "recover": ("uavris_common.recover:main", "recover the torn episode files of a run"),
     "scenarios": ("uavris_common.cli:scenarios_main", "list packaged scenarios"),
 }
 

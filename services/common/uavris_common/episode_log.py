@@ -8,10 +8,12 @@ Channels (message encoding ``json``, schema encoding ``jsonschema``)::
     /scene      foxglove.SceneUpdate   (3D view of env 0 in Foxglove)
 
 Crash safety: the writer writes ``<final>.part`` and flushes (closes the open chunk)
-every ``flush_every`` messages, so a SIGKILL loses at most that many messages and
+every ``flush_every`` messages and at least every ``flush_interval_s`` seconds, so a
+SIGKILL loses at most that many messages or the last second, and
 :func:`recover_truncated` reads the rest linearly. ``close()`` finishes the file
 (summary, indexes) and renames it to ``<final>`` with ``os.replace``, so a finished
-name never points at a partial file.
+name never points at a partial file. :func:`recover_part` turns a torn ``.part`` into
+a finished file marked partial (``uavris recover``).
 """
 
 from __future__ import annotations
@@ -20,8 +22,9 @@ import importlib.metadata
 import json
 import os
 import platform
+import time
 from collections import Counter
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -234,10 +237,14 @@ class EpisodeWriter:
     """
 
     def __init__(self, path_final: Path | str, metadata: Mapping[str, str], *,
-                 flush_every: int = 200, overwrite: bool = False,
-                 compression: CompressionType = CompressionType.ZSTD):
+                 flush_every: int = 16, flush_interval_s: float | None = 1.0,
+                 overwrite: bool = False,
+                 compression: CompressionType = CompressionType.ZSTD,
+                 clock: Callable[[], float] = time.monotonic):
         if isinstance(flush_every, bool) or not isinstance(flush_every, int) or flush_every < 1:
             raise ValueError(f"flush_every must be an int >= 1, got {flush_every!r}")
+        if flush_interval_s is not None and not flush_interval_s > 0:
+            raise ValueError(f"flush_interval_s must be > 0 or None, got {flush_interval_s!r}")
         meta = dict(metadata)
         bad = [k for k, v in meta.items() if not isinstance(k, str) or not isinstance(v, str)]
         if bad:
@@ -248,6 +255,8 @@ class EpisodeWriter:
             raise FileExistsError(f"episode log {self.path} already exists")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.flush_every = flush_every
+        self.flush_interval_s = flush_interval_s
+        self._clock = clock
         self._file: BinaryIO = open(self.part, "wb")  # noqa: SIM115 - closed in close()
         try:
             self._writer = Writer(self._file, compression=compression)
@@ -271,6 +280,7 @@ class EpisodeWriter:
             self.message_count = 0
             self._closed = False
             self._writer.flush()
+            self._flushed_at = clock()
         except BaseException:
             self._file.close()
             raise
@@ -298,7 +308,9 @@ class EpisodeWriter:
         self._sequence[topic] += 1
         self.message_count += 1
         self._since_flush += 1
-        if self._since_flush >= self.flush_every:
+        if self._since_flush >= self.flush_every or (
+                self.flush_interval_s is not None
+                and self._clock() - self._flushed_at >= self.flush_interval_s):
             self.flush()
 
     def write_state(self, msg: State, log_time_ns: int) -> None:
@@ -327,6 +339,7 @@ class EpisodeWriter:
         self._check_open()
         self._writer.flush()
         self._since_flush = 0
+        self._flushed_at = self._clock()
 
     def _finish_and_close(self) -> None:
         try:
@@ -476,3 +489,97 @@ def recover_truncated(path_part: Path | str) -> RecoveredEpisode:
         out.truncated = True
         out.error = f"{type(exc).__name__}: {exc}"
     return out
+
+
+# --- recovery of a torn episode -------------------------------------------------------
+
+#: metadata record a recovered file carries; the gateway lists such an episode as partial
+RECOVERED_RECORD = "recovered"
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What :func:`recover_part` did with one ``.part`` file."""
+
+    part: Path
+    final: Path | None  # the file written (None: nothing written)
+    messages: int
+    message_counts: dict[str, int]
+    complete: bool  # the .part was a finished file (it reached the footer)
+    error: str | None  # where the tear was, as the reader saw it
+
+
+def is_partial(metadata: Mapping[str, Mapping[str, str]]) -> bool:
+    """Whether an episode file's metadata marks it as recovered from a torn ``.part``."""
+    return metadata.get(RECOVERED_RECORD, {}).get("partial") == "true"
+
+
+def recover_part(path_part: Path | str, *, overwrite: bool = False) -> Recovery:
+    """Write every readable record of a torn ``<final>.part`` into a finished ``<final>``
+    (schemas, channels, messages and metadata as they were, plus a ``recovered`` metadata
+    record: ``partial``, ``source``, ``messages``, ``error``), then remove the ``.part``.
+
+    Reads like :func:`recover_truncated` (linear, chunk CRCs checked, everything before
+    the last completed flush). The file is written as ``<final>.tmp`` and renamed, so
+    ``<final>`` is either absent or whole. Raises FileExistsError when ``<final>`` exists
+    (a finished episode is never replaced unless ``overwrite``), EpisodeLogError when
+    the ``.part`` holds no message.
+    """
+    part = Path(path_part)
+    if not part.name.endswith(PART_SUFFIX):
+        raise EpisodeLogError(f"{part}: not a {PART_SUFFIX} file")
+    final = part.with_name(part.name[:-len(PART_SUFFIX)])
+    if final.exists() and not overwrite:
+        raise FileExistsError(f"{final} exists: the episode was finished; {part} is left "
+                              f"as it is")
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    metadata: list[Metadata] = []
+    complete, error = False, None
+    with open(part, "rb") as f:
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    if record.channel_id not in channels:
+                        raise EpisodeLogError(f"message on unknown channel {record.channel_id}")
+                    messages.append(record)
+                elif isinstance(record, Metadata):
+                    metadata.append(record)
+            complete = True
+        except Exception as exc:  # noqa: BLE001 - any failure marks the tear
+            error = f"{type(exc).__name__}: {exc}"
+    if not messages:
+        raise EpisodeLogError(f"{part}: no message before the tear ({error or 'empty'})")
+    tmp = final.with_name(final.name + ".tmp")
+    counts: Counter[str] = Counter()
+    with open(tmp, "wb") as out:
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="uavris-twin (recovered)")
+        schema_ids = {old: writer.register_schema(s.name, s.encoding, s.data)
+                      for old, s in schemas.items()}
+        channel_ids = {old: writer.register_channel(c.topic, c.message_encoding,
+                                                    schema_ids.get(c.schema_id, 0),
+                                                    dict(c.metadata))
+                       for old, c in channels.items()}
+        for m in messages:
+            writer.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time,
+                               m.sequence)
+            counts[channels[m.channel_id].topic] += 1
+        for md in metadata:
+            writer.add_metadata(md.name, dict(md.metadata))
+        # Partial either way: a .part is an episode that never reached its end (torn by
+        # a kill, or finished by abort() when its run stopped).
+        writer.add_metadata(RECOVERED_RECORD, {
+            "partial": "true", "torn": "false" if complete else "true", "source": part.name,
+            "messages": str(len(messages)), "error": error or ""})
+        writer.finish()
+        out.flush()
+        os.fsync(out.fileno())
+    os.replace(tmp, final)
+    part.unlink()
+    return Recovery(part, final, len(messages), dict(counts), complete, error)

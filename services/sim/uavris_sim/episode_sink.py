@@ -37,8 +37,10 @@ __all__ = ["DEFAULT_LOG_ENVS", "EpisodeLogger", "state_message", "action_message
            "telemetry_message", "scene_of", "slot_ns"]
 
 DEFAULT_LOG_ENVS = 4
-# Four messages per step: a crash loses at most the last ~10 steps of the episode.
-DEFAULT_FLUSH_EVERY = 40
+# Four messages per step: flushed every two steps and at least every second, so a
+# killed simulator loses at most the last two steps (or second) of its episode.
+DEFAULT_FLUSH_EVERY = 8
+DEFAULT_FLUSH_INTERVAL_S = 1.0
 RIS_DISPLAY_WIDTH_M = 8.0  # the real panel is centimetres wide: drawn enlarged, not to scale
 
 
@@ -128,6 +130,7 @@ class EpisodeLogger:
         log_envs: how many leading rows of the batch to log (>= 1).
         overwrite: replace existing finished episode files (a resumed run replays them).
         flush_every: messages between MCAP chunk flushes (a crash loses at most that many).
+        flush_interval_s: and at most this long between flushes (None: by count only).
         folder: write ``{folder}/{episode:06d}.mcap`` instead (e.g. a trainer's out_dir).
     """
 
@@ -135,6 +138,7 @@ class EpisodeLogger:
                  seed: int, algorithm: str, num_envs: int, episodes_total: int,
                  log_envs: int = DEFAULT_LOG_ENVS, overwrite: bool = False,
                  flush_every: int = DEFAULT_FLUSH_EVERY,
+                 flush_interval_s: float | None = DEFAULT_FLUSH_INTERVAL_S,
                  extra_metadata: Mapping[str, str] | None = None,
                  folder: Path | str | None = None):
         if isinstance(log_envs, bool) or int(log_envs) != log_envs or log_envs < 1:
@@ -148,6 +152,7 @@ class EpisodeLogger:
         self.log_envs = int(min(log_envs, num_envs))
         self.overwrite = bool(overwrite)
         self.flush_every = flush_every
+        self.flush_interval_s = flush_interval_s
         self._meta = {
             "run_id": run_id,
             "scenario_name": self.scenario.name,
@@ -188,7 +193,8 @@ class EpisodeLogger:
             if self.folder is not None:
                 path = self.folder / path.name
             self._writer = EpisodeWriter(path, meta, overwrite=self.overwrite,
-                                         flush_every=self.flush_every)
+                                         flush_every=self.flush_every,
+                                         flush_interval_s=self.flush_interval_s)
             self._reward_sum = np.zeros(record.num_envs)
             self._energy_sum = np.zeros(record.num_envs)
         writer = self._writer

@@ -62,7 +62,8 @@ def _episode_list_body(run_id: str, files: list[EpisodeFile], page: list[Episode
     body = EpisodeList(run_id=run_id, total=len(files), offset=offset, limit=limit, episodes=[
         EpisodeInfo(index=ep.index, steps=ep.steps, bytes=ep.bytes,
                     energy_j=_metric(ep, ENERGY_KEYS, ("energy_j",), rows),
-                    reward=_metric(ep, REWARD_KEYS, ("reward", "episode_reward"), rows))
+                    reward=_metric(ep, REWARD_KEYS, ("reward", "episode_reward"), rows),
+                    partial=ep.partial)
         for ep in page])
     return body.model_dump_json().encode()
 
@@ -106,4 +107,5 @@ def episode_summary(run: RunDep, index: EpisodeIndexPath, gw: GatewayDep) -> Epi
         message_count=s.message_count, message_counts=s.message_counts, schemas=s.schemas,
         start_time_ns=s.start_time_ns, end_time_ns=s.end_time_ns, metadata=s.metadata,
         energy_j=_metric(ep, ENERGY_KEYS, ("energy_j",), rows),
-        reward=_metric(ep, REWARD_KEYS, ("reward", "episode_reward"), rows))
+        reward=_metric(ep, REWARD_KEYS, ("reward", "episode_reward"), rows),
+        partial=ep.partial)
