@@ -308,3 +308,36 @@ def test_watchers_get_telemetry_only_when_asked(net, telemetry):
     finally:
         ctl.close()
         pub.close()
+
+
+def test_describe_run_tells_how_a_run_was_started(net, ctl):
+    start_node(net, "sim", "s1")
+    start_node(net, "agent", "a1")
+    ctl.wait_for_nodes(1, 1, 5)
+    a = ctl.start_run(request("desc-1", seed=4))
+    reply = ctl.describe_run("sim", "s1", "desc-1")
+    assert reply is not None and reply.ok and reply.command == "describe_run"
+    p = reply.payload
+    assert (p["assignment_id"], p["peer"], p["state"]) == (a.assignment_id, "a1", "running")
+    assert RunRequest.model_validate(p["request"]) == a.request
+    assert ctl.describe_run("agent", "a1", "desc-1").payload["peer"] == "s1"
+    unknown = ctl.describe_run("sim", "s1", "nope-1")
+    assert unknown is not None and not unknown.ok and "not known" in unknown.reason
+
+
+def test_status_of_an_attempt_made_elsewhere_reaches_watchers_not_the_outcome(net, ctl):
+    """A resume started by another client: its Status goes to watchers (the gateway
+    adopts it); ctl's own outcome follows only the attempt ctl made."""
+    start_node(net, "sim", "s1")
+    start_node(net, "agent", "a1")
+    ctl.wait_for_nodes(1, 1, 5)
+    a = ctl.start_run(request("att-1"))
+    seen = []
+    ctl.watch(lambda m: seen.append(m) if isinstance(m, Status) else None)
+    bus = InMemoryBus(net)
+    for attempt, state in ((a.assignment_id, "running"), ("aelsewhere01", "completed")):
+        bus.publish(topics.status("att-1"), encode_json(Status(
+            run_id="att-1", node_id="s1", node_kind="sim", state=state,
+            assignment_id=attempt)), reliable_block=True)
+    wait_for(lambda: any(m.assignment_id == "aelsewhere01" for m in seen), what="delivery")
+    assert ctl.latest("att-1")["sim"].assignment_id == a.assignment_id

@@ -6,7 +6,14 @@ on Zenoh queries):
 
 1. each queued run, oldest first, goes to ``RunController.start_run``; ``NoIdleNodes``
    leaves it (and the ones behind it) queued, a refusal fails it with the node's reason;
-2. reconciliation of running runs, for what no Status said: a run whose node is not
+2. adoption of the runs the nodes carry that the store does not have, or have moved
+   on to another attempt (``uavris run``, ``uavris up``'s own run, a resume started
+   elsewhere, runs from before a gateway restart): the tracker names them from their
+   Status, reconciliation from the nodes' ping replies. A node confirms each with
+   ``describe_run`` (its request, attempt and peer); the run is then recorded as
+   running (or reopened: a resume) and the Status kept meanwhile is applied. Metrics
+   rows the gateway did not see are filled in from the agent's ``metrics.csv``;
+3. reconciliation of running runs, for what no Status said: a run whose node is not
    live (e.g. it died while the gateway was down) fails once ``startup_grace_s`` has
    passed; a run a node lists as finished in its ping reply gets that final state.
 
@@ -31,10 +38,14 @@ from uavris_common.control import (
 )
 from uavris_common.messages import Status
 
+from .adopt import backfill_metrics, record_of
 from .store import RunRecord, RunUpdate, Store
 from .tracker import RunTracker
 
 log = logging.getLogger(__name__)
+
+ADOPT_RETRY_S = 5.0  # a run a node would not describe is asked about again after this
+RECONCILE_ADOPT_RETRY_S = 30.0  # the same for a run found only in a ping reply
 
 
 def run_request(run: RunRecord) -> RunRequest:
@@ -62,6 +73,10 @@ class Dispatcher:
         self._passes = 0
         self._in_pass = False
         self.last_error: str | None = None
+        self._adopt: dict[str, tuple[str, str, str | None]] = {}  # run -> (kind, node, attempt)
+        self._adopt_tried: dict[tuple[str, str | None], float] = {}  # (run, attempt) -> when
+        self._backfill: set[str] = set()
+        self.data_dir = None  # set by the gateway: where the agents' metrics.csv are
 
     # -- control -----------------------------------------------------------------------
 
@@ -83,6 +98,22 @@ class Dispatcher:
             self._loop.call_soon_threadsafe(self._wake.set)
         except RuntimeError:
             pass  # loop closed
+
+    def adopt_soon(self, run_id: str, kind: str, node_id: str,
+                   assignment_id: str | None) -> None:
+        """A node carries ``run_id`` (attempt ``assignment_id``) that the store does not
+        have as such: adopt or reopen it in the next pass (any thread)."""
+        tried = self._adopt_tried.get((run_id, assignment_id))
+        if tried is not None and time.monotonic() - tried < ADOPT_RETRY_S:
+            return
+        if run_id not in self._adopt:
+            self._adopt[run_id] = (kind, node_id, assignment_id)
+            self.wake()
+
+    def backfill_soon(self, run_id: str) -> None:
+        """Fill in the metrics rows of ``run_id`` from its files in the next pass."""
+        self._backfill.add(run_id)
+        self.wake()
 
     async def kick(self, timeout_s: float) -> None:
         """Ask for a pass and wait (up to ``timeout_s``) until one that started after this
@@ -122,10 +153,69 @@ class Dispatcher:
         for run in self.store.runs_with_status("queued"):
             if not self._start(run):
                 break
+        while self._adopt:
+            run_id, (kind, node_id, attempt) = self._adopt.popitem()
+            self._adopt_run(run_id, kind, node_id, attempt)
+        while self._backfill:
+            self._fill_metrics(self._backfill.pop())
         now = time.monotonic()
         if now - self._last_reconcile >= self.reconcile_every_s:
             self._last_reconcile = now
             self._reconcile()
+
+    # -- adoption ------------------------------------------------------------------------
+
+    def _adopt_run(self, run_id: str, kind: str, node_id: str, attempt: str | None) -> None:
+        """Ask the node about the run; record it (or its new attempt) if it confirms."""
+        self._adopt_tried[(run_id, attempt)] = time.monotonic()
+        if len(self._adopt_tried) > 4096:
+            self._adopt_tried.pop(next(iter(self._adopt_tried)))
+        try:
+            reply = self.controller.describe_run(kind, node_id, run_id)
+        except Exception:  # noqa: BLE001 - best effort; asked again on the next Status
+            log.debug("describe_run %s on %s/%s failed", run_id, kind, node_id, exc_info=True)
+            return
+        if reply is None or not reply.ok:
+            log.debug("%s node %s does not describe run %s: %s", kind, node_id, run_id,
+                      None if reply is None else reply.reason)
+            return
+        found = record_of(reply)
+        if found is None:
+            log.warning("run %s on %s node %s: unusable description", run_id, kind, node_id)
+            return
+        existing = self.store.get_run(run_id)
+        if existing is not None and existing.assignment_id == found.assignment_id:
+            self.tracker.submit(lambda: self.tracker.replay(run_id))  # adopted meanwhile
+            return
+        if existing is not None and found.state not in ("queued", "running"):
+            return  # an attempt that is over: not a reason to reopen the stored run
+        if existing is None:
+            rec = self.store.adopt_run(**found.create_args())
+            log.info("adopted run %s from %s node %s (attempt %s)", run_id, kind, node_id,
+                     found.assignment_id)
+        else:
+            rec = self.store.reopen_run(run_id, assignment_id=found.assignment_id,
+                                        episodes=found.episodes, sim_node=found.sim_node,
+                                        agent_node=found.agent_node)
+            log.info("run %s resumed on %s node %s (attempt %s)", run_id, kind, node_id,
+                     found.assignment_id)
+        if rec is None:
+            return
+
+        def apply() -> None:
+            if self.tracker.on_change is not None:
+                self.tracker.on_change(rec)
+            self.tracker.replay(run_id)
+        self.tracker.submit(apply)
+        self._fill_metrics(run_id)
+
+    def _fill_metrics(self, run_id: str) -> None:
+        if self.data_dir is not None:
+            try:
+                backfill_metrics(self.store, self.data_dir, run_id)
+            except Exception:  # noqa: BLE001 - the rows from Status stay as they are
+                log.warning("metrics of run %s not filled in from its files", run_id,
+                            exc_info=True)
 
     def _start(self, run: RunRecord) -> bool:
         """Try to start one queued run; False when no nodes are free (stop the pass)."""
@@ -173,9 +263,6 @@ class Dispatcher:
     def _reconcile(self) -> None:
         if time.monotonic() - self._started < self.startup_grace_s:
             return  # liveliness and Status of the nodes are still arriving
-        running = self.store.runs_with_status("running")
-        if not running:
-            return
         replies: dict[tuple[str, str], Any] = {}
         try:
             for r in self.controller.nodes():
@@ -183,6 +270,15 @@ class Dispatcher:
         except Exception:  # noqa: BLE001 - reconciliation is best effort
             log.debug("ping failed during reconciliation", exc_info=True)
             return
+        # Runs a node lists that the store lacks (finished ones too): adopt them.
+        now = time.monotonic()
+        for (kind, node_id), reply in replies.items():
+            for run_id in reply.runs:
+                tried = self._adopt_tried.get((run_id, None))
+                if (tried is None or now - tried >= RECONCILE_ADOPT_RETRY_S) and \
+                        self.store.get_run(run_id) is None:
+                    self._adopt_run(run_id, kind, node_id, None)
+        running = self.store.runs_with_status("running")
         for run in running:
             assigned = [(k, n) for k, n in (("sim", run.sim_node), ("agent", run.agent_node))
                         if n is not None]

@@ -95,7 +95,8 @@ class Gateway:
             return
         from .dispatch import Dispatcher
 
-        self.tracker = RunTracker(self.store, on_change=self._run_changed)
+        self.tracker = RunTracker(self.store, on_change=self._run_changed,
+                                  on_foreign=self._foreign_run)
         # Status only: live telemetry is relayed per run while an SSE client listens
         # (open_live), never taken off the network for nothing.
         self.controller = RunController(self.bus, telemetry=False)
@@ -108,6 +109,7 @@ class Gateway:
                                      interval_s=self.options.dispatch_interval_s,
                                      reconcile_every_s=self.options.reconcile_every_s,
                                      startup_grace_s=self.options.startup_grace_s)
+        self.dispatcher.data_dir = self.settings.data_dir
         self.tracker.add_idle_listener(self.dispatcher.wake)
         self.dispatcher.start()
 
@@ -142,8 +144,17 @@ class Gateway:
         if isinstance(msg, Status) and self.tracker is not None:
             self.tracker.on_status(msg)
 
+    def _foreign_run(self, msg: Status) -> None:
+        """A Status of a run (or attempt) the store does not have: adopt it (docs/api.md)."""
+        if self.dispatcher is not None:
+            self.dispatcher.adopt_soon(msg.run_id, msg.node_kind, msg.node_id,
+                                       msg.assignment_id)
+
     def _run_changed(self, run: RunRecord) -> None:
-        """A stored run changed (tracker thread): tell its live clients."""
+        """A stored run changed (tracker thread): tell its live clients; a finished run
+        gets the metrics rows it may have missed from its files."""
+        if run.terminal and self.dispatcher is not None:
+            self.dispatcher.backfill_soon(run.id)
         if self.hub is not None and self.hub.has_clients(run.id):
             from .schemas import Run
 

@@ -280,6 +280,45 @@ class Store:
         assert run is not None
         return run
 
+    def adopt_run(self, *, run_id: str, scenario_name: str, scenario_config: Mapping[str, Any],
+                  algorithm: str, episodes: int, seed: int, num_envs: int,
+                  options: Mapping[str, Any], knobs: Mapping[str, Any], assignment_id: str,
+                  sim_node: str | None, agent_node: str | None, episode: int = 0
+                  ) -> RunRecord | None:
+        """Record a run the nodes carry that the gateway did not start (``uavris run``,
+        ``uavris up``'s own run, a gateway restart): ``running`` at once, in one
+        transaction. None if a run with that id exists already."""
+        now = time.time()
+        with self._tx() as c:
+            if c.execute("SELECT 1 FROM runs WHERE id = ?", (run_id,)).fetchone():
+                return None
+            c.execute(
+                "INSERT INTO runs (id, scenario_name, scenario_config, algorithm, episodes, seed, "
+                "num_envs, options, knobs, status, episode, sim_node, agent_node, "
+                "assignment_id, created_at, started_at, updated_at) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, 'running', ?, ?, ?, ?, ?, ?, ?)",
+                (run_id, scenario_name, _dumps(dict(scenario_config)), algorithm, episodes, seed,
+                 num_envs, _dumps(dict(options)), _dumps(dict(knobs)), min(episode, episodes),
+                 sim_node, agent_node, assignment_id, now, now, now))
+        return self.get_run(run_id)
+
+    def reopen_run(self, run_id: str, *, assignment_id: str, episodes: int,
+                   sim_node: str | None, agent_node: str | None) -> RunRecord | None:
+        """A new attempt of a run (a resume): ``running`` again with that assignment, the
+        reason and finish time of the last attempt cleared, its episodes kept. Unlike
+        :meth:`update_run` this also revives a finished run; None if there is none."""
+        now = time.time()
+        with self._tx() as c:
+            row = c.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
+            if row is None:
+                return None
+            c.execute("UPDATE runs SET status = 'running', reason = NULL, finished_at = NULL, "
+                      "sim_state = NULL, agent_state = NULL, assignment_id = ?, episodes = ?, "
+                      "sim_node = COALESCE(?, sim_node), agent_node = COALESCE(?, agent_node), "
+                      "updated_at = ? WHERE id = ?",
+                      (assignment_id, max(episodes, 1), sim_node, agent_node, now, run_id))
+        return self.get_run(run_id)
+
     def get_run(self, run_id: str) -> RunRecord | None:
         rows = self._read("SELECT * FROM runs WHERE id = ?", (run_id,))
         return self._run(rows[0]) if rows else None
@@ -368,6 +407,21 @@ class Store:
                       "metrics = excluded.metrics, recorded_at = excluded.recorded_at",
                       (run_id, episode, _dumps(merged), now))
         return True
+
+    def fill_episodes(self, run_id: str, rows: Mapping[int, Mapping[str, float]]) -> int:
+        """Add the rows of episodes that have none yet (rows already there are left as
+        they are), in one transaction; returns how many were added."""
+        now = time.time()
+        with self._tx() as c:
+            if not c.execute("SELECT 1 FROM runs WHERE id = ?", (run_id,)).fetchone():
+                return 0
+            have = {r["episode"] for r in c.execute(
+                "SELECT episode FROM episode_metrics WHERE run_id = ?", (run_id,))}
+            new = [(run_id, e, _dumps(dict(m)), now) for e, m in sorted(rows.items())
+                   if e not in have]
+            c.executemany("INSERT INTO episode_metrics (run_id, episode, metrics, recorded_at) "
+                          "VALUES (?, ?, ?, ?)", new)
+        return len(new)
 
     def episode_metrics(self, run_id: str, first: int = 0,
                         last: int | None = None) -> list[EpisodeMetrics]:

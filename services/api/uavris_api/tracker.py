@@ -8,7 +8,11 @@ Rules (docs/protocol.md, ``RunController.outcome``):
 * ``queued`` / ``running`` from a node means the run lives on that node: ``running``;
 * progress is ``metrics["episodes_done"]`` (both nodes report it), and each node's
   metrics of a finished episode are merged into that episode's row;
-* a node whose liveliness token disappears fails the runs it carries.
+* a node whose liveliness token disappears fails the runs it carries;
+* a Status of a run the store does not know, or of an attempt other than the stored
+  one while that attempt is active (a resume started elsewhere), is *foreign*: it is
+  kept, and ``on_foreign(msg)`` asks for the run to be adopted or reopened once a node
+  has confirmed it (``dispatch.Dispatcher``); :meth:`replay` then applies what was kept.
 
 Terminal runs never change again (the store refuses), so late or repeated Status
 messages are harmless. Work is done on one thread of the tracker: the callers (the
@@ -44,9 +48,12 @@ class NodeSeen:
 
 
 class RunTracker:
-    def __init__(self, store: Store, on_change: OnChange | None = None):
+    def __init__(self, store: Store, on_change: OnChange | None = None,
+                 on_foreign: Callable[[Status], None] | None = None):
         self.store = store
         self.on_change = on_change
+        self.on_foreign = on_foreign
+        self._foreign: dict[str, dict[str, Status]] = {}  # run -> node kind -> last Status
         self._nodes: dict[tuple[str, str], NodeSeen] = {}
         self._nodes_lock = threading.Lock()
         self._recorded: dict[tuple[str, str], int] = {}  # (run, kind) -> last episode row
@@ -132,10 +139,13 @@ class RunTracker:
         if msg.state in TERMINAL or msg.state == "idle":
             self._wake_dispatch()  # that node may take a queued run now
         run = self.store.get_run(msg.run_id)
-        if run is None or run.terminal:
+        other_attempt = run is not None and bool(run.assignment_id and msg.assignment_id
+                                                 and msg.assignment_id != run.assignment_id)
+        if run is None or (other_attempt and msg.state in ("queued", "running")):
+            self._keep_foreign(msg)
             return
-        if run.assignment_id and msg.assignment_id and msg.assignment_id != run.assignment_id:
-            return  # from an earlier attempt of this run id
+        if run.terminal or other_attempt:
+            return  # finished, or from an earlier attempt of this run id
         kind = msg.node_kind
         upd = RunUpdate(**{f"{kind}_state": msg.state})
         if kind == "sim" and run.sim_node is None:
@@ -165,6 +175,23 @@ class RunTracker:
         after = self.store.update_run(run.id, upd)
         if after is not None and after.updated_at != run.updated_at:
             self._changed(after)
+
+    def _keep_foreign(self, msg: Status) -> None:
+        kept = self._foreign.setdefault(msg.run_id, {})
+        kept[msg.node_kind] = msg
+        if len(self._foreign) > 256:  # runs nobody adopts (a node of another gateway...)
+            self._foreign.pop(next(iter(self._foreign)))
+        if self.on_foreign is not None:
+            try:
+                self.on_foreign(msg)
+            except Exception:  # noqa: BLE001
+                log.exception("on_foreign failed")
+
+    def replay(self, run_id: str) -> None:
+        """Apply the kept foreign Status of ``run_id`` (tracker thread, after the run was
+        adopted or reopened with the attempt they belong to)."""
+        for msg in self._foreign.pop(run_id, {}).values():
+            self._apply_status(msg)
 
     def _apply_node(self, kind: str, node_id: str, alive: bool) -> None:
         if alive:

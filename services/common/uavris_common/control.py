@@ -226,6 +226,7 @@ class RunController:
         self._lock = threading.Condition()
         self._alive: dict[tuple[str, str], bool] = {}
         self._assignments: dict[str, Assignment] = {}
+        self._attempts: dict[str, set[str]] = {}  # run -> assignment ids we made
         self._latest: dict[str, dict[str, Status]] = {}  # run -> node kind -> Status
         self._status_watchers = _Watchers()
         self._node_watchers = _Watchers()
@@ -309,9 +310,13 @@ class RunController:
             with self._lock:
                 a = self._assignments.get(msg.run_id)
                 if a is not None and msg.assignment_id not in (None, a.assignment_id):
-                    return  # an earlier attempt of a resumed run
-                self._latest.setdefault(msg.run_id, {})[msg.node_kind] = msg
-                self._lock.notify_all()
+                    if msg.assignment_id in self._attempts.get(msg.run_id, ()):
+                        return  # an earlier attempt of ours: stale
+                    # An attempt another client made (e.g. `uavris run --resume` of a
+                    # run we started): the watchers hear of it, our outcome does not.
+                else:
+                    self._latest.setdefault(msg.run_id, {})[msg.node_kind] = msg
+                    self._lock.notify_all()
         self._status_watchers.call(msg)
 
     # -- discovery ---------------------------------------------------------------------
@@ -400,6 +405,7 @@ class RunController:
         base = {"request": req.model_dump(mode="json"), "assignment_id": assignment_id}
         with self._lock:  # statuses of earlier attempts of this run id are stale from now on
             self._assignments[run_id] = Assignment(run_id, assignment_id, "", "", 0, req)
+            self._attempts.setdefault(run_id, set()).add(assignment_id)
             self._latest.pop(run_id, None)
         problems: list[str] = []
         try:
@@ -471,6 +477,13 @@ class RunController:
                              for r in pool) or "none live"
             raise NoIdleNodes(f"no idle {kind} node: {busy}")
         return sorted(idle, key=lambda r: (len(r.active_runs), r.node_id))
+
+    def describe_run(self, kind: str, node_id: str, run_id: str) -> ControlReply | None:
+        """The node's account of ``run_id`` (``payload``: request, assignment_id, peer,
+        state, episode) when ``ok``; None when the node did not answer."""
+        validate_id(run_id, "run_id")
+        return self.command(kind, node_id, Control(command="describe_run", run_id=run_id),
+                            self.ping_timeout_s)
 
     def stop_run(self, run_id: str, reason: str = "stopped by request") -> dict[str, bool]:
         """Ask every node to stop ``run_id``; ``{"kind/node_id": stopped}``."""
@@ -834,6 +847,8 @@ class RunNode:
             return self._reply("ping", False, reason=f"bad control message: {exc}")
         if msg.command == "ping":
             return self._reply("ping", True)
+        if msg.command == "describe_run":
+            return self._describe_run(msg)
         if self._stopped.is_set():
             return self._reply(msg.command, False, msg.run_id, "node is shutting down",
                                {"busy": True})
@@ -850,6 +865,18 @@ class RunNode:
         reason = msg.payload.get("reason")
         w.stop(reason if isinstance(reason, str) else "stopped by request")
         return self._reply("stop_run", True, msg.run_id)
+
+    def _describe_run(self, msg: Control) -> bytes:
+        """What this node knows of one of its runs (active or among the finished ones it
+        keeps): how it was started, which attempt, with which peer, how far it is. Lets
+        a gateway that did not start the run (or restarted) show it."""
+        with self._lock:
+            w = self.runs.get(msg.run_id)
+        if w is None:
+            return self._reply("describe_run", False, msg.run_id, "run not known to this node")
+        return self._reply("describe_run", True, msg.run_id, payload={
+            "request": w.request.model_dump(mode="json"), "assignment_id": w.assignment_id,
+            "peer": w.peer_id, "state": w.state, "episode": w.episode})
 
     def _start_run(self, msg: Control) -> bytes:
         run_id = msg.run_id

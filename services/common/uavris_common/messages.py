@@ -428,10 +428,11 @@ class Control(_Message):
     """Command from the gateway to one node. ``run_id`` is required except for ``ping``.
 
     ``payload`` of start_run: scenario (config dict), algorithm, episodes, seed, agent options.
+    ``describe_run`` asks a node what it knows of one of its runs (docs/protocol.md).
     """
 
     kind: Literal["control"] = "control"
-    command: Literal["start_run", "stop_run", "ping"]
+    command: Literal["start_run", "stop_run", "ping", "describe_run"]
     run_id: RunId | None = None
     payload: dict[str, JsonValue] = Field(default_factory=dict)
 
@@ -450,13 +451,14 @@ class ControlReply(_Message):
 
     ``runs``: the node's runs and their state (finished ones too, most recent last);
     a node is idle for one more run while fewer than ``max_runs`` are queued or running.
-    ``payload`` of an accepted start_run: e.g. ``start_episode`` of a resumed run.
+    ``payload`` of an accepted start_run: e.g. ``start_episode`` of a resumed run; of
+    describe_run: ``request``, ``assignment_id``, ``peer``, ``state``, ``episode``.
     """
 
     kind: Literal["control_reply"] = "control_reply"
     node_id: NodeId
     node_kind: Literal["sim", "agent"]
-    command: Literal["start_run", "stop_run", "ping"]
+    command: Literal["start_run", "stop_run", "ping", "describe_run"]
     ok: bool
     run_id: RunId | None = None
     reason: str | None = None
