@@ -8,7 +8,7 @@ import threading
 
 import pytest
 from uavris_common import topics
-from uavris_common.bus import InMemoryBus
+from uavris_common.bus import InMemoryBus, InMemoryNetwork
 
 from uavris_api.gateway import ApiOptions
 from uavris_api.live import ClientQueue, LiveHub, TooManyClients
@@ -142,3 +142,37 @@ def test_sse_client_limit(settings):
         with c.stream("GET", f"/runs/{rid}/events") as r:
             Events(r).read(until="run", limit=1)
             assert c.get(f"/runs/{rid}/events").status_code == 503
+
+
+def test_sse_of_a_queued_run_says_why_it_waits_and_ends_when_it_is_stopped(settings):
+    """No run control: the run can never start. The stream says so while it is queued
+    (``queued`` events) and ends with ``end`` once the run is final."""
+    options = ApiOptions(**{**FAST.__dict__, "sse_queued_every_s": 0.1})
+    with client_for(settings, options=options) as c:
+        rid = c.post("/runs", json={"scenario": "small", "episodes": 1}).json()["id"]
+        with c.stream("GET", f"/runs/{rid}/events") as r:
+            ev = Events(r)
+            first = ev.read(until="queued")
+            assert [n for n, _ in first] == ["run", "queued"]
+            note = first[1][1]
+            assert note["run_id"] == rid and note["position"] == 1
+            assert "no run control" in note["reason"]
+            again = ev.read(until="queued")  # and again while it waits
+            assert again[-1][0] == "queued"
+            assert c.post(f"/runs/{rid}/stop").status_code == 200
+            rest = ev.read(until="end")
+        assert rest[-1][0] == "end" and rest[-1][1]["status"] == "stopped"
+
+
+def test_sse_queued_note_names_missing_nodes(settings):
+    """With run control but no nodes: the reason says which nodes are missing."""
+    bus = InMemoryBus(InMemoryNetwork())
+    options = ApiOptions(**{**FAST.__dict__, "sse_queued_every_s": 0.1})
+    try:
+        with client_for(settings, bus=bus, options=options) as c:
+            rid = c.post("/runs", json={"scenario": "small", "episodes": 1}).json()["id"]
+            with c.stream("GET", f"/runs/{rid}/events") as r:
+                note = Events(r).read(until="queued")[-1][1]
+            assert "live: 0 sim, 0 agent" in note["reason"]
+    finally:
+        bus.close()

@@ -41,6 +41,7 @@ class ApiOptions:
     sse_queue_size: int = 256  # events buffered per live client before dropping the oldest
     sse_max_clients: int = 200
     sse_poll_s: float = 1.0  # a live client re-checks its run this often when idle
+    sse_queued_every_s: float = 5.0  # a client of a queued run is told why this often
     dispatch_interval_s: float = 1.0
     reconcile_every_s: float = 3.0
     startup_grace_s: float = 3.0  # before a run whose node is not live is failed

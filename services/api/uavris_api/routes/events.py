@@ -7,6 +7,9 @@ Events (``event:`` name, ``data:`` JSON):
 * ``status`` - a node's Status message, relayed as published on Zenoh;
 * ``telemetry`` - a Telemetry message (physics of the logged envs after a step), relayed;
 * ``dropped`` - ``{"dropped": n}``: this client fell behind and lost its n oldest events;
+* ``queued`` - ``{"run_id", "position", "reason"}``: the run is still waiting for nodes,
+  and why; first after the snapshot, then every ``ApiOptions.sse_queued_every_s``
+  while it waits (a stream of a run that never starts is not silent);
 * ``end`` - the run is completed, failed or stopped (the ``Run`` body); the stream ends.
 
 Each client has a bounded queue (``ApiOptions.sse_queue_size``): a slow reader loses
@@ -16,6 +19,8 @@ its oldest events, it never slows the run or the other clients.
 from __future__ import annotations
 
 import json
+import math
+import time
 from collections.abc import AsyncIterator
 from typing import Annotated
 
@@ -30,6 +35,28 @@ from ..schemas import Run
 from ..store import TERMINAL
 
 router = APIRouter(tags=["live"])
+
+
+def queued_note(gw, run_id: str) -> dict | None:
+    """Where a queued run stands and why it waits; None once it is not queued."""
+    queued = [r.id for r in gw.store.runs_with_status("queued")]
+    if run_id not in queued:
+        return None
+    position = queued.index(run_id) + 1
+    if gw.controller is None:
+        reason = ("this gateway has no run control (no Zenoh session): the run waits "
+                  "until a gateway with one takes it")
+    else:
+        nodes = gw.tracker.nodes() if gw.tracker is not None else []
+        sims = sum(n.kind == "sim" for n in nodes)
+        agents = sum(n.kind == "agent" for n in nodes)
+        if not sims or not agents:
+            reason = (f"waiting for a sim and an agent node (live: {sims} sim, "
+                      f"{agents} agent)")
+        else:
+            reason = (f"waiting for an idle sim/agent pair ({position - 1} queued run(s) "
+                      f"ahead; live: {sims} sim, {agents} agent)")
+    return {"run_id": run_id, "position": position, "reason": reason}
 
 
 async def live_queue(run: RunDep, gw: GatewayDep) -> AsyncIterator[ClientQueue]:
@@ -52,6 +79,7 @@ async def run_events(run: RunDep, gw: GatewayDep,
                      q: Annotated[ClientQueue, Depends(live_queue)]
                      ) -> AsyncIterator[ServerSentEvent]:
     reported_drops = 0
+    queued_said = -math.inf
     try:
         # Subscribed first, then the snapshot: nothing that changes after it is missed.
         current = await anyio.to_thread.run_sync(gw.store.get_run, run.id)
@@ -62,7 +90,14 @@ async def run_events(run: RunDep, gw: GatewayDep,
             yield ServerSentEvent(event="end",
                                   raw_data=Run.from_record(current).model_dump_json())
             return
+        status = current.status
         while not q.closed:
+            if status == "queued" and \
+                    time.monotonic() - queued_said >= gw.options.sse_queued_every_s:
+                queued_said = time.monotonic()
+                note = await anyio.to_thread.run_sync(queued_note, gw, run.id)
+                if note is not None:
+                    yield ServerSentEvent(event="queued", raw_data=json.dumps(note))
             batch = await q.get_batch(gw.options.sse_poll_s)
             dropped = q.dropped  # read once: more may be dropped while we yield
             if dropped > reported_drops:
@@ -71,14 +106,18 @@ async def run_events(run: RunDep, gw: GatewayDep,
             ended = None
             for event, data in batch:
                 yield ServerSentEvent(event=event, raw_data=data)
-                if event == "run" and json.loads(data).get("status") in TERMINAL:
-                    ended = data
+                if event == "run":
+                    status = json.loads(data).get("status", status)
+                    if status in TERMINAL:
+                        ended = data
             if ended is None and not batch:
                 # Quiet: re-check the store (the run may have changed with no event for
-                # this client, e.g. through another gateway worker).
+                # this client, e.g. through another gateway worker, or a stop while queued).
                 current = await anyio.to_thread.run_sync(gw.store.get_run, run.id)
-                if current is not None and current.terminal:
-                    ended = Run.from_record(current).model_dump_json()
+                if current is not None:
+                    status = current.status
+                    if current.terminal:
+                        ended = Run.from_record(current).model_dump_json()
             if ended is not None:
                 yield ServerSentEvent(event="end", raw_data=ended)
                 return
