@@ -73,7 +73,7 @@ def test_bad_options_name_the_option(options, loc):
 
 
 def test_the_baselines_take_no_options_and_unknown_algorithms_are_named():
-    for algo in ("random", "static", "greedy"):
+    for algo in ("random", "static", "greedy", "weakest"):
         check_options(algo, {})
         with pytest.raises(OptionsInvalid, match="no options"):
             check_options(algo, {"lr": 0.1})
@@ -93,6 +93,17 @@ def test_good_options_pass_and_build_the_config_the_agent_uses():
     check_options("ddqn", {"lr": 1e-4})
 
 
+def test_ddqn_tuned_presets_are_checked_and_can_be_overridden():
+    cfg = agent_config("ddqn-tuned", {})
+    assert (cfg.optimizer, cfg.double_q, cfg.n_step, cfg.hidden) == ("adam", True, 3, 128)
+    assert agent_config("ddqn-tuned", {"hidden": 64, "lr": 1e-5}).lr_floor == 1e-5
+    check_options("ddqn-tuned", {"n_step": 5})
+    with pytest.raises(OptionsInvalid, match="n_step"):
+        check_options("ddqn-tuned", {"n_step": 1000})
+    with pytest.raises(OptionsInvalid, match="lr_schedule"):
+        check_options("ddqn-tuned", {"lr_schedule": "fixed"})
+
+
 def test_a_new_algorithm_and_field_are_validated_from_the_registry(monkeypatch):
     class TunedConfig(DQNConfig):
         warmup_episodes: int = Field(3, ge=0, le=50)
@@ -109,11 +120,13 @@ def test_a_new_algorithm_and_field_are_validated_from_the_registry(monkeypatch):
 
 
 def test_importing_the_registry_and_the_gateway_does_not_import_torch():
-    code = ("import sys, uavris_agent.algorithms, uavris_api.main, uavris_api.schemas; "
-            "print('torch' in sys.modules)")
+    code = ("import sys, uavris_agent.algorithms, uavris_api.main, uavris_api.schemas, "
+            "uavris_common.launcher; from uavris_common.launcher import check_agent_options; "
+            "check_agent_options('ddqn', {'hidden': 64}); print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
-    assert algorithms.algorithm_names() == ("ddqn", "dqn", "qlearning", "random", "static",
-                                            "greedy")
+    from uavris_common.algorithms import ALGORITHMS as SHARED
+
+    assert algorithms.algorithm_names() == SHARED  # the shared list, in its order

@@ -91,3 +91,17 @@ def test_the_server_prints_the_warning_at_start(tmp_path):
         proc.terminate()
         proc.communicate(timeout=20)
     assert "WARNING: UAVRIS_API_TOKEN is not set" in line and f"127.0.0.1:{port}" in line
+
+
+def test_algorithm_names_are_the_shared_list():
+    """The gateway reads the names from the agent's registry (validation and the OpenAPI
+    enum); they must be the shared list, so a new controller cannot be runnable on one
+    side only."""
+    from uavris_agent.algorithms import ALGORITHMS as REGISTRY
+    from uavris_api.main import create_app
+    from uavris_common.algorithms import ALGORITHMS
+
+    assert tuple(REGISTRY) == ALGORITHMS
+    schema = create_app(Settings(), zenoh=False).openapi()
+    enum = schema["components"]["schemas"]["RunCreate"]["properties"]["algorithm"]["enum"]
+    assert tuple(enum) == ALGORITHMS

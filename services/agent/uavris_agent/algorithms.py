@@ -1,5 +1,8 @@
 """The algorithms an agent can run, each with the config model of its options.
 
+The names, and the scenario settings each algorithm needs, are said once in
+``uavris_common.algorithms`` (the launcher reads them without importing this package);
+this registry gives each name its learner and options, in the same order (tested).
 One registry, :data:`ALGORITHMS`, is read by everything that takes an algorithm name:
 the agent node and the in-process trainer build the learner from it
 (``learner.make_policy``), and the REST gateway and ``uavris run`` / ``uavris up``
@@ -22,10 +25,37 @@ from pydantic import BaseModel, ValidationError
 
 from .configs import DQNConfig, QLearningConfig
 
-__all__ = ["Algorithm", "ALGORITHMS", "OptionsInvalid", "agent_config", "check_options",
-           "algorithm_names"]
+__all__ = ["Algorithm", "ALGORITHMS", "OptionsInvalid", "TUNED_OPTIONS", "agent_config",
+           "check_options", "algorithm_names"]
 
-PolicyKind = Literal["dqn", "qlearning", "random", "static", "greedy"]
+PolicyKind = Literal["dqn", "qlearning", "random", "static", "greedy", "weakest"]
+
+# ``ddqn-tuned``: D-DQN as a practitioner would run it on this problem (issue #13; the
+# reasons, with numbers, in docs/results.md "Why the paper's D-DQN does not learn here").
+# Every value can still be overridden through ``options``.
+TUNED_OPTIONS: dict[str, Any] = {
+    "optimizer": "adam",  # SGD at the paper's 0.1 diverges or crawls with this loss scale
+    "lr0": 1e-3,
+    "lr_decay_eta": 1e-3,  # the paper's decaying rate, eq. (28), kept: 1e-3 -> ~2.5e-4
+    "lr_floor": 1e-4,
+    "loss": "huber",  # the fading makes TD errors heavy-tailed
+    "gamma": 0.95,  # gamma = 0.7 sees ~3 slots ahead of a 60-slot episode
+    # branching, not joint: a joint head over the 405 actions of the aligned-RIS action set
+    # needs far more samples per output (measured: worse than static after 168 rounds)
+    "head": "branching",
+    "dueling": True,
+    "hidden": 128,
+    "double_q": True,
+    "n_step": 3,
+    "target_update_every": 500,
+    "replay_capacity": 100_000,
+    "learning_starts": 2_000,
+    "exploration": "per_branch",
+    "epsilon_start": 1.0,  # then eps = 0.05 on 5 branches leaves 77 % of actions greedy
+    "epsilon": 0.05,
+    "epsilon_decay_episodes": 60,
+    "reward_scale": 0.1,  # per-slot rewards of -1 .. -41 -> TD errors in Huber's range
+}
 
 
 @dataclass(frozen=True)
@@ -40,7 +70,6 @@ class Algorithm:
     config: type[BaseModel] | None = None
     fixed: Mapping[str, Any] = field(default_factory=dict)
     defaults: Mapping[str, Any] = field(default_factory=dict)
-    needs_aligned_ris: bool = False
 
 
 ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
@@ -51,8 +80,10 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
     Algorithm("qlearning", "qlearning", "tabular Q-learning, eq. (22)", QLearningConfig),
     Algorithm("random", "random", "uniform random actions"),
     Algorithm("static", "static", "the no-op: hover, keep phases and powers"),
-    Algorithm("greedy", "greedy", "greedy reference (needs ris.mode = aligned)",
-              needs_aligned_ris=True),
+    Algorithm("greedy", "greedy", "greedy reference (aligned RIS)"),
+    Algorithm("ddqn-tuned", "dqn", "D-DQN as a practitioner runs it (TUNED_OPTIONS)",
+              DQNConfig, fixed={"lr_schedule": "decaying"}, defaults=TUNED_OPTIONS),
+    Algorithm("weakest", "weakest", "weakest-user heuristic (aligned RIS)"),
 )}
 
 
@@ -116,14 +147,17 @@ def _prepared(a: Algorithm, options: Mapping[str, Any]) -> dict[str, Any]:
                                                  f"{value!r}, not {opts[key]!r}{hint}",
                                                  "value_error")])
     opts = {**a.defaults, **opts, **a.fixed}
-    # The floor only matters for a decaying rate; never let the default exceed a small lr0.
-    if "lr_floor" in cls.model_fields and "lr0" in opts and "lr_floor" not in options:
-        floor = cls.model_fields["lr_floor"].default
-        lr0 = opts["lr0"]
-        if floor is not None and isinstance(lr0, int | float) and not isinstance(lr0, bool) \
-                and floor > lr0:
+    # The floor only matters for a decaying rate; never let it exceed a small lr0.
+    if "lr_floor" in cls.model_fields and "lr0" in cls.model_fields:
+        lr0 = opts.get("lr0", cls.model_fields["lr0"].default)
+        floor = opts.get("lr_floor", cls.model_fields["lr_floor"].default)
+        if _number(lr0) and _number(floor) and floor > lr0:
             opts["lr_floor"] = lr0
     return opts
+
+
+def _number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
 
 
 def _errors(err: ValidationError) -> list[dict[str, Any]]:

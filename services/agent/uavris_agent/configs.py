@@ -57,7 +57,12 @@ class DQNConfig(_Config):
     batch_size: int = Field(128, ge=1, le=MAX_BATCH_SIZE, description="minibatch size (Table II)")
     replay_capacity: int = Field(10000, ge=1, le=MAX_REPLAY_CAPACITY,
                                  description="replay memory size (Table II)")
-    epsilon: float = Field(0.1, ge=0.0, le=1.0, description="exploration ratio, eq. (27)")
+    epsilon: float = Field(0.1, ge=0.0, le=1.0, description="exploration ratio, eq. (27) "
+                           "(the final ratio when epsilon_start is set)")
+    epsilon_start: float | None = Field(
+        None, ge=0.0, le=1.0, description="None: constant epsilon (paper); else linear "
+        "decay from this to epsilon over epsilon_decay_episodes")
+    epsilon_decay_episodes: int = Field(0, ge=0, le=10_000_000)
     exploration: Literal["per_branch", "joint"] = "per_branch"
     lr0: float = Field(0.1, gt=0.0, description="initial learning rate alpha_0 (Table II)")
     lr_decay_eta: float = Field(0.001, ge=0.0, description="eta of eq. (28) (Table II)")
@@ -82,6 +87,8 @@ class DQNConfig(_Config):
     optimizer: Literal["sgd", "adam"] = "sgd"
     grad_clip_norm: float | None = Field(10.0, gt=0.0)
     loss: Literal["mse", "huber"] = "mse"
+    double_q: bool = Field(False, description="Double-DQN target (van Hasselt et al. 2016)")
+    n_step: int = Field(1, ge=1, le=64, description="rewards summed per TD target")
     reward_scale: float = Field(1.0, gt=0.0, description="rewards are multiplied before storing")
     seed: int = Field(0, ge=0)
 

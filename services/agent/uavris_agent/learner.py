@@ -22,15 +22,18 @@ from typing import Any
 
 import numpy as np
 
-from .algorithms import ALGORITHMS, agent_config
+from uavris_common.algorithms import algo_scenario_overrides
+
+from .algorithms import ALGORITHMS, TUNED_OPTIONS, agent_config
 from .baselines import RandomPolicy, StaticPolicy
 from .dqn import DQNAgent
-from .greedy import GreedyPolicy
+from .greedy import GreedyPolicy, WeakestUserPolicy
 from .qlearning import QLearningAgent
 
-__all__ = ["ALGOS", "METRIC_COLUMNS", "make_policy", "AgentRun", "algo_needs_aligned_ris"]
+__all__ = ["ALGOS", "METRIC_COLUMNS", "make_policy", "AgentRun", "algo_needs_aligned_ris",
+           "algo_scenario_overrides", "TUNED_OPTIONS"]
 
-ALGOS = tuple(ALGORITHMS)  # the registry's names, in its order
+ALGOS = tuple(ALGORITHMS)  # the registry's names (== uavris_common.algorithms.ALGORITHMS)
 
 # One row per episode; the units are in the names (reward is unitless).
 METRIC_COLUMNS = (
@@ -51,9 +54,8 @@ _FORMAT = "uavris-agentrun"
 
 
 def algo_needs_aligned_ris(algo: str) -> bool:
-    """The greedy reference only moves the UAV and powers: the RIS must be 'aligned'."""
-    a = ALGORITHMS.get(algo)
-    return a is not None and a.needs_aligned_ris
+    """The references only move the UAV and powers: the RIS must be 'aligned'."""
+    return algo_scenario_overrides(algo).get("ris.mode") == "aligned"
 
 
 def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None, seed: int):
@@ -61,10 +63,12 @@ def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None,
 
     ``algo`` names an entry of ``algorithms.ALGORITHMS``: 'ddqn' (DQNAgent, eq. (28)
     decaying rate), 'dqn' (fixed rate ``options['lr']``, e.g. 0.1, 0.01 or 0.005 as in
-    Fig. 3), 'qlearning' (tabular, eq. (22)), 'random', 'static' (the no-op: hover, keep
-    phases and powers), 'greedy' (GreedyPolicy; the scenario must run with ``ris.mode =
-    aligned``). ``options``: fields of the algorithm's config model (``lr`` = ``lr0``),
-    validated by ``algorithms.agent_config``; the baselines take none.
+    Fig. 3), 'ddqn-tuned' (DQNAgent with ``TUNED_OPTIONS`` under the user's options),
+    'qlearning' (tabular, eq. (22)), 'random', 'static' (the no-op: hover, keep phases and
+    powers), 'greedy' (GreedyPolicy) and 'weakest' (WeakestUserPolicy; both with
+    ``ris.mode = aligned``, see algo_scenario_overrides). ``options``: fields of the
+    algorithm's config model (``lr`` = ``lr0``), validated by ``algorithms.agent_config``;
+    the baselines take none.
     """
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
@@ -80,7 +84,8 @@ def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None,
         return RandomPolicy(nvec, seed=int(seed))
     if kind == "static":
         return StaticPolicy(np.asarray(spec["noop_action"], dtype=np.int64), nvec)
-    return GreedyPolicy(list(spec["action_branch_names"]), list(spec["noop_action"]), nvec)
+    cls = GreedyPolicy if kind == "greedy" else WeakestUserPolicy
+    return cls(list(spec["action_branch_names"]), list(spec["noop_action"]), nvec)
 
 
 def _nan_if_none(x) -> float:

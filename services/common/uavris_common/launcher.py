@@ -26,6 +26,7 @@ from typing import Any
 
 import yaml
 
+from .algorithms import ALGORITHMS, algo_scenario_overrides
 from .parent import die_with_parent
 from .settings import Settings, run_dir
 from .supervisor import GRACE_S, Child, port_free, stop_children, wait_port  # noqa: F401
@@ -135,10 +136,8 @@ def router_main(argv: list[str]) -> int:
 def _add_run_args(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
     parser.add_argument("--scenario", default=UP_SCENARIO if defaults else None,
                         help="packaged scenario name or scenario file")
-    from uavris_agent.algorithms import algorithm_names  # torch-free
-
     parser.add_argument("--algo", default=UP_ALGO if defaults else None,
-                        help=", ".join(algorithm_names()))
+                        help=", ".join(ALGORITHMS))
     parser.add_argument("--episodes", type=int, default=UP_EPISODES if defaults else None)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--num-envs", type=int, default=UP_NUM_ENVS)
@@ -162,9 +161,14 @@ def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) ->
     options = _pairs(args.opt, "--opt")
     check_agent_options(args.algo, options)
     overrides = _pairs(args.set, "--set")
-    auto = {}
-    if args.algo == "greedy" and not any(k.replace("__", ".") == "ris.mode" for k in overrides):
-        auto["ris.mode"] = "aligned"  # the greedy reference needs the aligned RIS
+    try:
+        base = load_scenario(args.scenario, overrides or None)
+    except ScenarioError as exc:
+        raise UsageError(f"uavris: scenario: {exc}") from None
+    try:  # e.g. the aligned RIS the references need
+        auto = algo_scenario_overrides(args.algo, overrides, base=base)
+    except ValueError as exc:
+        raise UsageError(f"uavris: --algo: {exc}") from None
     try:
         scenario = load_scenario(args.scenario, {**overrides, **auto} or None)
     except ScenarioError as exc:

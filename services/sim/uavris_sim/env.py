@@ -163,7 +163,18 @@ class BatchedSim:
         self._ahead = None
         self.episode = int(d["episode"])
         self.rng = None if d["rng"] is None else BatchRng.from_state(d["rng"])
-        self.state = None if d["world"] is None else WorldState(**d["world"])
+        world = d["world"]
+        if world is not None:
+            world = dict(world)
+            # fields newer than the saved state: neutral values (checkpoints are taken at
+            # episode boundaries, where the next reset replaces them all)
+            b = len(world["slot"])
+            world.setdefault("shadow_normal", np.zeros((b, 0)))
+            world.setdefault("uav_velocity_mps", np.zeros((b, 2)))
+            world.setdefault("last_rate_bps", np.zeros(np.shape(world["power_w"])))
+            world.setdefault("last_strong_index",
+                             np.zeros(np.shape(world["clusters"])[:2], dtype=np.int64))
+        self.state = None if world is None else WorldState(**world)
 
 
 class UavRisEnv(gym.Env):
