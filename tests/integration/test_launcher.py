@@ -242,16 +242,18 @@ def test_no_child_outlives_the_launcher(tmp_path, sig):
              f"every child of the launcher gone after {sig.name}: {pids}")
 
 
-def test_a_crashed_node_is_restarted_and_the_gateway_stays_up(tmp_path):
+def test_a_crashed_node_is_restarted_the_gateway_stays_up_and_the_run_resumes(tmp_path):
     api_port = free_port()
     url = f"http://127.0.0.1:{api_port}"
-    up = Up(tmp_path, free_endpoint(), api_port)
+    router = free_endpoint()
+    up = Up(tmp_path, router, api_port)
     try:
         pids = up.pids()
         up.read_until("twin running")
         run = httpx.post(f"{url}/runs", json={
-            "scenario": "small", "algorithm": "ddqn", "episodes": 200, "num_envs": 2,
-            "options": {"learning_starts": 16, "batch_size": 8}}, timeout=30).json()
+            "scenario": "small", "algorithm": "ddqn", "episodes": 12, "num_envs": 2,
+            "checkpoint_every": 2, "options": {"learning_starts": 16, "batch_size": 8}},
+            timeout=30).json()
         rid = run["id"]
         wait_for(lambda: httpx.get(f"{url}/runs/{rid}").json()["progress"]["episode"] >= 2,
                  60, "two episodes of the run")
@@ -270,6 +272,17 @@ def test_a_crashed_node_is_restarted_and_the_gateway_stays_up(tmp_path):
                           httpx.get(f"{url}/health").json()["nodes"]} >=
                  {("sim", "sim-local"), ("agent", "agent-local")}, 60,
                  "both nodes back in /health")
+        # resumed from the command line: the gateway's record follows (item 7)
+        resume = subprocess.run([*UAVRIS, "run", "--resume", "--run-id", rid,
+                                 "--no-progress"], env=env_for(tmp_path, router),
+                                capture_output=True, text=True, timeout=120)
+        assert resume.returncode == 0, resume.stderr
+        done = wait_for(lambda: (r := httpx.get(f"{url}/runs/{rid}").json())["status"]
+                        == "completed" and r, 30, "the resumed run completed in the gateway")
+        assert done["progress"]["episode"] == 12 and done["reason"] is None
+        rows = httpx.get(f"{url}/runs/{rid}/metrics").json()["rows"]
+        assert [r["episode"] for r in rows] == list(range(12))
+        assert len(httpx.get(f"{url}/runs/{rid}/episodes").json()["episodes"]) == 12
     finally:
         up.proc.send_signal(signal.SIGTERM)
         assert up.finish() == 0, "".join(up.lines)
