@@ -187,8 +187,9 @@ class Dispatcher:
         if existing is not None and existing.assignment_id == found.assignment_id:
             self.tracker.submit(lambda: self.tracker.replay(run_id))  # adopted meanwhile
             return
-        if existing is not None and found.state not in ("queued", "running"):
-            return  # an attempt that is over: not a reason to reopen the stored run
+        # Otherwise the node's attempt is newer than the stored one (a node keeps only the
+        # latest attempt of a run id): reopen, even if it has ended meanwhile (its final
+        # state then comes from the kept Status or the next reconciliation).
         if existing is None:
             rec = self.store.adopt_run(**found.create_args())
             log.info("adopted run %s from %s node %s (attempt %s)", run_id, kind, node_id,
