@@ -21,46 +21,19 @@ import time
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
-from uavris_common.algorithms import ALGORITHMS, algo_scenario_overrides, check_algorithm
+from uavris_common.algorithms import algo_scenario_overrides
 
+from .algorithms import ALGORITHMS, TUNED_OPTIONS, agent_config
 from .baselines import RandomPolicy, StaticPolicy
-from .dqn import DQNAgent, DQNConfig
+from .dqn import DQNAgent
 from .greedy import GreedyPolicy, WeakestUserPolicy
-from .qlearning import QLearningAgent, QLearningConfig
+from .qlearning import QLearningAgent
 
 __all__ = ["ALGOS", "METRIC_COLUMNS", "make_policy", "AgentRun", "algo_needs_aligned_ris",
            "algo_scenario_overrides", "TUNED_OPTIONS"]
 
-ALGOS = ALGORITHMS
-
-# ``ddqn-tuned``: D-DQN as a practitioner would run it on this problem (issue #13; the
-# reasons, with numbers, in docs/results.md "Why the paper's D-DQN does not learn here").
-# Every value can still be overridden through ``options``.
-TUNED_OPTIONS: dict[str, Any] = {
-    "optimizer": "adam",  # SGD at the paper's 0.1 diverges or crawls with this loss scale
-    "lr0": 1e-3,
-    "lr_decay_eta": 1e-3,  # the paper's decaying rate, eq. (28), kept: 1e-3 -> ~2.5e-4
-    "lr_floor": 1e-4,
-    "loss": "huber",  # the fading makes TD errors heavy-tailed
-    "gamma": 0.95,  # gamma = 0.7 sees ~3 slots ahead of a 60-slot episode
-    # branching, not joint: a joint head over the 405 actions of the aligned-RIS action set
-    # needs far more samples per output (measured: worse than static after 168 rounds)
-    "head": "branching",
-    "dueling": True,
-    "hidden": 128,
-    "double_q": True,
-    "n_step": 3,
-    "target_update_every": 500,
-    "replay_capacity": 100_000,
-    "learning_starts": 2_000,
-    "exploration": "per_branch",
-    "epsilon_start": 1.0,  # then eps = 0.05 on 5 branches leaves 77 % of actions greedy
-    "epsilon": 0.05,
-    "epsilon_decay_episodes": 60,
-    "reward_scale": 0.1,  # per-slot rewards of -1 .. -41 -> TD errors in Huber's range
-}
+ALGOS = tuple(ALGORITHMS)  # the registry's names (== uavris_common.algorithms.ALGORITHMS)
 
 # One row per episode; the units are in the names (reward is unitless).
 METRIC_COLUMNS = (
@@ -85,77 +58,33 @@ def algo_needs_aligned_ris(algo: str) -> bool:
     return algo_scenario_overrides(algo).get("ris.mode") == "aligned"
 
 
-_check_algo = check_algorithm
-
-
-def _one_line(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "<root>"
-        parts.append(f"{loc}: {e['msg']}")
-    return "; ".join(parts)
-
-
-def _learner_config(algo: str, options: dict[str, Any], seed: int, cls):
-    """DQNConfig / QLearningConfig from options; ``lr`` is an alias of ``lr0``."""
-    opts = dict(options)
-    if "seed" in opts:
-        raise ValueError("options must not contain 'seed' (pass the seed argument)")
-    if "lr" in opts:
-        if "lr0" in opts:
-            raise ValueError("give either options['lr'] or options['lr0'], not both")
-        opts["lr0"] = opts.pop("lr")
-    if algo == "ddqn-tuned":
-        opts = {**TUNED_OPTIONS, **opts}
-    if algo == "dqn":
-        if opts.get("lr_schedule", "fixed") != "fixed":
-            raise ValueError("algo 'dqn' is DQN with a fixed learning rate; use 'ddqn' to decay")
-        opts["lr_schedule"] = "fixed"
-    elif algo in ("ddqn", "ddqn-tuned") and opts.get("lr_schedule", "decaying") != "decaying":
-        raise ValueError("algo 'ddqn' has a decaying learning rate; use 'dqn' for a fixed one")
-    # The floor only matters for a decaying rate; never let it exceed a small lr0.
-    lr0 = float(opts.get("lr0", cls.model_fields["lr0"].default))
-    floor = opts.get("lr_floor", cls.model_fields["lr_floor"].default)
-    if floor is not None and floor > lr0:
-        opts["lr_floor"] = lr0
-    unknown = sorted(set(opts) - set(cls.model_fields))
-    if unknown:
-        allowed = ", ".join(["lr"] + [k for k in cls.model_fields if k != "seed"])
-        raise ValueError(f"unknown option(s) {', '.join(unknown)} for algo {algo!r}; "
-                         f"allowed: {allowed}")
-    try:
-        return cls(seed=int(seed), **opts)
-    except ValidationError as err:
-        raise ValueError(f"invalid options for algo {algo!r}: {_one_line(err)}") from None
-
-
 def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None, seed: int):
     """A controller for ``spec`` (a SimRun / EnvSpec dict).
 
-    algo: 'ddqn' (DQNAgent, eq. (28) decaying rate), 'dqn' (fixed rate ``options['lr']``,
-    e.g. 0.1, 0.01 or 0.005 as in Fig. 3), 'ddqn-tuned' (DQNAgent with ``TUNED_OPTIONS``
-    under the user's options), 'qlearning' (tabular, eq. (22)), 'random', 'static' (the
-    no-op: hover, keep phases and powers), 'greedy' (GreedyPolicy) and 'weakest'
-    (WeakestUserPolicy; both with ``ris.mode = aligned``, see algo_scenario_overrides). ``options``: config fields of
-    DQNConfig / QLearningConfig (``lr`` = ``lr0``); the baselines take none.
+    ``algo`` names an entry of ``algorithms.ALGORITHMS``: 'ddqn' (DQNAgent, eq. (28)
+    decaying rate), 'dqn' (fixed rate ``options['lr']``, e.g. 0.1, 0.01 or 0.005 as in
+    Fig. 3), 'ddqn-tuned' (DQNAgent with ``TUNED_OPTIONS`` under the user's options),
+    'qlearning' (tabular, eq. (22)), 'random', 'static' (the no-op: hover, keep phases and
+    powers), 'greedy' (GreedyPolicy) and 'weakest' (WeakestUserPolicy; both with
+    ``ris.mode = aligned``, see algo_scenario_overrides). ``options``: fields of the
+    algorithm's config model (``lr`` = ``lr0``), validated by ``algorithms.agent_config``;
+    the baselines take none.
     """
-    _check_algo(algo)
-    options = dict(options or {})
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    config = agent_config(algo, options, int(seed))  # ValueError naming the option
+    kind = ALGORITHMS[algo].policy
     obs_dim = int(spec["observation_dim"])
     nvec = [int(n) for n in spec["action_nvec"]]
-    if algo in ("ddqn", "dqn", "ddqn-tuned"):
-        return DQNAgent(obs_dim, nvec, _learner_config(algo, options, seed, DQNConfig))
-    if algo == "qlearning":
-        return QLearningAgent(obs_dim, nvec, _learner_config(algo, options, seed, QLearningConfig))
-    if options:
-        raise ValueError(f"algo {algo!r} takes no options, got {', '.join(sorted(options))}")
-    if algo == "random":
+    if kind == "dqn":
+        return DQNAgent(obs_dim, nvec, config)
+    if kind == "qlearning":
+        return QLearningAgent(obs_dim, nvec, config)
+    if kind == "random":
         return RandomPolicy(nvec, seed=int(seed))
-    if algo == "static":
+    if kind == "static":
         return StaticPolicy(np.asarray(spec["noop_action"], dtype=np.int64), nvec)
-    cls = GreedyPolicy if algo == "greedy" else WeakestUserPolicy
+    cls = GreedyPolicy if kind == "greedy" else WeakestUserPolicy
     return cls(list(spec["action_branch_names"]), list(spec["noop_action"]), nvec)
 
 
@@ -187,7 +116,7 @@ class AgentRun:
         explore: bool = True,
     ):
         self.spec = dict(spec)
-        self.algo = _check_algo(algo)
+        self.algo = algo  # checked by make_policy
         self.options = dict(options or {})
         self.seed = int(seed)
         self.learn = bool(learn)

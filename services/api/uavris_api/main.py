@@ -10,9 +10,11 @@ from __future__ import annotations
 
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from fastapi_offline import FastAPIOffline
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from uavris_common.bus import Bus
@@ -21,11 +23,13 @@ from uavris_common.settings import Settings
 from . import __version__
 from .catalog import ConfigInvalid
 from .dashboard import mount_dashboard
+from .finite import jsonable_errors, reject_non_finite
 from .gateway import ApiOptions, Gateway
 from .limits import BodySizeLimit
 from .routes import episodes, events, health, runs, scenarios
 from .routes import replay, scene
 
+DOCS_ASSETS = "/docs/assets"
 DESCRIPTION = """\
 REST gateway of the uavris digital twin: scenario configuration, run control (runs are
 handed to idle simulator/agent node pairs over Eclipse Zenoh), per-episode metrics, MCAP
@@ -65,8 +69,17 @@ def create_app(settings: Settings | None = None, *, options: ApiOptions | None =
         finally:
             await gw.close()
 
-    app = FastAPI(title="uavris-twin gateway", version=__version__, description=DESCRIPTION,
-                  lifespan=lifespan)
+    # reject_non_finite on every route: NaN / Infinity in a body is a 422 naming the field.
+    # FastAPIOffline: /docs and /redoc load their scripts and styles from the package
+    # fastapi-offline (served under DOCS_ASSETS), not from a CDN, so they work offline.
+    app = FastAPIOffline(title="uavris-twin gateway", version=__version__,
+                         description=DESCRIPTION, lifespan=lifespan,
+                         dependencies=[Depends(reject_non_finite)], static_url=DOCS_ASSETS)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler echoes the input, which cannot be sent when it is NaN.
+        return JSONResponse(status_code=422, content={"detail": jsonable_errors(exc.errors())})
 
     @app.exception_handler(ConfigInvalid)
     async def _config_invalid(_request: Request, exc: ConfigInvalid) -> JSONResponse:

@@ -23,7 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "foxglove": ("uavris_common.foxglove_bridge:main",
                  "serve live telemetry to Foxglove/Lichtblick (ws://127.0.0.1:8765)"),
     "run": ("uavris_common.launcher:run_main", "start a run on the live nodes"),
-    "up": ("uavris_common.launcher:up_main", "start the whole twin on this machine"),
+    "up": ("uavris_common.up:main", "start the whole twin on this machine"),
+    "recover": ("uavris_common.recover:main", "recover the torn episode files of a run"),
     "scenarios": ("uavris_common.cli:scenarios_main", "list packaged scenarios"),
 }
 

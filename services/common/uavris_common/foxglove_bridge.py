@@ -23,8 +23,8 @@ sample); the log time of a live message is the wall clock.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -237,7 +237,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-scene-hz", type=float, default=20.0)
     p.add_argument("--switch-after", type=float, default=3.0, metavar="S",
                    help="seconds of silence before following another run")
+    p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    parent = os.getppid()
     if not 0 <= args.port <= 65535:
         p.error(f"--port must be in [0, 65535], got {args.port}")
     if args.max_scene_hz <= 0:
@@ -269,6 +271,10 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
+    if args.exit_with_parent:  # a child of `uavris up`: never outlive it
+        from .parent import die_with_parent
+
+        die_with_parent(parent)
     try:
         server = foxglove.start_server(name="uavris-twin", host=args.host, port=args.port,
                                        context=context, server_listener=_listener(bridge))
@@ -285,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"foxglove bridge on ws://{args.host}:{server.port} (telemetry {key}; static "
               f"scene from {api if fetch else 'nowhere'})", flush=True)
         while not stop.wait(0.5):
-            pass
+            if args.exit_with_parent and os.getppid() != parent:
+                break
     finally:
         if sub is not None:
             sub.close()
