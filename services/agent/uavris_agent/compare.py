@@ -38,7 +38,7 @@ from .stats import mean_ci
 
 __all__ = ["compare", "main", "REFERENCES", "slim_checkpoint"]
 
-REFERENCES = ("static", "weakest", "greedy")
+REFERENCES = ("static", "weakest", "greedy", "random")
 PPO = "ppo"
 LEARNED = ("ddqn", "dqn", "qlearning", "ddqn-tuned", PPO)
 HEADLINE = ("mean_return", "mean_energy_j", "satisfied_fraction")
