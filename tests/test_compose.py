@@ -138,3 +138,54 @@ def test_sim_image_does_not_carry_torch():
         "optional-dependencies"]
     assert not any(dep.startswith("torch") for dep in extras["sim"])
     assert not any(dep.startswith("torch") for dep in extras["api"])
+
+
+def _load_with_compose_tags(text: str):
+    """yaml.safe_load, knowing Compose's ``!override`` / ``!reset`` merge tags."""
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def tagged(loader, node):
+        if isinstance(node, yaml.SequenceNode):
+            return ("override", loader.construct_sequence(node))
+        if isinstance(node, yaml.MappingNode):
+            return ("override", loader.construct_mapping(node))
+        return ("reset", None)
+    Loader.add_constructor("!override", tagged)
+    Loader.add_constructor("!reset", tagged)
+    return yaml.load(text, Loader=Loader)
+
+
+def test_offline_override_swaps_only_the_router_image():
+    """docker-compose.offline.yml (no registry): the router from the project's own image,
+    running the project's embedded router; no other service or setting changes."""
+    override = _load_with_compose_tags((ROOT / "docker-compose.offline.yml").read_text())
+    assert set(override) == {"services"}
+    assert set(override["services"]) == {"router"}
+    router = override["services"]["router"]
+    assert set(router) <= {"image", "command", "healthcheck", "tmpfs"}, set(router)
+    built = {SERVICES[name]["image"] for name in BUILT}
+    assert router["image"] in built, router["image"]
+    cmd = router["command"]
+    assert cmd[:2] == ["uavris", "router"] and COMMANDS["router"][0].endswith(":router_main")
+    assert cmd[cmd.index("--listen") + 1] == "tcp/0.0.0.0:7447"  # where the nodes connect
+    # podman-compose appends lists when merging: the test must replace the base's wget
+    tag, test = router["healthcheck"]["test"]
+    assert tag == "override" and test[0] == "CMD" and "7447" in test[-1]
+
+
+@pytest.mark.parametrize("name", sorted(BUILT))
+def test_dockerfiles_take_the_base_image_as_a_build_argument(name):
+    text = (ROOT / f"Dockerfile.{name}").read_text()
+    assert re.findall(r"^FROM .*$", text, re.M) == ["FROM ${BASE_IMAGE}"]
+    args = re.findall(r"^ARG BASE_IMAGE=(\S+)$", text, re.M)
+    assert args == ["python:3.11-slim"]
+    assert text.index("ARG BASE_IMAGE") < text.index("FROM ")
+
+
+def test_agent_image_takes_torch_from_the_cpu_index_by_default():
+    text = (ROOT / "Dockerfile.agent").read_text()
+    assert re.search(r"^ARG PIP_EXTRA_INDEX_URL=https://download\.pytorch\.org/whl/cpu$",
+                     text, re.M)
+    # declared before the install that reads it
+    assert text.index("ARG PIP_EXTRA_INDEX_URL") < text.index('.[agent]')
