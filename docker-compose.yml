@@ -3,6 +3,9 @@
 #   docker compose up --build      # then http://127.0.0.1:8000/docs
 #   docker compose run --rm api uavris run --scenario small --algo ddqn --episodes 20
 #
+# Where no image registry is reachable, add `-f docker-compose.offline.yml` (the router from
+# the project's own image); docs/docker.md says how this file is tested.
+#
 # Every service is configured through UAVRIS_* variables (uavris_common.settings) and
 # runs the same entry point the integration tests start (`uavris sim`, `uavris agent`,
 # `uavris api`). Host ports are bound to 127.0.0.1 only. Episode files, checkpoints and

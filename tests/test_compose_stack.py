@@ -239,10 +239,14 @@ def stack(tmp_path_factory):
         assert not port_open(port), (f"127.0.0.1:{port} is in use (a twin or another stack "
                                      f"running?): the compose stack publishes it")
     args, mounts = build_args(base)
-    cmd = compose_cmd("build", *[x for a in args for x in ("--build-arg", a)],
-                      podman_args=tuple(mounts))
     t0 = time.monotonic()
-    run_logged(cmd, log, timeout_s=1800)
+    # One image at a time. Built in parallel (podman-compose's default), the three share
+    # their first layers, made at the same moment; the next build after such a cold one
+    # was seen to rebuild the api and agent dependency layers (minutes) instead of reusing.
+    for service in ("sim", "agent", "api"):
+        cmd = compose_cmd("build", *[x for a in args for x in ("--build-arg", a)], service,
+                          podman_args=tuple(mounts))
+        run_logged(cmd, log, timeout_s=1800)
     print(f"\ncompose build: {time.monotonic() - t0:.0f} s")
     s = Stack(log)
     try:
