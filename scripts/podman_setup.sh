@@ -78,10 +78,18 @@ build_base() {  # ROOTFS_DIR IMAGE MIRROR
         - "$2" >/dev/null || die "podman import failed"
 }
 
-# The Debian archive apt already uses (the script names no host of its own).
-mirror=$(apt-get indextargets --format '$(LABEL) $(RELEASE) $(REPO_URI)' 'Identifier: Packages' \
-         2>/dev/null | awk '$1 == "Debian" && $2 !~ /-/ {print $3; exit}')
-[[ -n $mirror ]] || die "no Debian archive in apt's sources (run apt-get update?)"
+# The Debian archive apt already uses (the script names no host of its own); apt knows a
+# source's label only once its lists are there.
+debian_archive() {
+    apt-get indextargets --format '$(LABEL) $(RELEASE) $(REPO_URI)' 'Identifier: Packages' \
+        2>/dev/null | awk '$1 == "Debian" && $2 !~ /-/ {print $3; exit}'
+}
+mirror=$(debian_archive)
+if [[ -z $mirror && $CHECK == 0 && $(id -u) == 0 ]]; then
+    apt-get update -qq >/dev/null || die "apt-get update failed"
+    mirror=$(debian_archive)
+fi
+[[ -n $mirror ]] || die "no Debian archive in apt's sources (after apt-get update, as root)"
 # The image's name carries a digest of all that makes it (bash prints the function without
 # its comments): a change to any of it builds a new base, and with it new images.
 key=$(printf '%s\n' "$SUITE" "$PACKAGES" "$mirror" "$(declare -f build_base)" \
