@@ -87,6 +87,16 @@ class _NonLearning:
         return None
 
 
+class _Stateless(_NonLearning):
+    """A non-learning policy with nothing to checkpoint."""
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        return None
+
+
 class RandomPolicy(_NonLearning):
     """Uniformly random index on every branch, independently (both explore modes)."""
 

@@ -31,6 +31,7 @@ from uavris_sim.physics.rng import BatchRng, seed_to_key
 from uavris_sim.runner import SimRun
 from uavris_sim.world import step_world
 
+from .baselines import _Stateless
 from .greedy import WeakestUserPolicy
 from .learner import AgentRun
 
@@ -51,7 +52,7 @@ def full_budget_splits(levels: int, num_users: int) -> np.ndarray:
     return np.asarray(out, dtype=np.int64)
 
 
-class CeilingPolicy:
+class CeilingPolicy(_Stateless):
     """Moves like ``WeakestUserPolicy``; sets ``sim.state.power_w`` to the best split.
 
     Args:
@@ -63,8 +64,6 @@ class CeilingPolicy:
     """
 
     needs_info = True
-    learning_rate = None
-    epsilon = None
 
     def __init__(self, kind: Literal["oracle", "causal"], sim_run: SimRun, spec: dict,
                  samples: int = 4, seed: int = 0):
@@ -115,22 +114,6 @@ class CeilingPolicy:
         self.last_expected_reward = scores[np.arange(scores.shape[0]), best]
         self.sim.state = replace(state, power_w=self.splits_w[best].copy())
         return actions
-
-    # the Policy protocol, nothing to learn
-    def observe(self, *args, **kwargs) -> None:
-        return None
-
-    def update(self):
-        return None
-
-    def on_episode_end(self, episode: int) -> None:
-        return None
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        return None
 
 
 def evaluate_ceiling(kind: str, scenario: ScenarioConfig | str, episodes: int, seed: int,

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .baselines import _Stateless
+
 # move indices of the simulator's action table: -x, +x, stay, -y, +y
 _MINUS_X, _PLUS_X, _STAY, _MINUS_Y, _PLUS_Y = range(5)
 
@@ -46,12 +48,10 @@ def _worst_user_delta(info: dict, b: int, worst: np.ndarray) -> np.ndarray:
     return users[np.arange(b), worst] - uav
 
 
-class _Reference:
-    """The Policy protocol of a non-learning reference that reads ``info``."""
+class _Reference(_Stateless):
+    """A non-learning reference that reads ``info``."""
 
     needs_info = True
-    learning_rate = None
-    epsilon = None
 
     def __init__(self, branch_names: list[str], noop: list[int], nvec: list[int]):
         self.names = list(branch_names)
@@ -61,21 +61,6 @@ class _Reference:
         self.power_branches = np.array(
             [i for i, n in enumerate(self.names) if n.startswith("power_")], dtype=np.int64
         )
-
-    def observe(self, *args, **kwargs) -> None:
-        return None
-
-    def update(self):
-        return None
-
-    def on_episode_end(self, episode: int) -> None:
-        return None
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        return None
 
 
 class WeakestUserPolicy(_Reference):

@@ -20,6 +20,7 @@ import numpy as np
 from uavris_common.config import ScenarioConfig, load_scenario
 from uavris_sim import BatchedSim
 
+from .baselines import _Stateless
 from .networks import joint_to_branches
 
 __all__ = ["BatchedSimVecEnv", "SB3Policy", "PPO_DEFAULTS", "train_ppo"]
@@ -97,11 +98,8 @@ class BatchedSimVecEnv(VecEnv):
         return [None] * self.num_envs
 
 
-class SB3Policy:
+class SB3Policy(_Stateless):
     """A trained SB3 model as a ``Policy`` (deterministic actions; nothing to learn)."""
-
-    learning_rate = None
-    epsilon = None
 
     def __init__(self, model, nvec):
         self.model = model
@@ -113,21 +111,6 @@ class SB3Policy:
         if a.ndim == 1:  # a Discrete joint action
             a = joint_to_branches(a, self.nvec)
         return a
-
-    def observe(self, *args, **kwargs) -> None:
-        return None
-
-    def update(self):
-        return None
-
-    def on_episode_end(self, n_e: int) -> None:
-        return None
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        return None
 
 
 # PPO as SB3's defaults, with the rollout sized to the batched simulator: 64 slots x B
