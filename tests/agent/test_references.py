@@ -144,14 +144,14 @@ def test_compare_bad_input_exits_2(tmp_path, capsys, args, match):
 
 
 def test_tuned_agent_settings_fit_the_scenario():
-    """ddqn-tuned runs with the aligned RIS, the feedback observation and the NOMA power
-    transfer; on an OMA scenario the transfer (NOMA only) is left out, and a user's own
+    """ddqn-tuned runs with the aligned RIS, the feedback observation and the absolute NOMA
+    power split; on an OMA scenario the split (NOMA only) is left out, and a user's own
     setting of a key always wins."""
     from uavris_common.algorithms import algo_scenario_overrides
 
     noma = algo_scenario_overrides("ddqn-tuned", base=load_scenario("paper-default"))
     assert noma == {"ris.mode": "aligned", "observation.feedback": True,
-                    "access.power_action": "transfer"}
+                    "access.power_action": "split", "uav.move_action": "toward_user"}
     oma = algo_scenario_overrides("ddqn-tuned", base=load_scenario("paper-oma"))
     assert "access.power_action" not in oma and oma["ris.mode"] == "aligned"
     mine = algo_scenario_overrides("ddqn-tuned", {"ris__mode": "random"},

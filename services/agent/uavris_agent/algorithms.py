@@ -36,7 +36,10 @@ PolicyKind = Literal["dqn", "qlearning", "random", "static", "greedy", "weakest"
 TUNED_OPTIONS: dict[str, Any] = {
     "optimizer": "adam",  # SGD at the paper's 0.1 diverges or crawls with this loss scale
     "lr0": 1e-3,
-    "lr_decay_eta": 1e-3,  # the paper's decaying rate, eq. (28), kept: 1e-3 -> ~2.5e-4
+    # the paper's decaying rate, eq. (28), kept, per round of B episodes: 1e-3 -> 5e-4 at
+    # round 100 -> 2.5e-4 at round 300; eta = 1e-3 barely decayed and the return drifted
+    # down after ~110 rounds (docs/results.md)
+    "lr_decay_eta": 1e-2,
     "lr_floor": 1e-4,
     "loss": "huber",  # the fading makes TD errors heavy-tailed
     "gamma": 0.95,  # gamma = 0.7 sees ~3 slots ahead of a 60-slot episode
@@ -48,10 +51,12 @@ TUNED_OPTIONS: dict[str, Any] = {
     "double_q": True,
     "n_step": 3,
     "target_update_every": 500,
-    "replay_capacity": 100_000,
+    # every transition of a 400-round run at B = 16 (384,000): with 100,000 the exploratory
+    # early data left the memory after ~100 rounds and the greedy choices drifted
+    "replay_capacity": 400_000,
     "learning_starts": 2_000,
     "exploration": "per_branch",
-    "epsilon_start": 1.0,  # then eps = 0.05 on 5 branches leaves 77 % of actions greedy
+    "epsilon_start": 1.0,  # then eps = 0.05 on 3 branches leaves 86 % of actions greedy
     "epsilon": 0.05,
     "epsilon_decay_episodes": 60,
     "reward_scale": 0.1,  # per-slot rewards of -1 .. -41 -> TD errors in Huber's range

@@ -68,7 +68,9 @@ def _train_parser() -> _Parser:
         "(and with --log-episodes the MCAP episode logs).",
     )
     p.add_argument("--scenario", help="packaged scenario name or scenario file (YAML/JSON/TOML)")
-    p.add_argument("--algo", help="ddqn | dqn | qlearning | random | static | greedy")
+    from uavris_common.algorithms import ALGORITHMS
+
+    p.add_argument("--algo", help=" | ".join(ALGORITHMS))
     p.add_argument("--episodes", type=int, required=True,
                    help="total episodes of the run (with --resume: the new total)")
     p.add_argument("--seed", type=int, default=None, help="seed, integer >= 0 (default 0)")

@@ -57,10 +57,21 @@ class _Reference(_Stateless):
         self.names = list(branch_names)
         self.noop = np.asarray(noop, dtype=np.int64)
         self.nvec = np.asarray(nvec, dtype=np.int64)
-        self.can_move = self.nvec[0] == 5
+        # the simulator's move branch: the paper's compass ('move', 5 values) or
+        # 'move_to_user' (0 = stay, k + 1 = a step toward user k)
+        self.to_user = self.names[0] == "move_to_user"
+        self.can_move = self.to_user or (self.names[0] == "move" and self.nvec[0] == 5)
+        self.stay = 0 if self.to_user else _STAY
         self.power_branches = np.array(
             [i for i, n in enumerate(self.names) if n.startswith("power_")], dtype=np.int64
         )
+
+
+    def _move_to(self, info: dict, b: int, user: np.ndarray) -> np.ndarray:
+        """Move index (B,) toward ``user`` (B,) with this scenario's move branch."""
+        if self.to_user:
+            return user + 1
+        return _toward(_worst_user_delta(info, b, user))
 
 
 class WeakestUserPolicy(_Reference):
@@ -72,7 +83,7 @@ class WeakestUserPolicy(_Reference):
         if info is None or not self.can_move:
             return actions
         worst = np.argmin(_margins(info, b), axis=1)
-        actions[:, 0] = _toward(_worst_user_delta(info, b, worst))
+        actions[:, 0] = self._move_to(info, b, worst)
         return actions
 
 
@@ -88,8 +99,8 @@ class GreedyPolicy(_Reference):
         worst = np.argmin(margin, axis=1)
         failing = margin[np.arange(b), worst] < 1.0
         if self.can_move:
-            move = _toward(_worst_user_delta(info, b, worst))
-            actions[:, 0] = np.where(failing, move, _STAY)
+            move = self._move_to(info, b, worst)
+            actions[:, 0] = np.where(failing, move, self.stay)
         if self.power_branches.size:
             best = np.argmax(margin, axis=1)
             rows = np.nonzero(failing & (best != worst))[0]

@@ -24,10 +24,13 @@ _SCENARIO_OVERRIDES: dict[str, dict[str, Any]] = {
     # the tuned agent leaves the phases to the closed form (Wu & Zhang 2019) too: 24 of
     # the paper action's 29 branches are phases, which cost exploration and buy nothing
     # the closed form does not give exactly; it sees the last slot's per-user feedback (a
-    # base station has it from CQI) and moves power between the users of a NOMA cluster
-    # in one step (docs/results.md, "Learning that works")
+    # base station has it from CQI) and sets each NOMA cluster's power split outright every
+    # slot: with relative steps a good split is a path of several moves and the policy
+    # never found it (docs/results.md, "Learning that works")
+    # ... and its move branch is "a step toward user k" (or stay) instead of the compass:
+    # what to approach is then one choice, not a direction to work out from coordinates
     "ddqn-tuned": {"ris.mode": "aligned", "observation.feedback": True,
-                   "access.power_action": "transfer"},
+                   "access.power_action": "split", "uav.move_action": "toward_user"},
 }
 
 
@@ -37,7 +40,7 @@ def _applies(key: str, value: Any, base) -> bool:
         # only a 'controlled' RIS is taken over; a scenario whose RIS is 'random' or 'none'
         # on purpose (a control such as ris-compact-random) keeps it
         return base.ris.mode == "controlled"
-    if key == "access.power_action" and value == "transfer":
+    if key == "access.power_action" and value in ("transfer", "split"):
         return base.access.multiple_access == "noma" and base.access.power_allocation == "agent"
     return True
 
@@ -53,7 +56,7 @@ def algo_scenario_overrides(algo: str, user_overrides: dict[str, Any] | None = N
     """Dotted scenario overrides ``algo`` runs with, minus the keys the user set
     (``user_overrides`` keys may use ``__`` for dots). ``base``: the ScenarioConfig they
     go onto (with the user's overrides); settings that do not fit it are left out (the
-    NOMA-only power transfer on an OMA scenario)."""
+    NOMA-only power split on an OMA scenario)."""
     given = {k.replace("__", ".") for k in (user_overrides or {})}
     return {k: v for k, v in _SCENARIO_OVERRIDES.get(check_algorithm(algo), {}).items()
             if k not in given and (base is None or _applies(k, v, base))}

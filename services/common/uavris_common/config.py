@@ -97,6 +97,12 @@ class UavConfig(_Frozen):
     mobility: Literal["mobile", "static"] = Field(
         "mobile", description="'static' removes the move branch (Fig. 7 static-UAV case)."
     )
+    move_action: Literal["compass", "toward_user"] = Field(
+        "compass",
+        description="The move branch: 'compass' (the paper: -x, +x, stay, -y, +y) or "
+        "'toward_user' (K + 1 moves: stay, or one step of speed_mps * slot_s straight toward "
+        "user k's position, shorter if the user is nearer).",
+    )
     start: Literal["random", "center"] = Field(
         "random", description="Algorithm 1: 'The UAV is deployed at a random point'."
     )
@@ -251,11 +257,14 @@ class AccessConfig(_Frozen):
         0.8, gt=0.5, lt=1, description="NOMA: share of the cluster's power "
         "given to the weak user (the strong user gets the rest).",
     )
-    power_action: Literal["delta", "transfer"] = Field(
+    power_action: Literal["delta", "transfer", "split"] = Field(
         "delta",
         description="Power branches of the agent's action: 'delta' (the paper: one branch per "
-        "user, -p~ / keep / +p~ within the budget) or 'transfer' (NOMA only: one branch per "
-        "cluster moving p~ from its strong to its weak user or back, the cluster total kept).",
+        "user, -p~ / keep / +p~ within the budget), 'transfer' (NOMA only: one branch per "
+        "cluster moving p~ from its strong to its weak user or back, the cluster total kept) "
+        "or 'split' (NOMA only: one branch per cluster that sets, absolutely, how many of the "
+        "cluster's power_levels // L steps its weak user gets this slot; the strong user "
+        "gets the rest).",
     )
 
     @property
@@ -320,9 +329,13 @@ class ScenarioConfig(_Frozen):
                 f"uav.num_antennas (M={m}) must be >= the number of ZF beams ({beams} for "
                 f"{self.access.multiple_access.upper()} with K={k})"
             )
-        if self.access.power_action == "transfer" and self.access.multiple_access != "noma":
-            raise ValueError("access.power_action 'transfer' moves power within NOMA clusters: "
-                             "it needs access.multiple_access 'noma'")
+        if self.access.power_action in ("transfer", "split"):
+            if self.access.multiple_access != "noma":
+                raise ValueError(f"access.power_action {self.access.power_action!r} sets power "
+                                 "within NOMA clusters: it needs access.multiple_access 'noma'")
+            if self.access.power_levels < k // 2:
+                raise ValueError(f"access.power_levels ({self.access.power_levels}) must give "
+                                 f"each of the {k // 2} NOMA clusters at least one power step")
         h = self.uav.altitude_m
         if self.channel.direct_link_model == "umi_av" and not (
             UMI_AV_MIN_HEIGHT_M < h <= UMI_AV_MAX_HEIGHT_M

@@ -15,11 +15,15 @@ from uavris_common.config import ScenarioConfig
 MOVE_DIRECTIONS = np.array([[-1, 0], [1, 0], [0, 0], [0, -1], [0, 1]], dtype=np.float64)
 MOVE_NAMES = ("-x", "+x", "stay", "-y", "+y")
 MOVE_STAY = 2
+# uav.move_action: toward_user: 0 = stay, k + 1 = one step toward user k
+TOWARD_USER_STAY = 0
 # Phase and power branches: index 0 = -step, 1 = no change, 2 = +step.
 DELTA_NOOP = 1
 # Power transfer branches (access.power_action: transfer), one per NOMA cluster:
 # 0 = one step from the weak to the strong user, 1 = keep, 2 = one step strong -> weak.
 TRANSFER_NOOP = 1
+# Power split branches (access.power_action: split), one per NOMA cluster: the value is
+# the number of the cluster's power_levels // L steps its weak user gets (0..that).
 # Observation feedback: a user's rate is shown as min(rate / R_min, cap) / cap.
 FEEDBACK_RATE_CAP = 4.0
 
@@ -39,8 +43,11 @@ class ActionLayout:
     phase_slice: slice
     power_slice: slice
     # "delta": one branch per user (its power +-p~); "transfer": one branch per NOMA
-    # cluster moving p~ between its strong and weak user (the cluster total is kept)
+    # cluster moving p~ between its strong and weak user (the cluster total is kept);
+    # "split": one branch per NOMA cluster setting its weak user's steps outright
     power_action: str = "delta"
+    # "compass": the paper's five moves; "toward_user": stay or a step toward user k
+    move_action: str = "compass"
 
     @property
     def num_branches(self) -> int:
@@ -51,13 +58,19 @@ class ActionLayout:
         nvec: list[int] = []
         names: list[str] = []
         noop: list[int] = []
-        if scenario.uav.mobility == "mobile":
-            nvec.append(5)
-            noop.append(MOVE_STAY)
-        else:
+        move_action = scenario.uav.move_action
+        if scenario.uav.mobility != "mobile":
             nvec.append(1)
             noop.append(0)
-        names.append("move")
+            names.append("move")
+        elif move_action == "toward_user":
+            nvec.append(scenario.users.num_users + 1)
+            noop.append(TOWARD_USER_STAY)
+            names.append("move_to_user")  # another name: a compass reader must not misread it
+        else:
+            nvec.append(5)
+            noop.append(MOVE_STAY)
+            names.append("move")
         start = len(nvec)
         if scenario.ris.mode == "controlled":
             n = scenario.ris.num_elements
@@ -73,6 +86,15 @@ class ActionLayout:
                 nvec += [3] * n_clusters
                 noop += [TRANSFER_NOOP] * n_clusters
                 names += [f"transfer_{i}" for i in range(n_clusters)]
+            elif power_action == "split":
+                n_clusters = scenario.users.num_users // 2
+                units = scenario.access.power_levels // n_clusters
+                nvec += [units + 1] * n_clusters
+                # "no change" has no meaning for an absolute split: the no-op is the
+                # initial split (fixed_weak_power_fraction), what the references keep
+                weak_units = int(round(scenario.access.fixed_weak_power_fraction * units))
+                noop += [weak_units] * n_clusters
+                names += [f"split_{i}" for i in range(n_clusters)]
             else:
                 k = scenario.users.num_users
                 nvec += [3] * k
@@ -80,7 +102,7 @@ class ActionLayout:
                 names += [f"power_{i}" for i in range(k)]
         power_slice = slice(start, len(nvec))
         return cls(tuple(nvec), tuple(names), tuple(noop), slice(0, 1), phase_slice, power_slice,
-                   power_action)
+                   power_action, move_action)
 
     def __post_init__(self):
         # nvec as uint64: one unsigned compare also catches negative actions

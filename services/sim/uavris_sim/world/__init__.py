@@ -8,8 +8,8 @@ of random draws depend on the scenario only, never on the data, so row ``i``
 of a batch evolves exactly like a one-row batch with the same seed.
 
 Order of one slot (paper Sec. II, Algorithm 1):
-1. apply the action: UAV move, RIS phase deltas, power deltas or in-cluster
-   transfers (eq. 21d, 21f);
+1. apply the action: UAV move, RIS phase deltas, power deltas, in-cluster
+   transfers or splits (eq. 21d, 21f);
 2. users move (random walk or trace);
 3. draw the channels at the new positions (eqs. 1-4, 7-8), the shadowing
    continued along both ends' paths (physics/shadowing.py);
@@ -31,7 +31,8 @@ from .channels import Channels, _channels, _polar_t, draw_channels
 from .observation import feedback_columns, observe
 from .params import _FACING, SPEED_OF_LIGHT_MPS, WorldParams
 from .plan import StepPlan, _db_to_lin, _layout
-from .power import _apply_power_deltas, _apply_power_transfers, _initial_power
+from .power import (_apply_power_deltas, _apply_power_split, _apply_power_transfers,
+                    _initial_power)
 from .rates import (
     RateOutcome,
     _aligned_phase_index,

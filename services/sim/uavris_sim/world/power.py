@@ -72,3 +72,23 @@ def _apply_power_transfers(power_w, shift, clusters, strong_index, params: World
     units[rows, donor] -= moved
     units[rows, taker] += moved
     return units * params.power_step_w
+
+
+def _apply_power_split(weak_units, clusters, strong_index, params: WorldParams):
+    """Absolute power split inside each NOMA cluster (``access.power_action: split``).
+
+    weak_units: (B, L) in [0, U], U = power_levels // L: the steps of p~ the cluster's weak
+    user gets this slot, its strong user the other U - weak_units. Weak/strong are the
+    roles of the last slot (``strong_index``, as for transfers), which the observation's
+    feedback shows. The cluster totals, hence the budget (eq. 21f), are fixed: L * U <=
+    power_levels. The previous powers do not matter, so a choice never has to be undone.
+    """
+    b, n_clusters = weak_units.shape
+    units_per_cluster = params.scenario.access.power_levels // n_clusters
+    rows = np.arange(b)[:, None]
+    strong = np.take_along_axis(clusters, strong_index[..., None], axis=2)[..., 0]  # (B, L)
+    weak = np.take_along_axis(clusters, 1 - strong_index[..., None], axis=2)[..., 0]
+    units = np.zeros((b, params.num_users), dtype=np.int64)
+    units[rows, weak] = weak_units
+    units[rows, strong] = units_per_cluster - weak_units
+    return units * params.power_step_w

@@ -10,8 +10,10 @@ from ..physics import links, mobility, noma
 from ..physics.rng import BatchRng, uniform_from_words
 from .channels import Channels, _channels, _polar_t, draw_channels
 from .observation import observe
+from .moves import toward_user_target
 from .params import WorldParams
-from .power import _apply_power_deltas, _apply_power_transfers, _initial_power
+from .power import (_apply_power_deltas, _apply_power_split, _apply_power_transfers,
+                    _initial_power)
 from .rates import _aligned_phase_index, _rates, combined, combined_t
 from .reward import reward_of, slot_energy
 from .state import SlotOutcome, WorldState
@@ -212,7 +214,11 @@ def step_world(
 
     # 1. UAV move (eq. 21d keeps it in the area); the speed is what was flown.
     if s.uav.mobility == "mobile":
-        target = state.uav_xy_m + plan.move_m[a[:, 0]]
+        if lay.move_action == "toward_user":
+            target = toward_user_target(state.uav_xy_m, state.user_xy_m, a[:, 0],
+                                        params.move_step_m)
+        else:
+            target = state.uav_xy_m + plan.move_m[a[:, 0]]
         new_uav = np.minimum(np.maximum(target, params.area_min_m), params.area_max_m)
         moved = new_uav - state.uav_xy_m
         speed = np.sqrt((moved * moved).sum(axis=1)) / params.slot_s
@@ -235,6 +241,9 @@ def step_world(
         if lay.power_action == "transfer":
             power_w = _apply_power_transfers(power_w, a[:, lay.power_slice] - 1, state.clusters,
                                              state.last_strong_index, params)
+        elif lay.power_action == "split":
+            power_w = _apply_power_split(a[:, lay.power_slice], state.clusters,
+                                         state.last_strong_index, params)
         else:
             power_w = _apply_power_deltas(power_w, a[:, lay.power_slice] - 1, params)
 
