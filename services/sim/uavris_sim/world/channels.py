@@ -6,6 +6,7 @@ import itertools
 
 import numpy as np
 
+from .. import kernels
 from ..physics import links
 from ..physics.shadowing import correlated_shadow
 from ..physics.rng import BatchRng, polar_from_words, uniform_from_words
@@ -82,6 +83,13 @@ def _polar_t(words_t: np.ndarray, n_normal: int, sizes) -> tuple:
     return _SQRT2 * normals.astype(np.float64), blocks
 
 
+def kernels_draw_links_t():
+    """The compiled links (imported on first use: numba loads only with that backend)."""
+    from ..kernels.compiled import draw_links_t
+
+    return draw_links_t
+
+
 def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=None,
               ris_user: links.RisUserLinks | None = None, shadow_prev_t=None,
               moved_t=None) -> Channels:
@@ -100,7 +108,8 @@ def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=N
         shadow = correlated_shadow(shadow_prev_t, normals[cols["shadow"]], moved_t,
                                    params.scenario.channel.shadowing_decorrelation_m)
     los_u = uniform_from_words(words_t[cols["los"]]) if "los" in cols else None
-    t = links.draw_links_t(lp, np.ascontiguousarray(uav_xy_m.T),
+    draw = kernels_draw_links_t() if kernels.is_compiled() else links.draw_links_t
+    t = draw(lp, np.ascontiguousarray(uav_xy_m.T),
                            np.ascontiguousarray(user_xy_m.transpose(2, 1, 0)), scatter, shadow,
                            los_u, ris_user)
     return Channels(t, lp, shadow)

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import kernels
 from ..physics import links, mobility, noma
 from ..physics.rng import BatchRng, uniform_from_words
 from .channels import Channels, _channels, _polar_t, draw_channels
@@ -27,7 +28,14 @@ def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fix
     mode = params.scenario.ris.mode
     if mode == "aligned":
         phase_index = _aligned_phase_index(ch, target_user, params)
-    rates = _rates(combined_t(ch, phase_index, params), power_w, clusters, fixed_strong, params)
+    if kernels.is_compiled():
+        from ..kernels import compiled
+
+        rates = compiled.rates_t(compiled.combined_t(ch.t, phase_index, params), power_w,
+                                 clusters, fixed_strong, params)
+    else:
+        rates = _rates(combined_t(ch, phase_index, params), power_w, clusters, fixed_strong,
+                       params)
     power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params, velocity_mps,
                                   prev_velocity_mps)
     rate = rates.rate_bps
@@ -188,7 +196,11 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
         )
     ris_user = None
     if ris_links and params.has_ris:
-        ris_user = links.draw_ris_user_t(plan.links,
+        if kernels.is_compiled():
+            from ..kernels.compiled import draw_ris_user_t
+        else:
+            draw_ris_user_t = links.draw_ris_user_t
+        ris_user = draw_ris_user_t(plan.links,
                                          np.ascontiguousarray(user_xy.transpose(2, 1, 0)),
                                          polar[1][-1])  # the RIS-user scatter: the last draw
     return StepPrep(state, words, polar, random_phase, user_xy, heading, ris_user)

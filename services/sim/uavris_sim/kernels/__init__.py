@@ -1,0 +1,100 @@
+"""The simulator's kernels: numpy (the reference) or compiled with numba.
+
+One switch chooses the backend, read on first use: ``UAVRIS_KERNELS=numba|numpy``;
+unset, numba when it imports, else numpy. The numpy code in :mod:`..physics` and
+:mod:`..world` is the reference and the fallback and is never changed by this switch;
+the numba kernels (:mod:`.compiled`) compute the same slot (links, LoS, combined
+channel, rates) and are tested against it (``tests/test_kernels_equivalence.py``).
+Within one backend the same seed gives bit-identical episodes.
+
+:func:`use` switches in-process (tests, benchmarks); :func:`warm` compiles (or loads from
+numba's on-disk cache) every kernel, which the Dockerfiles run at build time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+BACKENDS = ("numba", "numpy")
+ENV_VAR = "UAVRIS_KERNELS"
+
+_active: str | None = None
+
+
+def numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _from_environment() -> str:
+    raw = os.environ.get(ENV_VAR, "").strip().lower()
+    if not raw:
+        return "numba" if numba_available() else "numpy"
+    if raw not in BACKENDS:
+        raise ValueError(f"{ENV_VAR} must be one of {', '.join(BACKENDS)}, got {raw!r}")
+    if raw == "numba" and not numba_available():
+        raise ImportError(f"{ENV_VAR}=numba but numba does not import "
+                          "(pip install 'numba==0.68.1', or set it to numpy)")
+    return raw
+
+
+def active() -> str:
+    """The backend in use: "numba" or "numpy"."""
+    global _active
+    if _active is None:
+        _active = _from_environment()
+    return _active
+
+
+def is_compiled() -> bool:
+    return active() == "numba"
+
+
+def set_backend(name: str) -> None:
+    """Switch the backend of this process ("numba" or "numpy")."""
+    global _active
+    if name not in BACKENDS:
+        raise ValueError(f"kernel backend must be one of {', '.join(BACKENDS)}, got {name!r}")
+    if name == "numba" and not numba_available():
+        raise ImportError("the numba backend needs numba (pip install 'numba==0.68.1')")
+    _active = name
+
+
+@contextlib.contextmanager
+def use(name: str):
+    """Run a block with the given backend, then restore the previous one."""
+    before = active()
+    set_backend(name)
+    try:
+        yield
+    finally:
+        set_backend(before)
+
+
+def warm(scenarios=("paper-default",)) -> dict:
+    """Compile (or load from the cache) the kernels by stepping each scenario on them;
+    returns {scenario: seconds}. The Dockerfiles run this at build time."""
+    import time
+
+    from ..world import WorldParams, reset_world, step_world
+    from ..physics.rng import BatchRng
+    from uavris_common.config import load_scenario
+
+    import numpy as np
+
+    out = {}
+    with use("numba"):
+        for name in scenarios:
+            t0 = time.perf_counter()
+            params = WorldParams.from_scenario(load_scenario(name))
+            for b in (1, 8):  # the small (every-pair LoS) and batch paths
+                rng = BatchRng.from_seeds(np.arange(b))
+                state, _ = reset_world(params, rng)
+                a = np.zeros((b, len(params.actions.nvec)), dtype=np.int64)
+                step_world(state, a, params, rng)
+            out[name] = time.perf_counter() - t0
+    return out

@@ -1,0 +1,212 @@
+"""The numba backend's entry points, with the signatures of the numpy reference:
+:func:`draw_links_t` (``physics.links.draw_links_t``), :func:`draw_ris_user_t`
+(``physics.links.draw_ris_user_t``) and :func:`rates_t` (``world.rates._rates`` of
+``world.rates.combined_t``). Per-scenario tables are built once per :class:`LinkPlan`
+and kept in its template cache.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..physics import links, noma, radiomap
+from ..physics.links import LinkChannelsT, LinkPlan, RisUserLinks, _link_rows
+from . import links_nb, rates_nb
+
+_EMPTY_B = np.zeros((0, 0), dtype=np.bool_)
+_EMPTY_F = np.zeros((0, 0))
+_EMPTY_F32 = np.zeros((0, 0), dtype=np.float32)
+_EMPTY_C = np.zeros((0, 0), dtype=np.complex64)
+_EMPTY_C3 = np.zeros((0, 0, 0), dtype=np.complex64)
+_EMPTY_I = np.zeros((0, 0), dtype=np.int64)
+
+
+class _Tables:
+    """The contiguous per-link and per-slot arrays of one link group for the kernels."""
+
+    def __init__(self, p: LinkPlan, which: str):
+        g = _link_rows(p, which)
+        k, n = p.num_users, g.links.size
+        self.g, self.n = g, n
+        kind = np.where(g.links < k, links_nb.UAV_USER,
+                        np.where(g.links == k, links_nb.UAV_RIS, links_nb.RIS_USER))
+        self.kind = kind.astype(np.int64)
+        self.user_of = np.where(g.links < k, g.links, np.maximum(g.links - k - 1, 0)).astype(
+            np.int64)
+        c = np.ascontiguousarray
+        self.z_start, self.z_end = c(g.z_start_m, np.float64), c(g.z_end_m, np.float64)
+        self.pl = tuple(c(x, np.float64) for x in (g.pl_a, g.pl_b, g.pl_a_nlos, g.pl_b_nlos))
+        self.w_los, self.w_nlos = c(g.w_when_los), c(g.w_when_nlos)
+        self.slot_axis = c(g.slot_a_row // n, np.int64)
+        self.slot_link = c(g.slot_a_row % n, np.int64)
+        self.slot_a_coef, self.slot_f_coef = c(g.slot_a_coef), c(g.slot_f_coef)
+        self.slot_f_col, self.slot_amp_col = c(g.slot_f_col, np.int64), c(g.slot_amp_col, np.int64)
+        self.ris_x, self.ris_y = float(p.ris_position_m[0]), float(p.ris_position_m[1])
+        bm = p.buildings
+        if p.los_model == "radiomap" and bm is not None and bm.num_buildings:
+            self.lo64, self.hi64 = c(bm.lo_m.T), c(bm.hi_m.T)
+            self.lo32, self.hi32 = self.lo64.astype(np.float32), self.hi64.astype(np.float32)
+            # the cull's margin: ~150 x the float32 test's error at these coordinates
+            scale = float(max(np.abs(bm.lo_m).max(), np.abs(bm.hi_m).max(),
+                              np.abs(p.ris_position_m).max(),
+                              0.0 if p.area_max_m is None else np.abs(p.area_max_m).max(),
+                              0.0 if p.area_min_m is None else np.abs(p.area_min_m).max()))
+            self.margin = 1e-4 * scale + 1e-3
+        else:
+            self.lo64 = self.hi64 = np.zeros((3, 0))
+            self.lo32 = self.hi32 = np.zeros((3, 0), dtype=np.float32)
+            self.margin = 0.0
+        self.tol = np.float32(radiomap._T_TOLERANCE[np.dtype(np.float32)])
+        sh = p.shadow_std_db
+        self.shadow = (0.0, 0.0) if sh is None else (float(sh[0]), float(sh[1]))
+        axis, sign = p.front_axis
+        self.front = (int(axis), float(sign))
+
+
+def _tables(p: LinkPlan, which: str) -> _Tables:
+    key = ("numba", which)
+    t = p._templates.get(key)
+    if t is None:
+        t = p._templates[key] = _Tables(p, which)
+    return t
+
+
+def _given_los(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, b: int):
+    """(n, B) LoS of the group from the radio-map accelerators, or None when the kernel's
+    every-pair test is used (small batches, as in the reference)."""
+    if p.los_model != "radiomap" or p.buildings is None:
+        return None
+    if b * t.n * p.buildings.num_buildings <= links._MAP_MIN_PAIRS:
+        return None
+    maps = p.los_maps()
+    if maps is None:
+        return None
+    g, k = t.g, p.num_users
+    blocked = np.empty((t.n, b), dtype=bool)
+    uu, ru = g.num_uu, g.ru
+    if uu:
+        start = np.empty((3, uu, b))
+        start[0], start[1], start[2] = uav_xy_t[0], uav_xy_t[1], p.uav_height_m
+        end = np.empty((3, uu, b))
+        end[:2] = user_xy_t
+        end[2] = p.user_height_m
+        blocked[:uu] = maps[0].blocked_rows(start.reshape(3, -1),
+                                            end.reshape(3, -1)).reshape(uu, b)
+    if g.ur is not None:
+        blocked[g.ur] = maps[1].blocked_xy(uav_xy_t[0], uav_xy_t[1])
+    if ru.stop > ru.start:
+        blocked[ru] = maps[2].blocked_xy(user_xy_t[0].ravel(), user_xy_t[1].ravel()).reshape(k, b)
+    return ~blocked
+
+
+def _rows(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, shadow_t, los_uniform_t):
+    b = (user_xy_t if user_xy_t is not None else uav_xy_t).shape[-1]
+    if uav_xy_t is None:
+        uav_xy_t = np.zeros((2, b))
+    given = _given_los(p, t, uav_xy_t, user_xy_t, b)
+    if given is not None:
+        mode = links_nb.LOS_GIVEN
+    elif p.los_model == "radiomap":
+        mode = links_nb.LOS_PAIRS
+    elif p.los_model == "3gpp":
+        mode = links_nb.LOS_3GPP
+    else:
+        mode = links_nb.LOS_OPEN
+    pl_a, pl_b, pl_an, pl_bn = t.pl
+    return links_nb.rows_kernel(
+        t.kind, t.user_of, t.z_start, t.z_end, pl_a, pl_b, pl_an, pl_bn, t.w_los, t.w_nlos,
+        t.slot_axis, t.slot_link, t.slot_a_coef, t.slot_f_col, t.slot_f_coef, t.slot_amp_col,
+        np.ascontiguousarray(uav_xy_t, dtype=np.float64),
+        np.ascontiguousarray(user_xy_t, dtype=np.float64), t.ris_x, t.ris_y,
+        p.ends_can_meet, mode, _EMPTY_B if given is None else given,
+        t.lo32, t.hi32, t.lo64, t.hi64, t.margin, t.tol, p.los_d1_m, p.los_p1_m,
+        _EMPTY_F if los_uniform_t is None else np.ascontiguousarray(los_uniform_t),
+        _EMPTY_F if shadow_t is None else np.ascontiguousarray(shadow_t, dtype=np.float64),
+        t.shadow[0], t.shadow[1], shadow_t is not None and p.shadow_std_db is not None,
+        t.front[0], t.front[1], p.inv_wavelength_per_m, p.num_users)
+
+
+def _block(blk):
+    mag, cos, sin = blk
+    return (np.ascontiguousarray(mag), np.ascontiguousarray(cos), np.ascontiguousarray(sin))
+
+
+def draw_ris_user_t(plan: LinkPlan, user_xy_t, scatter_block) -> RisUserLinks:
+    """:func:`..physics.links.draw_ris_user_t`, compiled."""
+    t = _tables(plan, "ris_user")
+    user_xy_t = np.ascontiguousarray(user_xy_t, dtype=np.float64)
+    los, in_front, amp, vec = _rows(plan, t, None, user_xy_t, None, None)
+    k, m = plan.num_users, plan.num_antennas
+    mag, cos, sin = _block(scatter_block)
+    _, _, _, h_ru = links_nb.ris_kernel(vec, amp, t.n, k, m, plan.num_h, plan.num_v, 0, False,
+                                        True, False, 0, t.n, _EMPTY_F32, _EMPTY_F32, _EMPTY_F32,
+                                        mag, cos, sin)
+    return RisUserLinks(los, in_front, h_ru)
+
+
+def draw_links_t(plan: LinkPlan, uav_xy_t, user_xy_t, scatter_t, shadow_t=None,
+                 los_uniform_t=None, ris_user: RisUserLinks | None = None) -> LinkChannelsT:
+    """:func:`..physics.links.draw_links_t`, compiled (the same arrays and layout)."""
+    p = plan
+    k, m = p.num_users, p.num_antennas
+    t = _tables(p, "all" if ris_user is None else "uav")
+    los, in_front, amp, vec = _rows(p, t, uav_xy_t, user_xy_t, shadow_t, los_uniform_t)
+    n = t.n
+    blocks = iter(scatter_t)
+    mag, cos, sin = _block(next(blocks))
+    h_direct = links_nb.direct_kernel(vec, amp, n, k, m, mag, cos, sin)
+    if not p.has_ris:
+        return LinkChannelsT(h_direct, None, None, los, None, None, None)
+    full = p.uav_ris_scatter
+    h_blk = _block(next(blocks)) if full else (_EMPTY_F32,) * 3
+    with_ru = ris_user is None
+    ru_blk = _block(next(blocks)) if with_ru else (_EMPTY_F32,) * 3
+    nh, nv = p.num_h, p.num_v
+    ris_resp, uav_factor, H, h_ru = links_nb.ris_kernel(
+        vec, amp, n, k, m, nh, nv, k * m + nh + nv + m, True, with_ru, full, n + k, n + k + 1,
+        *h_blk, *ru_blk)
+    if not with_ru:
+        h_ru, in_front = ris_user.h_ris_user, ris_user.in_front
+        los = np.concatenate([los, ris_user.los])
+    elif in_front.shape[0] != k:
+        in_front = in_front[:k]
+    if full:
+        return LinkChannelsT(h_direct, h_ru, H, los, in_front, None, None)
+    return LinkChannelsT(h_direct, h_ru, None, los, in_front, ris_resp, uav_factor)
+
+
+def combined_t(ch_t: LinkChannelsT, phase_index, params) -> np.ndarray:
+    """:func:`..world.rates.combined_t`, compiled: (K, M, B) complex64."""
+    if not params.has_ris:
+        return ch_t.h_direct
+    pi = np.ascontiguousarray(phase_index, dtype=np.int64)
+    if ch_t.ris_response is not None:
+        return rates_nb.combined_kernel(rates_nb.RANK_ONE, ch_t.h_direct, ch_t.h_ris_user,
+                                        ch_t.ris_response, ch_t.uav_factor, _EMPTY_C3,
+                                        params.plan.phi, pi)
+    return rates_nb.combined_kernel(rates_nb.FULL, ch_t.h_direct, ch_t.h_ris_user, _EMPTY_C,
+                                    _EMPTY_C, ch_t.H_uav_ris, params.plan.phi, pi)
+
+
+def rates_t(Hh_t, power_w, clusters, fixed_strong, params):
+    """:func:`..world.rates._rates`, compiled for OMA and two-cluster NOMA (K = 4); other
+    NOMA sizes use the reference kernel on the compiled combined channel."""
+    from ..world.rates import RateOutcome, _rates
+
+    p = params
+    k = Hh_t.shape[0]
+    pw = np.ascontiguousarray(power_w, dtype=np.float64)
+    if p.is_noma:
+        if k != 4:
+            return _rates(Hh_t, power_w, clusters, fixed_strong, params)
+        fixed = p.scenario.access.decoding_order == "fixed"
+        rate, sinr, strong, ok = rates_nb.noma_pairs_kernel(
+            Hh_t, pw, np.ascontiguousarray(clusters, dtype=np.int64), fixed,
+            np.ascontiguousarray(fixed_strong, dtype=np.int64) if fixed else _EMPTY_I,
+            float(p.noise_w), float(p.bandwidth_hz), float(p.rate_min_bps))
+        return RateOutcome(rate, sinr, strong, ok)
+    rate, sinr = rates_nb.oma_kernel(Hh_t, pw, float(p.noise_w), float(p.bandwidth_hz))
+    return RateOutcome(rate, sinr, None, None)
+
+
+__all__ = ["combined_t", "draw_links_t", "draw_ris_user_t", "rates_t", "noma"]

@@ -1,0 +1,216 @@
+"""Compiled link channels of one slot: the numba form of :mod:`..physics.links`.
+
+The same physics and the same float32/float64 split as the numpy reference
+(``links._rows_t``, ``links._scatter_into``, ``links.draw_links_t``), one row of the
+batch at a time in two calls: :func:`rows_kernel` (geometry, LoS, path loss, amplitudes,
+steering entries) and :func:`assemble_kernel` (UPA and UAV-RIS outer products, the
+Rician scatter). Results equal the reference up to the last bits of the float32
+transcendentals (numba calls libm's ``cosf``/``sinf``, numpy its own SIMD loops) and of
+complex64 products (numpy's loops may fuse a multiply-add): see
+``tests/test_kernels_equivalence.py``. Every operation is per row, so a row's numbers
+do not depend on the batch it is computed in.
+
+The every-pair LoS test (:func:`_blocked`) is the slab test of
+:func:`..physics.radiomap.segments_blocked` in float32, evaluated on every face
+(the reference skips faces whose time is provably clamped, which never changes the
+answer), after a float64 bounding-box cull with a margin ~150 times the float32 test's
+error (as the radio-map accelerators use), so it returns the reference's booleans.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_LN10_OVER_20 = np.log(10.0) / 20.0
+_TWO_PI_F32 = np.float32(2.0 * np.pi)
+
+# the LoS model of rows_kernel
+LOS_OPEN, LOS_3GPP, LOS_PAIRS, LOS_GIVEN = 0, 1, 2, 3
+# the kind of a link (its two ends)
+UAV_USER, UAV_RIS, RIS_USER = 0, 1, 2
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+
+@njit(**_JIT)
+def _blocked(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol):
+    """Whether the segment s -> e runs through any box (float32 slab test, see module)."""
+    bx0, bx1 = min(sx, ex) - margin, max(sx, ex) + margin
+    by0, by1 = min(sy, ey) - margin, max(sy, ey) + margin
+    bz0, bz1 = min(sz, ez) - margin, max(sz, ez) + margin
+    dx, dy, dz = ex - sx + 0.0, ey - sy + 0.0, ez - sz + 0.0  # -0.0 -> +0.0
+    s = (np.float32(sx), np.float32(sy), np.float32(sz))
+    inv = (np.float32(1.0 / dx), np.float32(1.0 / dy), np.float32(1.0 / dz))
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    for i in range(lo64.shape[1]):
+        # a box the segment's bounding box misses by more than the margin cannot block
+        if (bx1 < lo64[0, i] or bx0 > hi64[0, i] or by1 < lo64[1, i] or by0 > hi64[1, i]
+                or bz1 < lo64[2, i] or bz0 > hi64[2, i]):
+            continue
+        t_in = zero
+        t_out = one
+        nan = False
+        for a in range(3):
+            t1 = (lo32[a, i] - s[a]) * inv[a]
+            t2 = (hi32[a, i] - s[a]) * inv[a]
+            if t1 != t1 or t2 != t2:  # 0 * inf: in a face's plane (never blocks)
+                nan = True
+                break
+            near, far = (t1, t2) if t1 <= t2 else (t2, t1)
+            if near > t_in:
+                t_in = near
+            if far < t_out:
+                t_out = far
+        if not nan and t_out > t_in + tol:
+            return True
+    return False
+
+
+@njit(**_JIT)
+def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, w_nlos,
+                slot_axis, slot_link, slot_a_coef, slot_f_col, slot_f_coef, slot_amp_col,
+                uav_t, user_t, ris_x, ris_y, ends_can_meet, los_mode, los_in,
+                lo32, hi32, lo64, hi64, margin, tol, d1, p1, los_u, shadow_t, sh_los, sh_nlos,
+                has_shadow, front_axis, front_sign, inv_lambda, num_users):
+    """Geometry, LoS, amplitudes and steering entries of n links over B rows.
+
+    kind, user_of: (n,) link ends (UAV_USER, UAV_RIS, RIS_USER) and user index;
+    the other per-link and per-slot tables are those of :class:`..physics.links.LinkRows`
+    (slot_axis, slot_link: the unit-vector entry of each slot). uav_t (2, B),
+    user_t (2, K, B) float64. Returns los (n, B) bool, in_front (K, B) bool,
+    amp (2n + 1, B) float32, vec (slots, B) complex64 (as ``links._rows_t``).
+    """
+    n = kind.shape[0]
+    b_count = user_t.shape[2] if user_t.shape[1] > 0 else uav_t.shape[1]
+    n_slots = slot_axis.shape[0]
+    los = np.empty((n, b_count), dtype=np.bool_)
+    in_front = np.zeros((num_users, b_count), dtype=np.bool_)
+    amp = np.empty((2 * n + 1, b_count), dtype=np.float32)
+    vec = np.empty((n_slots, b_count), dtype=np.complex64)
+    unit = np.empty((3, n))
+    frac = np.empty(n)
+    for b in range(b_count):
+        for j in range(n):
+            kd, u = kind[j], user_of[j]
+            if kd == RIS_USER:
+                sx, sy = ris_x, ris_y
+            else:
+                sx, sy = uav_t[0, b], uav_t[1, b]
+            if kd == UAV_RIS:
+                ex, ey = ris_x, ris_y
+            else:
+                ex, ey = user_t[0, u, b], user_t[1, u, b]
+            sz, ez = z_start[j], z_end[j]
+            rx, ry, rz = ex - sx, ey - sy, ez - sz
+            dist = np.sqrt(rx * rx + ry * ry + rz * rz)
+            if ends_can_meet:
+                dist = max(dist, 1e-9)
+            unit[0, j], unit[1, j], unit[2, j] = rx / dist, ry / dist, rz / dist
+
+            if los_mode == LOS_PAIRS:
+                ok = not _blocked(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol)
+            elif los_mode == LOS_GIVEN:
+                ok = los_in[j, b]
+            elif los_mode == LOS_3GPP and kd == UAV_USER:  # TR 36.777 eq. (2)
+                d2d = np.sqrt(rx * rx + ry * ry)
+                ratio = d1 / max(d2d, d1)
+                far = ratio + np.exp(-d2d / p1) * (1.0 - ratio)
+                p_los = 1.0 if d2d <= d1 else min(max(far, 0.0), 1.0)
+                ok = los_u[u, b] < p_los
+            else:
+                ok = True
+            los[j, b] = ok
+
+            log_d = np.log10(dist)
+            pl = pl_b[j] * log_d + pl_a[j]
+            pl_n = max(pl, pl_bn[j] * log_d + pl_an[j])
+            if not ok:
+                pl = pl_n
+            if has_shadow and kd == UAV_USER:
+                pl += (sh_los if ok else sh_nlos) * shadow_t[u, b]
+            e = np.float32(np.exp(pl * -_LN10_OVER_20))
+            w = w_los if ok else w_nlos
+            a0, a1 = e * w[0, j], e * w[1, j]
+            if kd == RIS_USER:
+                front = unit[front_axis, j] * front_sign > 0.0
+                in_front[u, b] = front
+                if not front:
+                    a0, a1 = np.float32(0.0), np.float32(0.0)
+            amp[j, b], amp[n + j, b] = a0, a1
+            f = dist * inv_lambda
+            frac[j] = f - np.floor(f)
+        amp[2 * n, b] = 1.0
+        for i in range(n_slots):
+            cyc = unit[slot_axis[i], slot_link[i]] * slot_a_coef[i]
+            cyc += frac[slot_f_col[i]] * slot_f_coef[i]
+            cyc -= np.rint(cyc)
+            ang = np.float32(cyc) * _TWO_PI_F32
+            a = amp[slot_amp_col[i], b]
+            vec[i, b] = complex(np.cos(ang) * a, np.sin(ang) * a)
+    return los, in_front, amp, vec
+
+
+@njit(**_JIT)
+def _scatter(base, mag, cos, sin, amp_f32):
+    """base + amp |z| (cos + j sin), in the reference's float32 operation order."""
+    bm = mag * amp_f32
+    return complex(np.float32(base.real + cos * bm), np.float32(base.imag + sin * bm))
+
+
+@njit(**_JIT)
+def direct_kernel(vec, amp, n, k, m, mag, cos, sin):
+    """h_direct (K, M, B) complex64: the first K M slots plus the direct scatter."""
+    b_count = vec.shape[1]
+    h = np.empty((k, m, b_count), dtype=np.complex64)
+    for u in range(k):
+        for mm in range(m):
+            i = u * m + mm
+            for b in range(b_count):
+                h[u, mm, b] = _scatter(vec[i, b], mag[i, b], cos[i, b], sin[i, b],
+                                       amp[n + u, b])
+    return h
+
+
+@njit(**_JIT)
+def ris_kernel(vec, amp, n, k, m, nh, nv, u0, with_uav, with_ris_user, full_H, amp_ur, amp_ru,
+               mag_h, cos_h, sin_h, mag_ru, cos_ru, sin_ru):
+    """The RIS links from the steering slots (layout of ``links.draw_links_t``).
+
+    with_uav: slots k m .. hold the RIS response toward the UAV and the UAV factor;
+    full_H: form H_uav_ris (N, M, B) with its scatter (amp row amp_ur); with_ris_user:
+    slots u0 .. hold the RIS->user per-axis factors, amp rows amp_ru + user.
+    Returns ris_resp (N, B), uav_factor (M, B), H (N, M, B) or (0, 0, 0), h_ru (K, N, B).
+    """
+    b_count = vec.shape[1]
+    N = nh * nv
+    km = k * m
+    ris_resp = np.empty((N if with_uav else 0, b_count), dtype=np.complex64)
+    uav_factor = np.empty((m if with_uav else 0, b_count), dtype=np.complex64)
+    H = np.empty((N, m, b_count) if full_H else (0, 0, 0), dtype=np.complex64)
+    h_ru = np.empty((k, N, b_count) if with_ris_user else (0, 0, 0), dtype=np.complex64)
+    for b in range(b_count):
+        if with_uav:
+            for ih in range(nh):
+                for iv in range(nv):
+                    ris_resp[ih * nv + iv, b] = vec[km + ih, b] * vec[km + nh + iv, b]
+            for mm in range(m):
+                uav_factor[mm, b] = vec[km + nh + nv + mm, b]
+            if full_H:
+                for e in range(N):
+                    for mm in range(m):
+                        i = e * m + mm
+                        H[e, mm, b] = _scatter(ris_resp[e, b] * uav_factor[mm, b], mag_h[i, b],
+                                               cos_h[i, b], sin_h[i, b], amp[amp_ur, b])
+        if with_ris_user:
+            for u in range(k):
+                r0 = u0 + u * (nh + nv)
+                a = amp[amp_ru + u, b]
+                for ih in range(nh):
+                    for iv in range(nv):
+                        e = ih * nv + iv
+                        i = u * N + e
+                        h_ru[u, e, b] = _scatter(vec[r0 + ih, b] * vec[r0 + nh + iv, b],
+                                                 mag_ru[i, b], cos_ru[i, b], sin_ru[i, b], a)
+    return ris_resp, uav_factor, H, h_ru
