@@ -83,17 +83,20 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
     amp (2n + 1, B) float32, vec (slots, B) complex64 (as ``links._rows_t``).
     """
     n = kind.shape[0]
-    b_count = user_t.shape[2] if user_t.shape[1] > 0 else uav_t.shape[1]
+    b_count = user_t.shape[2]
     n_slots = slot_axis.shape[0]
     los = np.empty((n, b_count), dtype=np.bool_)
     in_front = np.zeros((num_users, b_count), dtype=np.bool_)
     amp = np.empty((2 * n + 1, b_count), dtype=np.float32)
     vec = np.empty((n_slots, b_count), dtype=np.complex64)
-    unit = np.empty((3, n))
-    frac = np.empty(n)
-    for b in range(b_count):
-        for j in range(n):
-            kd, u = kind[j], user_of[j]
+    unit = np.empty((3, n, b_count))
+    frac = np.empty((n, b_count))
+    # links outside, the batch inside: every array is walked along its contiguous rows
+    for j in range(n):
+        kd, u = kind[j], user_of[j]
+        sz, ez = z_start[j], z_end[j]
+        w_row = w_los[0, j], w_los[1, j], w_nlos[0, j], w_nlos[1, j]
+        for b in range(b_count):
             if kd == RIS_USER:
                 sx, sy = ris_x, ris_y
             else:
@@ -102,12 +105,11 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
                 ex, ey = ris_x, ris_y
             else:
                 ex, ey = user_t[0, u, b], user_t[1, u, b]
-            sz, ez = z_start[j], z_end[j]
             rx, ry, rz = ex - sx, ey - sy, ez - sz
             dist = np.sqrt(rx * rx + ry * ry + rz * rz)
             if ends_can_meet:
                 dist = max(dist, 1e-9)
-            unit[0, j], unit[1, j], unit[2, j] = rx / dist, ry / dist, rz / dist
+            unit[0, j, b], unit[1, j, b], unit[2, j, b] = rx / dist, ry / dist, rz / dist
 
             if los_mode == LOS_PAIRS:
                 ok = not _blocked(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol)
@@ -131,23 +133,26 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
             if has_shadow and kd == UAV_USER:
                 pl += (sh_los if ok else sh_nlos) * shadow_t[u, b]
             e = np.float32(np.exp(pl * -_LN10_OVER_20))
-            w = w_los if ok else w_nlos
-            a0, a1 = e * w[0, j], e * w[1, j]
+            a0 = e * (w_row[0] if ok else w_row[2])
+            a1 = e * (w_row[1] if ok else w_row[3])
             if kd == RIS_USER:
-                front = unit[front_axis, j] * front_sign > 0.0
+                front = unit[front_axis, j, b] * front_sign > 0.0
                 in_front[u, b] = front
                 if not front:
                     a0, a1 = np.float32(0.0), np.float32(0.0)
             amp[j, b], amp[n + j, b] = a0, a1
             f = dist * inv_lambda
-            frac[j] = f - np.floor(f)
-        amp[2 * n, b] = 1.0
-        for i in range(n_slots):
-            cyc = unit[slot_axis[i], slot_link[i]] * slot_a_coef[i]
-            cyc += frac[slot_f_col[i]] * slot_f_coef[i]
+            frac[j, b] = f - np.floor(f)
+    amp[2 * n, :] = 1.0
+    for i in range(n_slots):
+        ax, lk, ca, fc, cf, ac = (slot_axis[i], slot_link[i], slot_a_coef[i], slot_f_col[i],
+                                  slot_f_coef[i], slot_amp_col[i])
+        for b in range(b_count):
+            cyc = unit[ax, lk, b] * ca
+            cyc += frac[fc, b] * cf
             cyc -= np.rint(cyc)
             ang = np.float32(cyc) * _TWO_PI_F32
-            a = amp[slot_amp_col[i], b]
+            a = amp[ac, b]
             vec[i, b] = complex(np.cos(ang) * a, np.sin(ang) * a)
     return los, in_front, amp, vec
 
@@ -190,27 +195,31 @@ def ris_kernel(vec, amp, n, k, m, nh, nv, u0, with_uav, with_ris_user, full_H, a
     uav_factor = np.empty((m if with_uav else 0, b_count), dtype=np.complex64)
     H = np.empty((N, m, b_count) if full_H else (0, 0, 0), dtype=np.complex64)
     h_ru = np.empty((k, N, b_count) if with_ris_user else (0, 0, 0), dtype=np.complex64)
-    for b in range(b_count):
-        if with_uav:
-            for ih in range(nh):
-                for iv in range(nv):
-                    ris_resp[ih * nv + iv, b] = vec[km + ih, b] * vec[km + nh + iv, b]
-            for mm in range(m):
+    if with_uav:
+        for ih in range(nh):
+            for iv in range(nv):
+                e = ih * nv + iv
+                for b in range(b_count):
+                    ris_resp[e, b] = vec[km + ih, b] * vec[km + nh + iv, b]
+        for mm in range(m):
+            for b in range(b_count):
                 uav_factor[mm, b] = vec[km + nh + nv + mm, b]
-            if full_H:
-                for e in range(N):
-                    for mm in range(m):
-                        i = e * m + mm
+        if full_H:
+            for e in range(N):
+                for mm in range(m):
+                    i = e * m + mm
+                    for b in range(b_count):
                         H[e, mm, b] = _scatter(ris_resp[e, b] * uav_factor[mm, b], mag_h[i, b],
                                                cos_h[i, b], sin_h[i, b], amp[amp_ur, b])
-        if with_ris_user:
-            for u in range(k):
-                r0 = u0 + u * (nh + nv)
-                a = amp[amp_ru + u, b]
-                for ih in range(nh):
-                    for iv in range(nv):
-                        e = ih * nv + iv
-                        i = u * N + e
+    if with_ris_user:
+        for u in range(k):
+            r0 = u0 + u * (nh + nv)
+            for ih in range(nh):
+                for iv in range(nv):
+                    e = ih * nv + iv
+                    i = u * N + e
+                    for b in range(b_count):
                         h_ru[u, e, b] = _scatter(vec[r0 + ih, b] * vec[r0 + nh + iv, b],
-                                                 mag_ru[i, b], cos_ru[i, b], sin_ru[i, b], a)
+                                                 mag_ru[i, b], cos_ru[i, b], sin_ru[i, b],
+                                                 amp[amp_ru + u, b])
     return ris_resp, uav_factor, H, h_ru

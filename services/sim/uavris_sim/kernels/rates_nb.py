@@ -24,20 +24,6 @@ NO_RIS, RANK_ONE, FULL = 0, 1, 2
 
 
 @njit(**_JIT)
-def _fold_sum(x, n):
-    """Sum of x[:n] by halving, in place (the order of ``world.rates._fold_sum``)."""
-    while n > 1:
-        h = n // 2
-        odd = n % 2
-        for i in range(h):
-            x[i] = x[i] + x[h + i]
-        if odd:
-            x[0] = x[0] + x[2 * h]
-        n = h
-    return x[0]
-
-
-@njit(**_JIT)
 def combined_kernel(mode, h_direct, h_ru, ris_resp, uav_factor, H, phi, phase_index):
     """Combined rows h_k^H = h_direct + (h_ris_user * phi) H_uav_ris, (K, M, B) complex64."""
     k, m, b_count = h_direct.shape
@@ -46,26 +32,37 @@ def combined_kernel(mode, h_direct, h_ru, ris_resp, uav_factor, H, phi, phase_in
         out[:] = h_direct
         return out
     n = h_ru.shape[1]
-    w = np.empty(n, dtype=np.complex64)
-    acc = np.empty(n, dtype=np.complex64)
-    for b in range(b_count):
+    w = np.empty((n, b_count), dtype=np.complex64)
+    acc = np.empty((n, b_count), dtype=np.complex64)
+    for e in range(n):
+        for b in range(b_count):
+            p = phi[phase_index[b, e]]
+            w[e, b] = p * ris_resp[e, b] if mode == RANK_ONE else p
+    for u in range(k):
+        for e in range(n):
+            for b in range(b_count):
+                acc[e, b] = h_ru[u, e, b] * w[e, b]
         if mode == RANK_ONE:
-            for e in range(n):
-                w[e] = phi[phase_index[b, e]] * ris_resp[e, b]
-            for u in range(k):
-                for e in range(n):
-                    acc[e] = h_ru[u, e, b] * w[e]
-                s = _fold_sum(acc, n)
-                for mm in range(m):
-                    out[u, mm, b] = s * uav_factor[mm, b] + h_direct[u, mm, b]
+            # the halving sum of world.rates._fold_sum, along the batch
+            nn = n
+            while nn > 1:
+                h = nn // 2
+                for i in range(h):
+                    for b in range(b_count):
+                        acc[i, b] = acc[i, b] + acc[h + i, b]
+                if nn % 2:
+                    for b in range(b_count):
+                        acc[0, b] = acc[0, b] + acc[2 * h, b]
+                nn = h
+            for mm in range(m):
+                for b in range(b_count):
+                    out[u, mm, b] = acc[0, b] * uav_factor[mm, b] + h_direct[u, mm, b]
         else:  # a full UAV-RIS matrix (finite Rician K)
-            for u in range(k):
-                for e in range(n):
-                    acc[e] = h_ru[u, e, b] * phi[phase_index[b, e]]
-                for mm in range(m):
+            for mm in range(m):
+                for b in range(b_count):
                     s = np.complex64(0.0)
                     for e in range(n):
-                        s += acc[e] * H[e, mm, b]
+                        s += acc[e, b] * H[e, mm, b]
                     out[u, mm, b] = h_direct[u, mm, b] + s
     return out
 

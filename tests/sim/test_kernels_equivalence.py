@@ -1,0 +1,160 @@
+"""The numba kernels against the numpy reference (uavris_sim.kernels).
+
+Both backends step the same seeds and actions over scenario variants, batch sizes and an
+episode end. Discrete outcomes (LoS flags, decoding orders, SIC flags, satisfied flags)
+must be equal, and the continuous ones close. Why not ~1e-9: the channels are complex64
+in both backends, and numba's float32 cosine/sine (libm) and complex64 products differ
+from numpy's SIMD loops in the last bit (~6e-8 relative per entry); the zero-forcing
+algebra amplifies that to at most ~1e-5 relative in a rate here. Within a backend the
+same seed gives bit-identical episodes, and a batch row equals a one-row batch.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from uavris_sim import BatchedSim, kernels  # noqa: E402
+from uavris_sim.kernels import links_nb  # noqa: E402
+from uavris_sim.physics import radiomap  # noqa: E402
+
+RATE_RTOL = 2e-4  # ~20x the largest difference seen (float32 channels, see module doc)
+DISCRETE = ("los_uav_user", "los_uav_ris", "los_ris_user", "satisfied", "decoding_order",
+            "sic_ok")
+EPISODE = {"episode__length_slots": 5}
+
+VARIANTS = {
+    "noma-radiomap": ("paper-default", {}),
+    "oma": ("paper-default", {"access__multiple_access": "oma"}),
+    "3gpp": ("paper-default", {"channel__mode": "3gpp"}),
+    "fixed-order": ("paper-default", {"access__decoding_order": "fixed"}),
+    "ris-random": ("paper-default", {"ris__mode": "random"}),
+    "ris-aligned": ("paper-default", {"ris__mode": "aligned"}),
+    "no-ris": ("paper-default", {"ris__mode": "none"}),
+    "uav-ris-scatter": ("paper-default", {"channel__uav_ris_rician_k_db": 10.0}),
+    "three-clusters": ("three-clusters", {}),
+    "ris-compact-oma": ("ris-compact-oma", {}),
+}
+
+
+def _run(backend, scenario, overrides, b, steps, seed=11, prepare=False, acts=None):
+    """Infos, rewards and observations of ``steps`` slots (episodes of 5, reset on end)."""
+    with kernels.use(backend):
+        sim = BatchedSim(scenario, b, **EPISODE, **overrides)
+        obs, info = sim.reset(seed)
+        nvec = np.asarray(sim.action_nvec)
+        if acts is None:
+            acts = np.random.default_rng(seed).integers(0, nvec, size=(steps, b, len(nvec)))
+        out = [(obs, np.zeros(b), info)]
+        for t in range(steps):
+            if prepare:
+                sim.prepare()  # the networked node's path: RIS->user links drawn ahead
+            obs, rew, _, trunc, info = sim.step(acts[t])
+            out.append((obs, rew, info))
+            if trunc.all():
+                if prepare:
+                    sim.prepare()
+                obs, info = sim.reset(None)
+                out.append((obs, np.zeros(b), info))
+    return out
+
+
+def _compare(ref, got):
+    assert len(ref) == len(got)
+    for t, ((o1, r1, i1), (o2, r2, i2)) in enumerate(zip(ref, got)):
+        for key in DISCRETE:
+            if key in i1:
+                np.testing.assert_array_equal(i1[key], i2[key], err_msg=f"slot {t}: {key}")
+        scale = float(np.max(np.abs(i1["rates_bps"]))) + 1.0
+        np.testing.assert_allclose(i2["rates_bps"], i1["rates_bps"], rtol=RATE_RTOL,
+                                   atol=1e-9 * scale, err_msg=f"slot {t}: rates")
+        np.testing.assert_allclose(i2["energy_j"], i1["energy_j"], rtol=1e-12)
+        np.testing.assert_allclose(r2, r1, rtol=RATE_RTOL, atol=1e-6, err_msg=f"slot {t}")
+        np.testing.assert_allclose(o2, o1, rtol=RATE_RTOL, atol=1e-5, err_msg=f"slot {t}")
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+@pytest.mark.parametrize("b", [1, 7, 300])
+def test_numba_matches_numpy(variant, b):
+    scenario, overrides = VARIANTS[variant]
+    steps = 12 if b < 300 else 6  # 12 slots cross two episode ends, 6 one
+    ref = _run("numpy", scenario, overrides, b, steps)
+    got = _run("numba", scenario, overrides, b, steps)
+    _compare(ref, got)
+
+
+@pytest.mark.parametrize("b", [1, 7, 300])
+def test_numba_matches_numpy_with_links_drawn_ahead(b):
+    ref = _run("numpy", "paper-default", {}, b, 7, prepare=True)
+    got = _run("numba", "paper-default", {}, b, 7, prepare=True)
+    _compare(ref, got)
+
+
+def test_same_seed_bit_identical_and_rows_independent_of_batch():
+    a = _run("numba", "paper-default", {}, 300, 6, seed=5)
+    b = _run("numba", "paper-default", {}, 300, 6, seed=5)
+    for (o1, r1, i1), (o2, r2, i2) in zip(a, b):
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(i1["rates_bps"], i2["rates_bps"])
+    # row 4 of the batch (seed 5 + 4) against a one-row batch: every-pair LoS test and
+    # the radio-map accelerators, batch loops of any length: the same numbers
+    row = 4
+    nvec = np.asarray(BatchedSim("paper-default").action_nvec)
+    acts = np.random.default_rng(5).integers(0, nvec, size=(6, 300, nvec.size))[:, row : row + 1]
+    one = _run("numba", "paper-default", {}, 1, 6, seed=9, acts=acts)
+    for (o1, r1, i1), (o2, r2, i2) in zip(a, one):
+        np.testing.assert_array_equal(o1[row], o2[0])
+        np.testing.assert_array_equal(r1[row], r2[0])
+        np.testing.assert_array_equal(i1["rates_bps"][row], i2["rates_bps"][0])
+        np.testing.assert_array_equal(i1["los_uav_user"][row], i2["los_uav_user"][0])
+
+
+def test_los_kernel_gives_the_reference_booleans():
+    """The compiled every-pair slab test against radiomap.segments_blocked (float32) on
+    random segments and adversarial ones: through roof corners, along faces, inside."""
+    rng = np.random.default_rng(3)
+    lo = np.array([[0.0, 0.0, 0.0], [30.0, 10.0, 0.0], [-20.0, 40.0, 0.0]])
+    hi = np.array([[10.0, 10.0, 20.0], [45.0, 25.0, 35.0], [-5.0, 60.0, 8.0]])
+    bm = radiomap.BuildingMap(lo, hi)
+    n = 4000
+    s = np.column_stack([rng.uniform(-40, 70, n), rng.uniform(-20, 80, n),
+                         rng.choice([1.5, 100.0, 20.0, 10.0], n)])
+    e = np.column_stack([rng.uniform(-40, 70, n), rng.uniform(-20, 80, n),
+                         rng.choice([1.5, 100.0, 35.0, 0.0], n)])
+    corners = np.array([[10.0, 10.0, 20.0], [30.0, 25.0, 35.0], [0.0, 5.0, 20.0],
+                        [5.0, 5.0, 10.0]])  # a roof corner, a top edge, a face, inside
+    s = np.vstack([s, corners, corners[:2], [[5.0, -5.0, 20.0]]])
+    e = np.vstack([e, 2 * corners - [[0.0, 0.0, 100.0]] * 4, corners[2:],
+                   [[5.0, 15.0, 20.0]]])  # through the corners; along the roof plane
+    ref = radiomap.segments_blocked(s, e, bm)
+    margin = 1e-4 * 100.0 + 1e-3
+    lo32, hi32 = lo.T.astype(np.float32), hi.T.astype(np.float32)
+    got = np.array([links_nb._blocked(*s[i], *e[i], lo32, hi32, np.ascontiguousarray(lo.T),
+                                      np.ascontiguousarray(hi.T), margin, np.float32(1e-6))
+                    for i in range(s.shape[0])])
+    np.testing.assert_array_equal(got, ref)
+    assert ref.any() and not ref.all()
+
+
+def test_switch_from_environment():
+    code = "from uavris_sim import kernels; print(kernels.active())"
+    env = dict(os.environ, UAVRIS_KERNELS="numpy")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "numpy"
+    env["UAVRIS_KERNELS"] = "fortran"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode != 0 and "UAVRIS_KERNELS must be one of numba, numpy" in out.stderr
+    env.pop("UAVRIS_KERNELS")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "numba"  # the default when numba imports
+
+
+def test_set_backend_rejects_unknown_names():
+    with pytest.raises(ValueError, match="kernel backend must be one of"):
+        kernels.set_backend("cuda")
+
