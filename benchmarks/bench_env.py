@@ -10,19 +10,30 @@ Figures (all in one run, same machine state):
   ceiling (the checked batch-first functions), to compare with older figures;
 - ratios: batched(1024) / ceiling, batched(1024) / single.
 
+Every figure is taken for each kernel backend of ``--kernels`` (default: numpy and
+numba, in the same run, alternating per figure), and the numba / numpy ratios are
+printed; the ceiling of each backend is its own rate kernel (for numba: the compiled
+combined channel and rates). ``--startup`` also times, in fresh processes with an empty
+numba cache, the first call's compilation and then a start from the warm cache.
+
 Each figure is the median of ``--repeats`` timed blocks, after 0.3 s of warm-up. Usage:
     python benchmarks/bench_env.py [--scenario paper-default] [--repeats 5]
+        [--kernels numpy,numba] [--startup]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
-from uavris_sim import BatchedSim, make_env, world
+from uavris_sim import BatchedSim, kernels, make_env, world
 from uavris_sim.physics import noma, oma, ris
 from uavris_sim.physics.rng import BatchRng
 
@@ -88,8 +99,15 @@ def bench_kernel(scenario: str, b: int, repeats: int) -> float:
     p, st = sim.params, sim.state
     ch = world.draw_channels(st.uav_xy_m, st.user_xy_m, p, sim.rng)
 
-    def kernel():
-        world.compute_rates(world.combined(ch, st.phase_index, p), st, p)
+    if kernels.is_compiled():
+        from uavris_sim.kernels import compiled
+
+        def kernel():
+            compiled.rates_t(compiled.combined_t(ch.t, st.phase_index, p), st.power_w,
+                             st.clusters, st.fixed_strong, p)
+    else:
+        def kernel():
+            world.compute_rates(world.combined(ch, st.phase_index, p), st, p)
 
     return _median_rate(kernel, b, 1.0, repeats)
 
@@ -119,40 +137,95 @@ def bench_kernel_batch_first(sim: BatchedSim, b: int, repeats: int) -> float:
     return _median_rate(kernel, b, 1.0, repeats)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="paper-default")
-    ap.add_argument("--repeats", type=int, default=5)
-    args = ap.parse_args(argv)
-    sim = BatchedSim(args.scenario, 1024)
-    out = {
-        "benchmark": "bench_env",
-        "scenario": args.scenario,
-        "scenario_hash": sim.scenario.stable_hash(),
-        "machine": {"python": platform.python_version(), "numpy": np.__version__,
-                    "cpu_count": __import__("os").cpu_count()},
-        "repeats": args.repeats,
-        "single_env_steps_per_s": bench_single(args.scenario, args.repeats),
-        "batched_env_steps_per_s": {},
-    }
+_WARM = ("import time; t0 = time.perf_counter(); from uavris_sim import kernels; "
+         "kernels.warm(); print(time.perf_counter() - t0)")
+
+
+def bench_startup(scenario: str) -> dict:
+    """Seconds to import and step the numba kernels in a fresh process: first with an
+    empty cache (compiles), then again (loads numba's on-disk cache)."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        code = _WARM.replace("kernels.warm()", f"kernels.warm(({scenario!r},))")
+        times = [float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                      capture_output=True, text=True).stdout)
+                 for _ in range(2)]
+    return {"first_call_compile_s": times[0], "warm_cache_start_s": times[1]}
+
+
+def bench_backend(args, sim) -> dict:
+    out = {"single_env_steps_per_s": bench_single(args.scenario, args.repeats),
+           "batched_env_steps_per_s": {}}
     for b in (1, 64, 1024):
         out["batched_env_steps_per_s"][str(b)] = bench_batched(args.scenario, b, args.repeats)
     out["bare_kernel_env_steps_per_s_b1024"] = bench_kernel(args.scenario, 1024, args.repeats)
     # The same kernel on one row: the share of a single env's step budget it takes.
     out["bare_kernel_env_steps_per_s_b1"] = bench_kernel(args.scenario, 1, args.repeats)
-    if sim.params.has_ris:  # the earlier ceiling needs the RIS matrices
+    if sim.params.has_ris and not kernels.is_compiled():  # the earlier (numpy) ceiling
         out["bare_kernel_batch_first_env_steps_per_s_b1024"] = bench_kernel_batch_first(
             sim, 1024, args.repeats)
     b1024 = out["batched_env_steps_per_s"]["1024"]
     out["ratio_batched1024_to_kernel"] = b1024 / out["bare_kernel_env_steps_per_s_b1024"]
     out["ratio_batched1024_to_single"] = b1024 / out["single_env_steps_per_s"]
-    out["targets"] = {
-        "single_env_steps_per_s>=5000": out["single_env_steps_per_s"] >= 5000,
-        "batched1024>=200000": b1024 >= 200_000,
-        "batched1024/kernel>=0.5": out["ratio_batched1024_to_kernel"] >= 0.5,
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper-default")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--kernels", default=",".join(kernels.BACKENDS[::-1])
+                    if kernels.numba_available() else "numpy",
+                    help="comma-separated kernel backends to time (numpy, numba)")
+    ap.add_argument("--startup", action="store_true",
+                    help="also time the numba compile and the warm-cache start")
+    args = ap.parse_args(argv)
+    backends = [b.strip() for b in args.kernels.split(",") if b.strip()]
+    for b in backends:
+        if b not in kernels.BACKENDS:
+            ap.error(f"--kernels: unknown backend {b!r} (choose from numpy, numba)")
+    sim = BatchedSim(args.scenario, 1024)
+    for b in backends:  # compile (or load) before any timing
+        with kernels.use(b):
+            BatchedSim(args.scenario, 2).reset(0)
+            kernels.warm((args.scenario,)) if b == "numba" else None
+    out = {
+        "benchmark": "bench_env",
+        "scenario": args.scenario,
+        "scenario_hash": sim.scenario.stable_hash(),
+        "machine": {"python": platform.python_version(), "numpy": np.__version__,
+                    "numba": _numba_version(), "cpu_count": os.cpu_count()},
+        "repeats": args.repeats,
+        "backends": {},
     }
+    for b in backends:
+        with kernels.use(b):
+            out["backends"][b] = bench_backend(args, sim)
+    if {"numpy", "numba"} <= set(backends):
+        nb, np_ = out["backends"]["numba"], out["backends"]["numpy"]
+        single = nb["single_env_steps_per_s"] / np_["single_env_steps_per_s"]
+        b1024 = (nb["batched_env_steps_per_s"]["1024"]
+                 / np_["batched_env_steps_per_s"]["1024"])
+        out["numba_over_numpy"] = {"single_env": single, "batched1024": b1024}
+        out["targets"] = {
+            "single_env_steps_per_s>=10000": nb["single_env_steps_per_s"] >= 10_000,
+            "single_env_numba/numpy>=4": single >= 4.0,
+            "batched1024>=300000": nb["batched_env_steps_per_s"]["1024"] >= 300_000,
+            "batched1024_numba/numpy>=2": b1024 >= 2.0,
+            "batched1024/kernel>=0.5": nb["ratio_batched1024_to_kernel"] >= 0.5,
+        }
+    if args.startup and kernels.numba_available():
+        out["numba_startup"] = bench_startup(args.scenario)
     print(json.dumps(out, indent=2))
     return 0
+
+
+def _numba_version():
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.__version__
 
 
 if __name__ == "__main__":
