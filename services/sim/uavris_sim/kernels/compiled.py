@@ -13,6 +13,7 @@ from ..physics import links, noma, radiomap
 from ..physics.links import LinkChannelsT, LinkPlan, RisUserLinks, _link_rows
 from . import links_nb, rates_nb
 
+_SQRT2 = np.sqrt(2.0)
 _EMPTY_B = np.zeros((0, 0), dtype=np.bool_)
 _EMPTY_F = np.zeros((0, 0))
 _EMPTY_F32 = np.zeros((0, 0), dtype=np.float32)
@@ -71,38 +72,52 @@ def _tables(p: LinkPlan, which: str) -> _Tables:
     return t
 
 
+def _geom(m) -> np.ndarray:
+    (x0, y0), (x1, y1) = m.xy_min_m.tolist(), m.xy_max_m.tolist()
+    return np.array([m.shape[0], m.shape[1], x0, y0, x1, y1, *m.inv_cell_per_m.tolist()])
+
+
+def _map_tables(p: LinkPlan):
+    """The radio-map accelerators' arrays for :func:`.links_nb.los_maps_kernel`."""
+    tabs = p._templates.get(("numba", "maps"))
+    if tabs is None:
+        uu, ur, ru = p.los_maps()
+        none_i = np.zeros(1, dtype=np.intp)
+        none_s = np.zeros(1, dtype=np.uint8)
+        fixed = []
+        for m in (ur, ru):
+            if m is None:
+                fixed += [none_s, np.zeros(2, dtype=np.intp), none_i, np.zeros(8)]
+            else:
+                fixed += [np.ascontiguousarray(m.status), np.ascontiguousarray(m.cand_start),
+                          np.ascontiguousarray(m.cand_building), _geom(m)]
+        tabs = (np.ascontiguousarray(uu.table_kappa), np.ascontiguousarray(uu.table_building),
+                _geom(uu), float(uu.bins), (1.0 + 1e-9) / (uu.z_hi_m - uu.z_lo_m), *fixed)
+        p._templates[("numba", "maps")] = tabs
+    return tabs
+
+
 def _given_los(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, b: int):
-    """(n, B) LoS of the group from the radio-map accelerators, or None when the kernel's
-    every-pair test is used (small batches, as in the reference)."""
+    """(n, B) LoS of the group from the radio-map accelerators (compiled lookups), or None
+    when the kernel's every-pair test is used (small batches, as in the reference)."""
     if p.los_model != "radiomap" or p.buildings is None:
         return None
     if b * t.n * p.buildings.num_buildings <= links._MAP_MIN_PAIRS:
         return None
-    maps = p.los_maps()
-    if maps is None:
+    if p.los_maps() is None:
         return None
-    g, k = t.g, p.num_users
-    blocked = np.empty((t.n, b), dtype=bool)
-    uu, ru = g.num_uu, g.ru
-    if uu:
-        start = np.empty((3, uu, b))
-        start[0], start[1], start[2] = uav_xy_t[0], uav_xy_t[1], p.uav_height_m
-        end = np.empty((3, uu, b))
-        end[:2] = user_xy_t
-        end[2] = p.user_height_m
-        blocked[:uu] = maps[0].blocked_rows(start.reshape(3, -1),
-                                            end.reshape(3, -1)).reshape(uu, b)
-    if g.ur is not None:
-        blocked[g.ur] = maps[1].blocked_xy(uav_xy_t[0], uav_xy_t[1])
-    if ru.stop > ru.start:
-        blocked[ru] = maps[2].blocked_xy(user_xy_t[0].ravel(), user_xy_t[1].ravel()).reshape(k, b)
-    return ~blocked
+    return links_nb.los_maps_kernel(
+        t.kind, t.user_of, t.z_start, t.z_end, uav_xy_t, user_xy_t, t.ris_x, t.ris_y,
+        float(p.ris_position_m[2]), *_map_tables(p), t.lo32, t.hi32, t.lo64, t.hi64, t.margin,
+        t.tol)
 
 
 def _rows(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, shadow_t, los_uniform_t):
     b = (user_xy_t if user_xy_t is not None else uav_xy_t).shape[-1]
     if uav_xy_t is None:
         uav_xy_t = np.zeros((2, b))
+    uav_xy_t = np.ascontiguousarray(uav_xy_t, dtype=np.float64)
+    user_xy_t = np.ascontiguousarray(user_xy_t, dtype=np.float64)
     given = _given_los(p, t, uav_xy_t, user_xy_t, b)
     if given is not None:
         mode = links_nb.LOS_GIVEN
@@ -113,7 +128,7 @@ def _rows(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, shadow_t, los_uniform_t)
     else:
         mode = links_nb.LOS_OPEN
     pl_a, pl_b, pl_an, pl_bn = t.pl
-    return links_nb.rows_kernel(
+    los, in_front, amp, ang = links_nb.rows_kernel(
         t.kind, t.user_of, t.z_start, t.z_end, pl_a, pl_b, pl_an, pl_bn, t.w_los, t.w_nlos,
         t.slot_axis, t.slot_link, t.slot_a_coef, t.slot_f_col, t.slot_f_coef, t.slot_amp_col,
         np.ascontiguousarray(uav_xy_t, dtype=np.float64),
@@ -124,6 +139,12 @@ def _rows(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, shadow_t, los_uniform_t)
         _EMPTY_F if shadow_t is None else np.ascontiguousarray(shadow_t, dtype=np.float64),
         t.shadow[0], t.shadow[1], shadow_t is not None and p.shadow_std_db is not None,
         t.front[0], t.front[1], p.inv_wavelength_per_m, p.num_users)
+    # the steering entries as in links._rows_t (numpy's float32 cosine and sine)
+    amp_slot = amp.take(t.slot_amp_col, axis=0)
+    vec = np.empty(ang.shape, dtype=np.complex64)
+    np.multiply(np.cos(ang), amp_slot, out=vec.real)
+    np.multiply(np.sin(ang), amp_slot, out=vec.imag)
+    return los, in_front, amp, vec
 
 
 def _block(blk):
@@ -210,3 +231,51 @@ def rates_t(Hh_t, power_w, clusters, fixed_strong, params):
 
 
 __all__ = ["combined_t", "draw_links_t", "draw_ris_user_t", "rates_t", "noma"]
+
+
+def fused_draw(rng, layout, scatter_sizes):
+    """``rng.words_t(sizes, columns)`` and ``world.channels._polar_t`` of a layout
+    (``world.plan._layout``) in one compiled call: (words (W, B) uint64, (normals,
+    [(magnitude, cos, sin) per scatter draw])). Advances ``rng`` as words_t does."""
+    from . import draws_nb
+
+    sizes, columns, _, n_normal, n_polar = layout
+    key = (sizes, columns)
+    arrs = _LAYOUTS.get(key)
+    if arrs is None:
+        arrs = _LAYOUTS[key] = (np.asarray(sizes, dtype=np.int64),
+                                np.asarray(columns, dtype=np.int64))
+    if not rng.counters.flags.c_contiguous:
+        rng.counters = np.ascontiguousarray(rng.counters)
+    words, u = draws_nb.words_polar_kernel(rng.keys, rng.counters, arrs[0], arrs[1],
+                                           n_normal, n_polar)
+    mag, phase = u[0], u[1]  # the float32 steps of rng.polar_from_words and _polar_t
+    np.log(mag, out=mag)
+    np.negative(mag, out=mag)
+    np.sqrt(mag, out=mag)
+    cos = np.cos(phase)
+    sin = np.sin(phase[n_normal:])
+    normals = _SQRT2 * (mag[:n_normal] * cos[:n_normal]).astype(np.float64)
+    blocks, a = [], n_normal
+    for n in scatter_sizes:
+        z = a + n
+        blocks.append((mag[a:z], cos[a:z], sin[a - n_normal : z - n_normal]))
+        a = z
+    return words, (normals, blocks)
+
+
+_LAYOUTS: dict = {}
+
+
+def walk(position_m, heading_rad, speed_mps, slot_s, turn_std_rad, area_min_m, area_max_m,
+         normal_t):
+    """``physics.mobility.walk_unchecked`` compiled; the turn normals as (K, B) rows."""
+    from . import draws_nb
+
+    return draws_nb.walk_kernel(
+        np.ascontiguousarray(position_m, dtype=np.float64),
+        np.ascontiguousarray(heading_rad, dtype=np.float64),
+        np.ascontiguousarray(np.broadcast_to(speed_mps, np.shape(heading_rad)),
+                             dtype=np.float64),
+        float(slot_s), float(turn_std_rad), np.asarray(area_min_m, dtype=np.float64),
+        np.asarray(area_max_m, dtype=np.float64), np.ascontiguousarray(normal_t))

@@ -2,11 +2,12 @@
 
 The same physics and the same float32/float64 split as the numpy reference
 (``links._rows_t``, ``links._scatter_into``, ``links.draw_links_t``), one row of the
-batch at a time in two calls: :func:`rows_kernel` (geometry, LoS, path loss, amplitudes,
-steering entries) and :func:`assemble_kernel` (UPA and UAV-RIS outer products, the
-Rician scatter). Results equal the reference up to the last bits of the float32
-transcendentals (numba calls libm's ``cosf``/``sinf``, numpy its own SIMD loops) and of
-complex64 products (numpy's loops may fuse a multiply-add): see
+batch innermost: :func:`rows_kernel` (geometry, LoS, path loss, amplitudes, steering
+angles; their cosine and sine are numpy's, as in the reference), then
+:func:`direct_kernel` and :func:`ris_kernel` (UPA and UAV-RIS outer products, the
+Rician scatter). Results equal the reference up to the last bits of float64
+``log10``/``exp`` (libm here, numpy's SIMD loops there) and of complex64 products
+(numpy's loops fuse multiply-adds): see
 ``tests/test_kernels_equivalence.py``. Every operation is per row, so a row's numbers
 do not depend on the batch it is computed in.
 
@@ -69,6 +70,119 @@ def _blocked(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol):
 
 
 @njit(**_JIT)
+def _seg(sx, sy, sz, ex, ey, ez):
+    """The float32 start and inverse direction of a segment (radiomap._Segments)."""
+    dx, dy, dz = ex - sx + 0.0, ey - sy + 0.0, ez - sz + 0.0  # -0.0 -> +0.0
+    return ((np.float32(sx), np.float32(sy), np.float32(sz)),
+            (np.float32(1.0 / dx), np.float32(1.0 / dy), np.float32(1.0 / dz)))
+
+
+@njit(**_JIT)
+def _hit(s, inv, lo32, hi32, i, tol):
+    """The slab predicate of one (segment, box) pair (radiomap._hits, every face)."""
+    t_in = np.float32(0.0)
+    t_out = np.float32(1.0)
+    for a in range(3):
+        t1 = (lo32[a, i] - s[a]) * inv[a]
+        t2 = (hi32[a, i] - s[a]) * inv[a]
+        if t1 != t1 or t2 != t2:  # 0 * inf: in a face's plane (never blocks)
+            return False
+        near, far = (t1, t2) if t1 <= t2 else (t2, t1)
+        if near > t_in:
+            t_in = near
+        if far < t_out:
+            t_out = far
+    return t_out > t_in + tol
+
+
+@njit(**_JIT)
+def _fixed_map(status, cand_start, cand_building, nx, ny, x0, y0, x1, y1, inv_x, inv_y,
+               fixed_is_start, fx, fy, fz, mx, my, mz, lo32, hi32, lo64, hi64, margin, tol):
+    """radiomap.FixedEndMap.blocked_xy of one point: the cell's status, or its candidates."""
+    if fixed_is_start:
+        sx, sy, sz, ex, ey, ez = fx, fy, fz, mx, my, mz
+    else:
+        sx, sy, sz, ex, ey, ez = mx, my, mz, fx, fy, fz
+    if not (mx >= x0 and mx <= x1 and my >= y0 and my <= y1):  # off the plane: in full
+        return _blocked(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol)
+    ix = min(np.floor((mx - x0) * inv_x), nx - 1.0)
+    iy = min(np.floor((my - y0) * inv_y), ny - 1.0)
+    cell = int(ix * ny + iy)
+    st = status[cell]
+    if st != 2:
+        return st == 1
+    s, inv = _seg(sx, sy, sz, ex, ey, ez)
+    for c in range(cand_start[cell], cand_start[cell + 1]):
+        if _hit(s, inv, lo32, hi32, cand_building[c], tol):
+            return True
+    return False
+
+
+@njit(**_JIT)
+def _two_plane(table_kappa, table_building, nx, ny, x0, y0, x1, y1, inv_x, inv_y, bins,
+               run_scale, hx, hy, hz, lx, ly, lz, lo32, hi32, lo64, hi64, margin, tol):
+    """radiomap.TwoPlaneMap.blocked_rows of one segment high (UAV) -> low (user)."""
+    if not (lx >= x0 and ly >= y0 and lx <= x1 and ly <= y1):
+        return _blocked(hx, hy, hz, lx, ly, lz, lo32, hi32, lo64, hi64, margin, tol)
+    ix = min(np.floor((lx - x0) * inv_x), nx - 1.0)
+    iy = min(np.floor((ly - y0) * inv_y), ny - 1.0)
+    dx, dy = hx - lx, hy - ly
+    phi = np.floor((np.arctan2(dy, dx) + np.pi) * (bins / (2.0 * np.pi)))
+    phi = min(phi, bins - 1.0)
+    lst = int((ix * ny + iy) * bins + phi)
+    run = np.sqrt(dx * dx + dy * dy) * run_scale
+    lv = np.floor(np.log2(min(run, 1e30) + 1.0) * 24.0 + 1e-9)  # radiomap._kappa_level
+    level = min(max(lv, 0.0), 254.0)
+    width = table_building.shape[1]
+    if table_kappa[lst, width] <= level:  # more candidates than the row holds: in full
+        return _blocked(hx, hy, hz, lx, ly, lz, lo32, hi32, lo64, hi64, margin, tol)
+    s, inv = _seg(hx, hy, hz, lx, ly, lz)
+    for c in range(width):
+        if table_kappa[lst, c] > level:
+            break  # the row is sorted: the rest cannot block
+        if _hit(s, inv, lo32, hi32, table_building[lst, c], tol):
+            return True
+    return False
+
+
+@njit(**_JIT)
+def los_maps_kernel(kind, user_of, z_start, z_end, uav_t, user_t, ris_x, ris_y, ris_z,
+                    uu_kappa, uu_building, uu_geom, uu_bins, uu_run_scale,
+                    ur_status, ur_start, ur_building, ur_geom,
+                    ru_status, ru_start, ru_building, ru_geom,
+                    lo32, hi32, lo64, hi64, margin, tol):
+    """LoS (n, B) of a link group from the radio-map accelerators (the reference's
+    ``links.LinkPlan.los_maps`` lookups, the same booleans). *_geom: (nx, ny, x0, y0, x1,
+    y1, inv_x, inv_y) of each map."""
+    n = kind.shape[0]
+    b_count = user_t.shape[2]
+    los = np.empty((n, b_count), dtype=np.bool_)
+    for j in range(n):
+        kd, u = kind[j], user_of[j]
+        for b in range(b_count):
+            if kd == UAV_USER:
+                g = uu_geom
+                hit = _two_plane(uu_kappa, uu_building, g[0], g[1], g[2], g[3], g[4], g[5],
+                                 g[6], g[7], uu_bins, uu_run_scale, uav_t[0, b], uav_t[1, b],
+                                 z_start[j], user_t[0, u, b], user_t[1, u, b], z_end[j],
+                                 lo32, hi32, lo64, hi64, margin, tol)
+            elif kd == UAV_RIS:
+                g = ur_geom
+                hit = _fixed_map(ur_status, ur_start, ur_building, g[0], g[1], g[2], g[3],
+                                 g[4], g[5], g[6], g[7], False, ris_x, ris_y, ris_z,
+                                 uav_t[0, b], uav_t[1, b], z_start[j], lo32, hi32, lo64,
+                                 hi64, margin, tol)
+            else:
+                g = ru_geom
+                hit = _fixed_map(ru_status, ru_start, ru_building, g[0], g[1], g[2], g[3],
+                                 g[4], g[5], g[6], g[7], True, ris_x, ris_y, ris_z,
+                                 user_t[0, u, b], user_t[1, u, b], z_end[j], lo32, hi32, lo64,
+                                 hi64, margin, tol)
+            los[j, b] = not hit
+    return los
+
+
+@njit(**_JIT)
 def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, w_nlos,
                 slot_axis, slot_link, slot_a_coef, slot_f_col, slot_f_coef, slot_amp_col,
                 uav_t, user_t, ris_x, ris_y, ends_can_meet, los_mode, los_in,
@@ -80,7 +194,8 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
     the other per-link and per-slot tables are those of :class:`..physics.links.LinkRows`
     (slot_axis, slot_link: the unit-vector entry of each slot). uav_t (2, B),
     user_t (2, K, B) float64. Returns los (n, B) bool, in_front (K, B) bool,
-    amp (2n + 1, B) float32, vec (slots, B) complex64 (as ``links._rows_t``).
+    amp (2n + 1, B) float32 and the steering angles (slots, B) float32 of
+    ``links._rows_t`` (whose cosine and sine the caller takes with numpy's loops).
     """
     n = kind.shape[0]
     b_count = user_t.shape[2]
@@ -88,7 +203,7 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
     los = np.empty((n, b_count), dtype=np.bool_)
     in_front = np.zeros((num_users, b_count), dtype=np.bool_)
     amp = np.empty((2 * n + 1, b_count), dtype=np.float32)
-    vec = np.empty((n_slots, b_count), dtype=np.complex64)
+    ang = np.empty((n_slots, b_count), dtype=np.float32)
     unit = np.empty((3, n, b_count))
     frac = np.empty((n, b_count))
     # links outside, the batch inside: every array is walked along its contiguous rows
@@ -145,16 +260,14 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
             frac[j, b] = f - np.floor(f)
     amp[2 * n, :] = 1.0
     for i in range(n_slots):
-        ax, lk, ca, fc, cf, ac = (slot_axis[i], slot_link[i], slot_a_coef[i], slot_f_col[i],
-                                  slot_f_coef[i], slot_amp_col[i])
+        ax, lk, ca, fc, cf = (slot_axis[i], slot_link[i], slot_a_coef[i], slot_f_col[i],
+                              slot_f_coef[i])
         for b in range(b_count):
             cyc = unit[ax, lk, b] * ca
             cyc += frac[fc, b] * cf
             cyc -= np.rint(cyc)
-            ang = np.float32(cyc) * _TWO_PI_F32
-            a = amp[ac, b]
-            vec[i, b] = complex(np.cos(ang) * a, np.sin(ang) * a)
-    return los, in_front, amp, vec
+            ang[i, b] = np.float32(cyc) * _TWO_PI_F32
+    return los, in_front, amp, ang
 
 
 @njit(**_JIT)

@@ -127,7 +127,13 @@ def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng,
     moved since (default 0: the same places, so the same shadowing when it is correlated).
     """
     layout = params.plan.channel_draws
-    words_t = rng.words_t(layout[0], layout[1])
+    polar = None
+    if kernels.is_compiled():
+        from ..kernels.compiled import fused_draw
+
+        words_t, polar = fused_draw(rng, layout, params.plan.links.scatter_sizes)
+    else:
+        words_t = rng.words_t(layout[0], layout[1])
     prev_t = moved_t = None
     if shadow_normal is not None and np.size(shadow_normal):
         prev_t = np.asarray(shadow_normal, dtype=np.float64).T
@@ -135,4 +141,4 @@ def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng,
             moved_m, dtype=np.float64).T
     return _channels(np.asarray(uav_xy_m, dtype=np.float64),
                      np.asarray(user_xy_m, dtype=np.float64), params, words_t, layout,
-                     shadow_prev_t=prev_t, moved_t=moved_t)
+                     polar, shadow_prev_t=prev_t, moved_t=moved_t)

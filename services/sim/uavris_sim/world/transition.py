@@ -176,18 +176,29 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
     plan = params.plan
     sizes, columns, cols, n_normal, _ = plan.step_draws
     # Every random number of the slot in one hash pass (same streams as separate draws).
-    words = rng.words_t(sizes, columns)  # (words, B): each draw a block of rows
+    fast = kernels.is_compiled()
+    if fast:
+        from ..kernels import compiled
+
+        words, polar = compiled.fused_draw(rng, plan.step_draws, plan.links.scatter_sizes)
+    else:
+        words = rng.words_t(sizes, columns)  # (words, B): each draw a block of rows
     random_phase = None
     if s.ris.mode == "random":  # fresh random phases (the 'random' baseline)
         u = uniform_from_words(words[cols["phases"]])
         random_phase = np.ascontiguousarray(
             np.floor(u * s.ris.phase_levels).astype(np.int64).T)
-    polar = _polar_t(words, n_normal, plan.links.scatter_sizes)
+    if not fast:
+        polar = _polar_t(words, n_normal, plan.links.scatter_sizes)
     if params.trace is not None:
         t_next = (state.slot + 1) * params.slot_s
         user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])),
                                   state.user_xy_m.shape).copy()
         heading = state.user_heading_rad
+    elif fast:
+        user_xy, heading = compiled.walk(
+            state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
+            s.users.turn_std_rad, params.user_min_m, params.user_max_m, polar[0][cols["walk"]])
     else:
         user_xy, heading = mobility.walk_unchecked(
             state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
