@@ -142,31 +142,57 @@ _WARM = ("import time; t0 = time.perf_counter(); from uavris_sim import kernels;
 
 
 def bench_startup(scenario: str) -> dict:
-    """Seconds to import and step the numba kernels in a fresh process: first with an
-    empty cache (compiles), then again (loads numba's on-disk cache)."""
+    """Seconds to import the simulator and step a scenario at B = 1 and 8 in a fresh
+    process (kernels.warm): with numba and an empty cache (compiles), with numba again
+    (loads numba's on-disk cache), and with numpy (the part that is not numba's: imports,
+    the radio-map accelerators built on first use)."""
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        code = _WARM.replace("kernels.warm()", f"kernels.warm(({scenario!r},))")
-        times = [float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
-                                      capture_output=True, text=True).stdout)
-                 for _ in range(2)]
-    return {"first_call_compile_s": times[0], "warm_cache_start_s": times[1]}
+        times = []
+        for backend in ("numba", "numba", "numpy"):
+            code = _WARM.replace("kernels.warm()",
+                                 f"kernels.warm(({scenario!r},), {backend!r})")
+            times.append(float(subprocess.run([sys.executable, "-c", code], env=env,
+                                              check=True, capture_output=True,
+                                              text=True).stdout))
+    return {"first_call_compile_s": times[0], "warm_cache_start_s": times[1],
+            "numpy_start_s": times[2]}
 
 
-def bench_backend(args, sim) -> dict:
-    out = {"single_env_steps_per_s": bench_single(args.scenario, args.repeats),
-           "batched_env_steps_per_s": {}}
+def _figures(args, sim):
+    """(name, function) of every figure, in the order they are taken."""
+    figs = [("single_env_steps_per_s", lambda: bench_single(args.scenario, args.repeats))]
     for b in (1, 64, 1024):
-        out["batched_env_steps_per_s"][str(b)] = bench_batched(args.scenario, b, args.repeats)
-    out["bare_kernel_env_steps_per_s_b1024"] = bench_kernel(args.scenario, 1024, args.repeats)
+        figs.append((f"batched_{b}", lambda b=b: bench_batched(args.scenario, b, args.repeats)))
+    figs.append(("bare_kernel_env_steps_per_s_b1024",
+                 lambda: bench_kernel(args.scenario, 1024, args.repeats)))
     # The same kernel on one row: the share of a single env's step budget it takes.
-    out["bare_kernel_env_steps_per_s_b1"] = bench_kernel(args.scenario, 1, args.repeats)
-    if sim.params.has_ris and not kernels.is_compiled():  # the earlier (numpy) ceiling
-        out["bare_kernel_batch_first_env_steps_per_s_b1024"] = bench_kernel_batch_first(
-            sim, 1024, args.repeats)
-    b1024 = out["batched_env_steps_per_s"]["1024"]
-    out["ratio_batched1024_to_kernel"] = b1024 / out["bare_kernel_env_steps_per_s_b1024"]
-    out["ratio_batched1024_to_single"] = b1024 / out["single_env_steps_per_s"]
+    figs.append(("bare_kernel_env_steps_per_s_b1",
+                 lambda: bench_kernel(args.scenario, 1, args.repeats)))
+    if sim.params.has_ris:  # the earlier ceiling (numpy functions; numpy backend only)
+        figs.append(("bare_kernel_batch_first_env_steps_per_s_b1024",
+                     lambda: bench_kernel_batch_first(sim, 1024, args.repeats)))
+    return figs
+
+
+def bench_backends(args, sim, backends) -> dict:
+    """Every figure for every backend, the backends alternating figure by figure (the
+    shared machine's speed drifts over minutes: neighbouring figures see the same)."""
+    out = {b: {"single_env_steps_per_s": None, "batched_env_steps_per_s": {}} for b in backends}
+    for name, fn in _figures(args, sim):
+        for b in backends:
+            if name.startswith("bare_kernel_batch_first") and b != "numpy":
+                continue
+            with kernels.use(b):
+                value = fn()
+            if name.startswith("batched_"):
+                out[b]["batched_env_steps_per_s"][name.split("_")[1]] = value
+            else:
+                out[b][name] = value
+    for o in out.values():
+        b1024 = o["batched_env_steps_per_s"]["1024"]
+        o["ratio_batched1024_to_kernel"] = b1024 / o["bare_kernel_env_steps_per_s_b1024"]
+        o["ratio_batched1024_to_single"] = b1024 / o["single_env_steps_per_s"]
     return out
 
 
@@ -188,7 +214,8 @@ def main(argv=None) -> int:
     for b in backends:  # compile (or load) before any timing
         with kernels.use(b):
             BatchedSim(args.scenario, 2).reset(0)
-            kernels.warm((args.scenario,)) if b == "numba" else None
+            if b == "numba":
+                kernels.warm((args.scenario,))
     out = {
         "benchmark": "bench_env",
         "scenario": args.scenario,
@@ -198,9 +225,7 @@ def main(argv=None) -> int:
         "repeats": args.repeats,
         "backends": {},
     }
-    for b in backends:
-        with kernels.use(b):
-            out["backends"][b] = bench_backend(args, sim)
+    out["backends"] = bench_backends(args, sim, backends)
     if {"numpy", "numba"} <= set(backends):
         nb, np_ = out["backends"]["numba"], out["backends"]["numpy"]
         single = nb["single_env_steps_per_s"] / np_["single_env_steps_per_s"]

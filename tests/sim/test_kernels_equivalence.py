@@ -18,9 +18,9 @@ import pytest
 
 pytest.importorskip("numba")
 
-from uavris_sim import BatchedSim, kernels  # noqa: E402
-from uavris_sim.kernels import links_nb  # noqa: E402
-from uavris_sim.physics import radiomap  # noqa: E402
+from uavris_sim import BatchedSim, kernels
+from uavris_sim.kernels import links_nb
+from uavris_sim.physics import radiomap
 
 RATE_RTOL = 2e-4  # ~20x the largest difference seen (float32 channels, see module doc)
 DISCRETE = ("los_uav_user", "los_uav_ris", "los_ris_user", "satisfied", "decoding_order",
@@ -144,13 +144,16 @@ def test_los_kernel_gives_the_reference_booleans():
 def test_switch_from_environment():
     code = "from uavris_sim import kernels; print(kernels.active())"
     env = dict(os.environ, UAVRIS_KERNELS="numpy")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=False)
     assert out.stdout.strip() == "numpy"
     env["UAVRIS_KERNELS"] = "fortran"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=False)
     assert out.returncode != 0 and "UAVRIS_KERNELS must be one of numba, numpy" in out.stderr
     env.pop("UAVRIS_KERNELS")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=False)
     assert out.stdout.strip() == "numba"  # the default when numba imports
 
 

@@ -75,9 +75,11 @@ def use(name: str):
         set_backend(before)
 
 
-def warm(scenarios=("paper-default",)) -> dict:
-    """Compile (or load from the cache) the kernels by stepping each scenario on them;
-    returns {scenario: seconds}. The Dockerfiles run this at build time."""
+def warm(scenarios=("paper-default",), backend: str = "numba") -> dict:
+    """Compile (or load from the cache) the kernels by stepping each scenario on them
+    (B = 1 and 8: the every-pair LoS test and the radio-map lookups); returns
+    {scenario: seconds}. The Dockerfiles run this at build time. ``backend="numpy"``
+    does the same steps on the reference (the start-up cost that is not numba's)."""
     import time
 
     from ..world import WorldParams, reset_world, step_world
@@ -87,7 +89,7 @@ def warm(scenarios=("paper-default",)) -> dict:
     import numpy as np
 
     out = {}
-    with use("numba"):
+    with use(backend):
         for name in scenarios:
             t0 = time.perf_counter()
             params = WorldParams.from_scenario(load_scenario(name))
@@ -98,3 +100,12 @@ def warm(scenarios=("paper-default",)) -> dict:
                 step_world(state, a, params, rng)
             out[name] = time.perf_counter() - t0
     return out
+
+
+def __getattr__(name: str):
+    # ``kernels.compiled`` imports numba on first use only (the numpy backend never does)
+    if name == "compiled":
+        import importlib
+
+        return importlib.import_module(".compiled", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

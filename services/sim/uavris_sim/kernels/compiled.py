@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..physics import links, noma, radiomap
+from ..physics import links, radiomap
 from ..physics.links import LinkChannelsT, LinkPlan, RisUserLinks, _link_rows
 from . import links_nb, rates_nb
 
@@ -230,7 +230,6 @@ def rates_t(Hh_t, power_w, clusters, fixed_strong, params):
     return RateOutcome(rate, sinr, None, None)
 
 
-__all__ = ["combined_t", "draw_links_t", "draw_ris_user_t", "rates_t", "noma"]
 
 
 def fused_draw(rng, layout, scatter_sizes):
@@ -272,10 +271,45 @@ def walk(position_m, heading_rad, speed_mps, slot_s, turn_std_rad, area_min_m, a
     """``physics.mobility.walk_unchecked`` compiled; the turn normals as (K, B) rows."""
     from . import draws_nb
 
+    speed = np.asarray(speed_mps, dtype=np.float64)
+    if speed.shape != np.shape(heading_rad):
+        speed = np.broadcast_to(speed, np.shape(heading_rad))
     return draws_nb.walk_kernel(
         np.ascontiguousarray(position_m, dtype=np.float64),
-        np.ascontiguousarray(heading_rad, dtype=np.float64),
-        np.ascontiguousarray(np.broadcast_to(speed_mps, np.shape(heading_rad)),
-                             dtype=np.float64),
+        np.ascontiguousarray(heading_rad, dtype=np.float64), np.ascontiguousarray(speed),
         float(slot_s), float(turn_std_rad), np.asarray(area_min_m, dtype=np.float64),
         np.asarray(area_max_m, dtype=np.float64), np.ascontiguousarray(normal_t))
+
+
+def apply_power_deltas(power_w, delta, params):
+    """``world.power._apply_power_deltas``, compiled."""
+    from . import post_nb
+
+    return post_nb.power_deltas_kernel(np.ascontiguousarray(power_w, dtype=np.float64),
+                                       np.ascontiguousarray(delta, dtype=np.int64),
+                                       float(params.power_step_w),
+                                       int(params.scenario.access.power_levels))
+
+
+_ACCEL = {"none": 0, "speed": 1, "vector": 2}
+
+
+def slot_energy(speed_mps, prev_speed_mps, params, velocity_mps, prev_velocity_mps):
+    """``world.reward.slot_energy``, compiled: (propulsion power W, slot energy J)."""
+    from . import post_nb
+
+    c = getattr(params, "_numba_energy_constants", None)  # cached on the (frozen) params
+    if c is None:
+        p = params.propulsion
+        c = (float(p.blade_profile_power_w), float(p.tip_speed_mps**2),
+             float(p.mean_induced_velocity_hover_mps**2), float(p.induced_power_w),
+             params.energy_variant == "zeng",
+             float(0.5 * p.fuselage_drag_ratio * p.air_density_kg_m3 * p.rotor_solidity
+                   * p.rotor_disc_area_m2),
+             float(params.slot_s), float(0.5 * p.mass_kg), float(p.mass_kg),
+             _ACCEL[params.scenario.uav.propulsion.acceleration_energy])
+        object.__setattr__(params, "_numba_energy_constants", c)
+    f = np.ascontiguousarray
+    return post_nb.energy_kernel(
+        f(speed_mps, dtype=np.float64), f(prev_speed_mps, dtype=np.float64),
+        f(velocity_mps, dtype=np.float64), f(prev_velocity_mps, dtype=np.float64), *c)

@@ -4,8 +4,8 @@ slot's fused draw) and of ``physics.mobility.walk_unchecked``.
 
 The words are the reference's bit for bit (SplitMix64 on the same key, counter and
 element index: integer arithmetic), and so are the polar forms: the kernel makes the
-float32 uniforms, numpy's own loops the logarithm, cosine and sine. The walk is float64 (its cos/sin/atan2 agree to
-an ulp).
+float32 uniforms, numpy's own loops the logarithm, cosine and sine. The walk is float64
+(its cos/sin/atan2 agree with numpy's to an ulp).
 """
 
 from __future__ import annotations

@@ -29,15 +29,18 @@ def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fix
     if mode == "aligned":
         phase_index = _aligned_phase_index(ch, target_user, params)
     if kernels.is_compiled():
-        from ..kernels import compiled
-
-        rates = compiled.rates_t(compiled.combined_t(ch.t, phase_index, params), power_w,
-                                 clusters, fixed_strong, params)
+        nb = kernels.compiled
+        rates = nb.rates_t(nb.combined_t(ch.t, phase_index, params), power_w, clusters,
+                           fixed_strong, params)
     else:
         rates = _rates(combined_t(ch, phase_index, params), power_w, clusters, fixed_strong,
                        params)
-    power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params, velocity_mps,
-                                  prev_velocity_mps)
+    if kernels.is_compiled():
+        power, energy_j = kernels.compiled.slot_energy(
+            moved_speed_mps, prev_speed_mps, params, velocity_mps, prev_velocity_mps)
+    else:
+        power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params, velocity_mps,
+                                      prev_velocity_mps)
     rate = rates.rate_bps
     satisfied = rate >= params.rate_min_bps
     # The aligned reference serves the user with the least rate margin next.
@@ -178,9 +181,8 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
     # Every random number of the slot in one hash pass (same streams as separate draws).
     fast = kernels.is_compiled()
     if fast:
-        from ..kernels import compiled
-
-        words, polar = compiled.fused_draw(rng, plan.step_draws, plan.links.scatter_sizes)
+        words, polar = kernels.compiled.fused_draw(rng, plan.step_draws,
+                                                   plan.links.scatter_sizes)
     else:
         words = rng.words_t(sizes, columns)  # (words, B): each draw a block of rows
     random_phase = None
@@ -196,7 +198,7 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
                                   state.user_xy_m.shape).copy()
         heading = state.user_heading_rad
     elif fast:
-        user_xy, heading = compiled.walk(
+        user_xy, heading = kernels.compiled.walk(
             state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
             s.users.turn_std_rad, params.user_min_m, params.user_max_m, polar[0][cols["walk"]])
     else:
@@ -207,10 +209,8 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
         )
     ris_user = None
     if ris_links and params.has_ris:
-        if kernels.is_compiled():
-            from ..kernels.compiled import draw_ris_user_t
-        else:
-            draw_ris_user_t = links.draw_ris_user_t
+        draw_ris_user_t = (kernels.compiled.draw_ris_user_t if kernels.is_compiled()
+                           else links.draw_ris_user_t)
         ris_user = draw_ris_user_t(plan.links,
                                          np.ascontiguousarray(user_xy.transpose(2, 1, 0)),
                                          polar[1][-1])  # the RIS-user scatter: the last draw
@@ -258,6 +258,9 @@ def step_world(
         if lay.power_action == "transfer":
             power_w = _apply_power_transfers(power_w, a[:, lay.power_slice] - 1, state.clusters,
                                              state.last_strong_index, params)
+        elif kernels.is_compiled():
+            power_w = kernels.compiled.apply_power_deltas(power_w, a[:, lay.power_slice] - 1,
+                                                          params)
         else:
             power_w = _apply_power_deltas(power_w, a[:, lay.power_slice] - 1, params)
 
