@@ -21,8 +21,12 @@ Comparisons:
    (the same 12 -> 50 -> 50 -> 3645 network), and, for reference, our branching head.
 
 Each figure is the median of ``--repeats`` timed blocks after a warm-up block (which
-also fills the replay past ``learning_starts``). Usage:
-    python benchmarks/bench_train.py [--repeats 5] [--episodes 3]
+also fills the replay past ``learning_starts``). ``--kernels numpy,numba`` also times our
+D-DQN on paper-default with each simulator kernel backend (uavris_sim.kernels), the
+backends alternating block by block, and prints numba / numpy; ``--kernels-only`` skips
+the SB3 comparisons. Usage:
+    python benchmarks/bench_train.py [--repeats 5] [--episodes 3] [--kernels numpy,numba]
+        [--kernels-only]
 """
 
 from __future__ import annotations
@@ -139,10 +143,33 @@ def bench_sb3_dqn(scenario: str, env_steps: int, repeats: int) -> dict:
     }
 
 
+def bench_kernels(backends, episodes: int, repeats: int) -> dict:
+    """Our D-DQN (branching head) on paper-default with each kernel backend, alternating
+    one timed block per backend per repeat; medians and numba / numpy."""
+    from uavris_sim import kernels
+
+    runs: dict = {b: [] for b in backends}
+    for _ in range(repeats):
+        for b in backends:
+            with kernels.use(b):
+                runs[b].append(bench_ours("paper-default", "branching", episodes, 1))
+    out = {b: {"env_steps_per_s": float(np.median([r["env_steps_per_s"] for r in rs])),
+               "updates_per_s": float(np.median([r["updates_per_s"] for r in rs]))}
+           for b, rs in runs.items()}
+    if {"numpy", "numba"} <= set(backends):
+        out["ratio_env_steps_numba_over_numpy"] = (out["numba"]["env_steps_per_s"]
+                                                   / out["numpy"]["env_steps_per_s"])
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=3, help="episodes per timed block (ours)")
+    ap.add_argument("--kernels", default="",
+                    help="comma-separated simulator kernel backends to compare (numpy, numba)")
+    ap.add_argument("--kernels-only", action="store_true",
+                    help="only the --kernels comparison (no SB3)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     import stable_baselines3
@@ -161,6 +188,13 @@ def main(argv=None) -> int:
                 "a Discrete wrapper (3645 joint actions). Same BatchedSim, same [50, 50] "
                 "ReLU width, batch 128, 1 update per 16 env steps on both sides.",
     }
+    backends = [b.strip() for b in args.kernels.split(",") if b.strip()]
+    if backends:
+        out["kernels"] = bench_kernels(backends, args.episodes, args.repeats)
+    if args.kernels_only:
+        out["wall_s"] = time.perf_counter() - t_start
+        print(json.dumps(out, indent=2))
+        return 0
     pd_len = BatchedSim("paper-default", 1).scenario.episode.length_slots
     sm_len = BatchedSim("small", 1).scenario.episode.length_slots
 

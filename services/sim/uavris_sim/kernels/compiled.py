@@ -11,7 +11,8 @@ import numpy as np
 
 from ..physics import links, radiomap
 from ..physics.links import LinkChannelsT, LinkPlan, RisUserLinks, _link_rows
-from . import links_nb, rates_nb
+from ..world.rates import RateOutcome, _rates
+from . import draws_nb, links_nb, post_nb, rates_nb
 
 _SQRT2 = np.sqrt(2.0)
 _EMPTY_B = np.zeros((0, 0), dtype=np.bool_)
@@ -212,8 +213,6 @@ def combined_t(ch_t: LinkChannelsT, phase_index, params) -> np.ndarray:
 def rates_t(Hh_t, power_w, clusters, fixed_strong, params):
     """:func:`..world.rates._rates`, compiled for OMA and two-cluster NOMA (K = 4); other
     NOMA sizes use the reference kernel on the compiled combined channel."""
-    from ..world.rates import RateOutcome, _rates
-
     p = params
     k = Hh_t.shape[0]
     pw = np.ascontiguousarray(power_w, dtype=np.float64)
@@ -236,8 +235,6 @@ def fused_draw(rng, layout, scatter_sizes):
     """``rng.words_t(sizes, columns)`` and ``world.channels._polar_t`` of a layout
     (``world.plan._layout``) in one compiled call: (words (W, B) uint64, (normals,
     [(magnitude, cos, sin) per scatter draw])). Advances ``rng`` as words_t does."""
-    from . import draws_nb
-
     sizes, columns, _, n_normal, n_polar = layout
     key = (sizes, columns)
     arrs = _LAYOUTS.get(key)
@@ -269,8 +266,6 @@ _LAYOUTS: dict = {}
 def walk(position_m, heading_rad, speed_mps, slot_s, turn_std_rad, area_min_m, area_max_m,
          normal_t):
     """``physics.mobility.walk_unchecked`` compiled; the turn normals as (K, B) rows."""
-    from . import draws_nb
-
     speed = np.asarray(speed_mps, dtype=np.float64)
     if speed.shape != np.shape(heading_rad):
         speed = np.broadcast_to(speed, np.shape(heading_rad))
@@ -283,8 +278,6 @@ def walk(position_m, heading_rad, speed_mps, slot_s, turn_std_rad, area_min_m, a
 
 def apply_power_deltas(power_w, delta, params):
     """``world.power._apply_power_deltas``, compiled."""
-    from . import post_nb
-
     return post_nb.power_deltas_kernel(np.ascontiguousarray(power_w, dtype=np.float64),
                                        np.ascontiguousarray(delta, dtype=np.int64),
                                        float(params.power_step_w),
@@ -296,8 +289,6 @@ _ACCEL = {"none": 0, "speed": 1, "vector": 2}
 
 def slot_energy(speed_mps, prev_speed_mps, params, velocity_mps, prev_velocity_mps):
     """``world.reward.slot_energy``, compiled: (propulsion power W, slot energy J)."""
-    from . import post_nb
-
     c = getattr(params, "_numba_energy_constants", None)  # cached on the (frozen) params
     if c is None:
         p = params.propulsion
@@ -313,3 +304,46 @@ def slot_energy(speed_mps, prev_speed_mps, params, velocity_mps, prev_velocity_m
     return post_nb.energy_kernel(
         f(speed_mps, dtype=np.float64), f(prev_speed_mps, dtype=np.float64),
         f(velocity_mps, dtype=np.float64), f(prev_velocity_mps, dtype=np.float64), *c)
+
+
+def summary(rate_bps, rate_min_bps, power_w):
+    """(satisfied, target user, sum rate, radiated power) of ``world.transition._evaluate``."""
+    return post_nb.summary_kernel(rate_bps, float(rate_min_bps),
+                                  np.ascontiguousarray(power_w, dtype=np.float64))
+
+
+_REWARD = {"paper": post_nb.REWARD_PAPER, "shaped": post_nb.REWARD_SHAPED}
+_TERMS = {post_nb.REWARD_PAPER: ("increased", "deficit"),
+          post_nb.REWARD_SHAPED: ("energy_term", "satisfaction_term"),
+          post_nb.REWARD_EE: ("energy_efficiency_bits_per_j", "satisfaction_term")}
+
+
+def reward_of(energy_j, prev_energy_j, satisfied, sum_rate_bps, params):
+    """``world.reward.reward_of`` (the same reward and terms), compiled; takes the rows'
+    sum rate instead of the rates."""
+    cfg = params.scenario.reward
+    variant = _REWARD.get(cfg.variant, post_nb.REWARD_EE)
+    ee_scale = params.num_users * params.rate_min_bps / params.hover_energy_j
+    r, t1, t2, n_sat = post_nb.reward_kernel(
+        np.ascontiguousarray(energy_j, dtype=np.float64),
+        np.ascontiguousarray(prev_energy_j, dtype=np.float64), satisfied,
+        np.ascontiguousarray(sum_rate_bps, dtype=np.float64), variant, float(cfg.penalty_c),
+        float(params.hover_energy_j), float(ee_scale))
+    names = _TERMS[variant]
+    return r, {names[0]: t1, names[1]: t2, "num_satisfied": n_sat}
+
+
+def observe(state, params):
+    """``world.observation.observe``, compiled when there is no feedback (else the
+    reference)."""
+    if params.observations.feedback:
+        from ..world.observation import observe as reference
+
+        return reference(state, params)
+    plan = params.plan
+    phase = state.phase_index if params.observations.num_phases else _EMPTY_I
+    return post_nb.observe_kernel(np.ascontiguousarray(phase, dtype=np.int64),
+                                  np.ascontiguousarray(state.uav_xy_m),
+                                  np.ascontiguousarray(state.user_xy_m),
+                                  np.ascontiguousarray(state.power_w), plan.obs_offset,
+                                  plan.obs_scale)

@@ -73,3 +73,97 @@ def energy_kernel(speed, prev_speed, velocity, prev_velocity, p_blade, tip2, v0_
             e = e + mass * w
         energy[b] = e
     return power, energy
+
+
+@njit(**_JIT)
+def summary_kernel(rate, rate_min, power_w):
+    """Per row: satisfied (B, K), the user with the least rate margin (B,), the sum rate
+    and the radiated power (B,), as ``world.transition._evaluate`` (sums in index order,
+    numpy's order for rows this short)."""
+    b_count, k = rate.shape
+    satisfied = np.empty((b_count, k), dtype=np.bool_)
+    target = np.empty(b_count, dtype=np.int64)
+    sum_rate = np.empty(b_count)
+    tx_power = np.empty(b_count)
+    for b in range(b_count):
+        s = 0.0
+        p = 0.0
+        best = 0
+        best_v = np.inf
+        for i in range(k):
+            r = rate[b, i]
+            satisfied[b, i] = r >= rate_min
+            v = r / rate_min
+            if v < best_v:  # the first minimum, as np.argmin
+                best, best_v = i, v
+            s += r
+            p += power_w[b, i]
+        target[b] = best
+        sum_rate[b] = s
+        tx_power[b] = p
+    return satisfied, target, sum_rate, tx_power
+
+
+REWARD_PAPER, REWARD_SHAPED, REWARD_EE = 0, 1, 2
+
+
+@njit(**_JIT)
+def reward_kernel(energy_j, prev_energy_j, satisfied, sum_rate, variant, c, hover_j, ee_scale):
+    """``world.reward.reward_of``: (reward, term 1, term 2, satisfied count) per row; the
+    terms are (increased, deficit), (energy, satisfaction) or (bits per J, satisfaction)."""
+    b_count, k = satisfied.shape
+    r = np.empty(b_count)
+    t1 = np.empty(b_count)
+    t2 = np.empty(b_count)
+    n_sat = np.empty(b_count)
+    for b in range(b_count):
+        n = 0
+        for i in range(k):
+            n += satisfied[b, i]
+        ns = np.float64(n)
+        n_sat[b] = ns
+        e = energy_j[b]
+        if variant == REWARD_PAPER:
+            increased = e > prev_energy_j[b] * (1 + 1e-9) + 1e-12
+            deficit = ns - k
+            if ns == k:
+                r[b] = -e if increased else e
+            else:
+                r[b] = c * deficit * e if increased else deficit * e
+            t1[b] = 1.0 if increased else 0.0
+            t2[b] = deficit
+        elif variant == REWARD_SHAPED:
+            t1[b] = -e / hover_j
+            t2[b] = -c * (k - ns) / k
+            r[b] = t1[b] + t2[b]
+        else:
+            t1[b] = sum_rate[b] / e
+            t2[b] = -c * (k - ns) / k
+            r[b] = t1[b] / ee_scale + t2[b]
+    return r, t1, t2, n_sat
+
+
+@njit(**_JIT)
+def observe_kernel(phase_index, uav_xy, user_xy, power_w, offset, scale):
+    """``world.observation.observe`` without feedback: (B, D) float32 in [0, 1]."""
+    b_count = uav_xy.shape[0]
+    n, k = phase_index.shape[1], user_xy.shape[1]
+    d = offset.shape[0]
+    out = np.empty((b_count, d), dtype=np.float32)
+    for b in range(b_count):
+        j = 0
+        for i in range(n):
+            out[b, j] = min(max((np.float64(phase_index[b, i]) - offset[j]) / scale[j], 0.0),
+                            1.0)
+            j += 1
+        for a in range(2):
+            out[b, j] = min(max((uav_xy[b, a] - offset[j]) / scale[j], 0.0), 1.0)
+            j += 1
+        for u in range(k):
+            for a in range(2):
+                out[b, j] = min(max((user_xy[b, u, a] - offset[j]) / scale[j], 0.0), 1.0)
+                j += 1
+        for u in range(k):
+            out[b, j] = min(max((power_w[b, u] - offset[j]) / scale[j], 0.0), 1.0)
+            j += 1
+    return out

@@ -83,13 +83,6 @@ def _polar_t(words_t: np.ndarray, n_normal: int, sizes) -> tuple:
     return _SQRT2 * normals.astype(np.float64), blocks
 
 
-def kernels_draw_links_t():
-    """The compiled links (imported on first use: numba loads only with that backend)."""
-    from ..kernels.compiled import draw_links_t
-
-    return draw_links_t
-
-
 def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=None,
               ris_user: links.RisUserLinks | None = None, shadow_prev_t=None,
               moved_t=None) -> Channels:
@@ -108,7 +101,7 @@ def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=N
         shadow = correlated_shadow(shadow_prev_t, normals[cols["shadow"]], moved_t,
                                    params.scenario.channel.shadowing_decorrelation_m)
     los_u = uniform_from_words(words_t[cols["los"]]) if "los" in cols else None
-    draw = kernels_draw_links_t() if kernels.is_compiled() else links.draw_links_t
+    draw = kernels.compiled.draw_links_t if kernels.is_compiled() else links.draw_links_t
     t = draw(lp, np.ascontiguousarray(uav_xy_m.T),
                            np.ascontiguousarray(user_xy_m.transpose(2, 1, 0)), scatter, shadow,
                            los_u, ris_user)
@@ -129,9 +122,8 @@ def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng,
     layout = params.plan.channel_draws
     polar = None
     if kernels.is_compiled():
-        from ..kernels.compiled import fused_draw
-
-        words_t, polar = fused_draw(rng, layout, params.plan.links.scatter_sizes)
+        words_t, polar = kernels.compiled.fused_draw(rng, layout,
+                                                     params.plan.links.scatter_sizes)
     else:
         words_t = rng.words_t(layout[0], layout[1])
     prev_t = moved_t = None

@@ -42,9 +42,14 @@ def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fix
         power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params, velocity_mps,
                                       prev_velocity_mps)
     rate = rates.rate_bps
-    satisfied = rate >= params.rate_min_bps
-    # The aligned reference serves the user with the least rate margin next.
-    target = np.argmin(rate / params.rate_min_bps, axis=1)
+    if kernels.is_compiled():
+        satisfied, target, sum_rate, tx_power = kernels.compiled.summary(
+            rate, params.rate_min_bps, power_w)
+    else:
+        satisfied = rate >= params.rate_min_bps
+        # The aligned reference serves the user with the least rate margin next.
+        target = np.argmin(rate / params.rate_min_bps, axis=1)
+        sum_rate, tx_power = rate.sum(axis=1), power_w.sum(axis=1)
     b = uav_xy.shape[0]
     uav3 = np.empty((b, 3))
     uav3[:, :2] = uav_xy
@@ -53,12 +58,12 @@ def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fix
         "propulsion_power_w": power,
         "energy_j": energy_j,
         "rates_bps": rate,
-        "sum_rate_bps": rate.sum(axis=1),
+        "sum_rate_bps": sum_rate,
         "rate_min_bps": np.full(b, params.rate_min_bps),
         "satisfied": satisfied,
         "uav_position_m": uav3,
         "user_positions_m": user_xy.copy(),
-        "tx_power_w": power_w.sum(axis=1),
+        "tx_power_w": tx_power,
         "los_uav_user": ch.los_uav_user,
         "los_uav_ris": ch.los_uav_ris,
         "los_ris_user": ch.los_ris_user,
@@ -283,9 +288,13 @@ def step_world(
         ch, new_uav, user_xy, phase_index, power_w, state.clusters, state.fixed_strong,
         state.target_user, params, speed, state.uav_speed_mps, velocity, state.uav_velocity_mps,
     )
-    reward, terms = reward_of(
-        info["energy_j"], state.prev_energy_j, info["satisfied"], info["rates_bps"], params
-    )
+    if kernels.is_compiled():
+        reward, terms = kernels.compiled.reward_of(info["energy_j"], state.prev_energy_j,
+                                                   info["satisfied"], info["sum_rate_bps"],
+                                                   params)
+    else:
+        reward, terms = reward_of(info["energy_j"], state.prev_energy_j, info["satisfied"],
+                                  info["rates_bps"], params)
     info["reward_terms"] = terms
     new_state = WorldState(
         uav_xy_m=new_uav,
@@ -306,4 +315,6 @@ def step_world(
         last_strong_index=_strong_state(info, state.clusters),
     )
     truncated = slot >= s.episode.length_slots
-    return new_state, SlotOutcome(observe(new_state, params), reward, truncated, info)
+    obs = (kernels.compiled.observe(new_state, params) if kernels.is_compiled()
+           else observe(new_state, params))
+    return new_state, SlotOutcome(obs, reward, truncated, info)
