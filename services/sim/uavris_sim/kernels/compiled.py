@@ -347,3 +347,33 @@ def observe(state, params):
                                   np.ascontiguousarray(state.user_xy_m),
                                   np.ascontiguousarray(state.power_w), plan.obs_offset,
                                   plan.obs_scale)
+
+
+def apply_action(state, a, params, user_xy_m, need_moved):
+    """(new UAV xy, speed, velocity, phase index, moved_t (K, B) or None) of a validated
+    action ``a`` (``world.transition.step_world``'s steps 1 and 3's distances)."""
+    s, plan, lay = params.scenario, params.plan, params.actions
+    controlled = s.ris.mode == "controlled"
+    mobile = s.uav.mobility == "mobile"
+    out = post_nb.action_kernel(
+        state.uav_xy_m, plan.move_m, np.ascontiguousarray(a[:, 0]) if mobile else _EMPTY_I1,
+        params.area_min_m, params.area_max_m, float(params.slot_s), mobile,
+        state.phase_index, plan.phase_wrap if controlled else _EMPTY_I1,
+        np.ascontiguousarray(a[:, lay.phase_slice]) if controlled else _EMPTY_I,
+        controlled, state.user_xy_m, user_xy_m, need_moved)
+    return out if need_moved else out[:4] + (None,)
+
+
+_EMPTY_I1 = np.zeros(0, dtype=np.int64)
+
+
+def correlated_shadow(prev_t, innovation, moved_t, decorrelation_m):
+    """``physics.shadowing.correlated_shadow``, compiled for the correlated case."""
+    from ..physics.shadowing import correlated_shadow as reference
+
+    if prev_t is None or float(decorrelation_m) <= 0.0 or moved_t is None:
+        return reference(prev_t, innovation, moved_t, decorrelation_m)
+    return post_nb.shadow_kernel(np.ascontiguousarray(prev_t, dtype=np.float64),
+                                 np.ascontiguousarray(innovation, dtype=np.float64),
+                                 np.ascontiguousarray(moved_t, dtype=np.float64),
+                                 float(decorrelation_m))

@@ -167,3 +167,56 @@ def observe_kernel(phase_index, uav_xy, user_xy, power_w, offset, scale):
             out[b, j] = min(max((power_w[b, u] - offset[j]) / scale[j], 0.0), 1.0)
             j += 1
     return out
+
+
+@njit(**_JIT)
+def action_kernel(uav_xy, move_m, move_index, area_min, area_max, slot_s, mobile,
+                  phase_index, phase_wrap, phase_delta, controlled, user_prev, user_new,
+                  need_moved):
+    """The action part of ``world.transition.step_world``: the UAV move (kept in the
+    area), its speed and velocity, the RIS phases (wrapped deltas) and the metres both
+    ends of each UAV-user link moved, (K, B) (for correlated shadowing)."""
+    b_count = uav_xy.shape[0]
+    new_uav = np.empty((b_count, 2))
+    speed = np.zeros(b_count)
+    velocity = np.zeros((b_count, 2))
+    for b in range(b_count):
+        if mobile:
+            m0, m1 = move_m[move_index[b], 0], move_m[move_index[b], 1]
+            x = min(max(uav_xy[b, 0] + m0, area_min[0]), area_max[0])
+            y = min(max(uav_xy[b, 1] + m1, area_min[1]), area_max[1])
+            d0, d1 = x - uav_xy[b, 0], y - uav_xy[b, 1]
+            new_uav[b, 0], new_uav[b, 1] = x, y
+            speed[b] = np.sqrt(d0 * d0 + d1 * d1) / slot_s
+            velocity[b, 0], velocity[b, 1] = d0 / slot_s, d1 / slot_s
+        else:
+            new_uav[b, 0], new_uav[b, 1] = uav_xy[b, 0], uav_xy[b, 1]
+    if controlled:
+        phases = np.empty_like(phase_index)
+        for b in range(b_count):
+            for i in range(phase_index.shape[1]):
+                phases[b, i] = phase_wrap[phase_index[b, i] + phase_delta[b, i]]
+    else:
+        phases = phase_index
+    k = user_new.shape[1]
+    moved_t = np.empty((k if need_moved else 0, b_count))
+    if need_moved:
+        for b in range(b_count):
+            d0, d1 = new_uav[b, 0] - uav_xy[b, 0], new_uav[b, 1] - uav_xy[b, 1]
+            d_uav = np.sqrt(d0 * d0 + d1 * d1)
+            for u in range(k):
+                e0 = user_new[b, u, 0] - user_prev[b, u, 0]
+                e1 = user_new[b, u, 1] - user_prev[b, u, 1]
+                moved_t[u, b] = np.sqrt(e0 * e0 + e1 * e1) + d_uav
+    return new_uav, speed, velocity, phases, moved_t
+
+
+@njit(**_JIT)
+def shadow_kernel(prev_t, innovation, moved_t, decorrelation_m):
+    """``physics.shadowing.correlated_shadow`` (d_corr > 0): one AR(1) step, (K, B)."""
+    out = np.empty(innovation.shape)
+    for u in range(innovation.shape[0]):
+        for b in range(innovation.shape[1]):
+            rho = np.exp(-moved_t[u, b] / decorrelation_m)
+            out[u, b] = rho * prev_t[u, b] + np.sqrt(1.0 - rho * rho) * innovation[u, b]
+    return out

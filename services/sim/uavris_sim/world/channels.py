@@ -98,8 +98,9 @@ def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=N
                                                                 lp.scatter_sizes)
     shadow = None
     if "shadow" in cols:
-        shadow = correlated_shadow(shadow_prev_t, normals[cols["shadow"]], moved_t,
-                                   params.scenario.channel.shadowing_decorrelation_m)
+        corr = kernels.compiled.correlated_shadow if kernels.is_compiled() else correlated_shadow
+        shadow = corr(shadow_prev_t, normals[cols["shadow"]], moved_t,
+                      params.scenario.channel.shadowing_decorrelation_m)
     los_u = uniform_from_words(words_t[cols["los"]]) if "los" in cols else None
     draw = kernels.compiled.draw_links_t if kernels.is_compiled() else links.draw_links_t
     t = draw(lp, np.ascontiguousarray(uav_xy_m.T),

@@ -238,25 +238,33 @@ def step_world(
     elif prep.state is not state:
         raise ValueError("prep was prepared from another state")
 
-    # 1. UAV move (eq. 21d keeps it in the area); the speed is what was flown.
-    if s.uav.mobility == "mobile":
-        target = state.uav_xy_m + plan.move_m[a[:, 0]]
-        new_uav = np.minimum(np.maximum(target, params.area_min_m), params.area_max_m)
-        moved = new_uav - state.uav_xy_m
-        speed = np.sqrt((moved * moved).sum(axis=1)) / params.slot_s
-        velocity = moved / params.slot_s
+    fast = kernels.is_compiled()
+    need_moved = bool(state.shadow_normal.size and s.channel.shadowing_decorrelation_m > 0)
+    if fast:  # steps 1 and 3's distances in one compiled call (the same numbers)
+        new_uav, speed, velocity, phase_index, moved_t = kernels.compiled.apply_action(
+            state, a, params, prep.user_xy_m, need_moved)
+        if s.ris.mode == "random":
+            phase_index = prep.random_phase_index
     else:
-        new_uav = state.uav_xy_m.copy()
-        speed = np.zeros(b)
-        velocity = np.zeros((b, 2))
+        # 1. UAV move (eq. 21d keeps it in the area); the speed is what was flown.
+        if s.uav.mobility == "mobile":
+            target = state.uav_xy_m + plan.move_m[a[:, 0]]
+            new_uav = np.minimum(np.maximum(target, params.area_min_m), params.area_max_m)
+            moved = new_uav - state.uav_xy_m
+            speed = np.sqrt((moved * moved).sum(axis=1)) / params.slot_s
+            velocity = moved / params.slot_s
+        else:
+            new_uav = state.uav_xy_m.copy()
+            speed = np.zeros(b)
+            velocity = np.zeros((b, 2))
 
-    # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
-    phase_index = state.phase_index
-    if s.ris.mode == "controlled":
-        # theta_n + delta in [-1, levels]: wrap by a table (same as mod, cheaper for ints)
-        phase_index = plan.phase_wrap.take(phase_index + a[:, lay.phase_slice])
-    elif s.ris.mode == "random":
-        phase_index = prep.random_phase_index
+        # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
+        phase_index = state.phase_index
+        if s.ris.mode == "controlled":
+            # theta_n + delta in [-1, levels]: wrap by a table (same as mod, cheaper for ints)
+            phase_index = plan.phase_wrap.take(phase_index + a[:, lay.phase_slice])
+        elif s.ris.mode == "random":
+            phase_index = prep.random_phase_index
 
     power_w = state.power_w
     if s.access.power_allocation == "agent":
@@ -272,8 +280,9 @@ def step_world(
     # 2. Users move (in the prep); 3. channels at the new positions.
     slot = state.slot + 1
     user_xy, heading = prep.user_xy_m, prep.user_heading_rad
-    moved_t = None
-    if state.shadow_normal.size and s.channel.shadowing_decorrelation_m > 0:
+    if not fast:
+        moved_t = None
+    if need_moved and not fast:
         # metres both ends of each UAV-user link moved (i.i.d. shadowing needs none)
         d_user = user_xy - state.user_xy_m
         d_uav = new_uav - state.uav_xy_m
