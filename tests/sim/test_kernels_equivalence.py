@@ -171,3 +171,15 @@ def test_set_backend_rejects_unknown_names():
     with pytest.raises(ValueError, match="kernel backend must be one of"):
         kernels.set_backend("cuda")
 
+
+
+def test_sincos_within_an_ulp_of_the_float64_values():
+    """The steering entries' float32 cosine and sine against float64 cos/sin rounded."""
+    x = np.concatenate([np.linspace(-2 * np.pi, 2 * np.pi, 200_001),
+                        np.arange(-8, 9) * (np.pi / 4)]).astype(np.float32)
+    got = np.array([links_nb.sincos_f32(v) for v in x[::7]], dtype=np.float32)
+    xs = x[::7].astype(np.float64)
+    for col, ref in ((0, np.cos(xs)), (1, np.sin(xs))):
+        ulp = np.spacing(np.abs(ref).astype(np.float32)).astype(np.float64)
+        err = np.abs(got[:, col].astype(np.float64) - ref)
+        assert np.all(err <= np.maximum(ulp, 2.0**-150)), float((err / ulp).max())

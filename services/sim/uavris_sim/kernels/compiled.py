@@ -129,7 +129,7 @@ def _rows(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, shadow_t, los_uniform_t)
     else:
         mode = links_nb.LOS_OPEN
     pl_a, pl_b, pl_an, pl_bn = t.pl
-    los, in_front, amp, ang = links_nb.rows_kernel(
+    return links_nb.rows_kernel(
         t.kind, t.user_of, t.z_start, t.z_end, pl_a, pl_b, pl_an, pl_bn, t.w_los, t.w_nlos,
         t.slot_axis, t.slot_link, t.slot_a_coef, t.slot_f_col, t.slot_f_coef, t.slot_amp_col,
         np.ascontiguousarray(uav_xy_t, dtype=np.float64),
@@ -140,12 +140,6 @@ def _rows(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, shadow_t, los_uniform_t)
         _EMPTY_F if shadow_t is None else np.ascontiguousarray(shadow_t, dtype=np.float64),
         t.shadow[0], t.shadow[1], shadow_t is not None and p.shadow_std_db is not None,
         t.front[0], t.front[1], p.inv_wavelength_per_m, p.num_users)
-    # the steering entries as in links._rows_t (numpy's float32 cosine and sine)
-    amp_slot = amp.take(t.slot_amp_col, axis=0)
-    vec = np.empty(ang.shape, dtype=np.complex64)
-    np.multiply(np.cos(ang), amp_slot, out=vec.real)
-    np.multiply(np.sin(ang), amp_slot, out=vec.imag)
-    return los, in_front, amp, vec
 
 
 def _block(blk):

@@ -3,9 +3,9 @@
 The same physics and the same float32/float64 split as the numpy reference
 (``links._rows_t``, ``links._scatter_into``, ``links.draw_links_t``), one row of the
 batch innermost: :func:`rows_kernel` (geometry, LoS, path loss, amplitudes, steering
-angles; their cosine and sine are numpy's, as in the reference), then
-:func:`direct_kernel` and :func:`ris_kernel` (UPA and UAV-RIS outer products, the
-Rician scatter). Results equal the reference up to the last bits of float64
+entries), then :func:`direct_kernel` and :func:`ris_kernel` (UPA and UAV-RIS outer
+products, the Rician scatter). Results equal the reference up to the last bits of the
+float32 steering cosine and sine (:func:`sincos_f32` against numpy's loops), of float64
 ``log10``/``exp`` (libm here, numpy's SIMD loops there) and of complex64 products
 (numpy's loops fuse multiply-adds): see
 ``tests/test_kernels_equivalence.py``. Every operation is per row, so a row's numbers
@@ -67,6 +67,37 @@ def _blocked(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol):
         if not nan and t_out > t_in + tol:
             return True
     return False
+
+
+_PIO2 = np.pi / 2.0
+_TWO_OVER_PI = 2.0 / np.pi
+# Taylor coefficients of sin and cos (|r| <= pi/4: truncation error < 3e-14, far below float32)
+_S = (-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0, -1.0 / 39916800.0,
+      1.0 / 6227020800.0)
+_C = (-0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0, 1.0 / 479001600.0)
+
+
+@njit(**_JIT)
+def sincos_f32(x):
+    """(cos x, sin x) rounded to float32, for a float32 |x| <= ~2 pi: reduced by multiples
+    of pi/2 and evaluated by polynomials in float64, so both are within an ulp of the true
+    values (numpy's float32 loops are too; the two can differ in the last bit). Branch
+    free, so loops over it vectorise; and a row's numbers do not depend on the batch."""
+    xd = np.float64(x)
+    j = np.rint(xd * _TWO_OVER_PI)
+    r = xd - j * _PIO2
+    r2 = r * r
+    sr = r * (1.0 + r2 * (_S[0] + r2 * (_S[1] + r2 * (_S[2] + r2 * (_S[3] + r2 * (
+        _S[4] + r2 * _S[5]))))))
+    cr = 1.0 + r2 * (_C[0] + r2 * (_C[1] + r2 * (_C[2] + r2 * (_C[3] + r2 * (
+        _C[4] + r2 * _C[5])))))
+    q = np.int64(j) & 3
+    odd = (q & 1) != 0  # quadrants 1, 3: the two swap
+    c = sr if odd else cr
+    s = cr if odd else sr
+    c = -c if ((q + 1) & 2) != 0 else c  # quadrants 1, 2: cos < 0
+    s = -s if (q & 2) != 0 else s  # quadrants 2, 3: sin < 0
+    return np.float32(c), np.float32(s)
 
 
 @njit(**_JIT)
@@ -194,8 +225,8 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
     the other per-link and per-slot tables are those of :class:`..physics.links.LinkRows`
     (slot_axis, slot_link: the unit-vector entry of each slot). uav_t (2, B),
     user_t (2, K, B) float64. Returns los (n, B) bool, in_front (K, B) bool,
-    amp (2n + 1, B) float32 and the steering angles (slots, B) float32 of
-    ``links._rows_t`` (whose cosine and sine the caller takes with numpy's loops).
+    amp (2n + 1, B) float32, vec (slots, B) complex64 (as ``links._rows_t``; the
+    steering cosine and sine by :func:`sincos_f32`).
     """
     n = kind.shape[0]
     b_count = user_t.shape[2]
@@ -203,7 +234,7 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
     los = np.empty((n, b_count), dtype=np.bool_)
     in_front = np.zeros((num_users, b_count), dtype=np.bool_)
     amp = np.empty((2 * n + 1, b_count), dtype=np.float32)
-    ang = np.empty((n_slots, b_count), dtype=np.float32)
+    vec = np.empty((n_slots, b_count), dtype=np.complex64)
     unit = np.empty((3, n, b_count))
     frac = np.empty((n, b_count))
     # links outside, the batch inside: every array is walked along its contiguous rows
@@ -260,14 +291,16 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
             frac[j, b] = f - np.floor(f)
     amp[2 * n, :] = 1.0
     for i in range(n_slots):
-        ax, lk, ca, fc, cf = (slot_axis[i], slot_link[i], slot_a_coef[i], slot_f_col[i],
-                              slot_f_coef[i])
+        ax, lk, ca, fc, cf, ac = (slot_axis[i], slot_link[i], slot_a_coef[i], slot_f_col[i],
+                                  slot_f_coef[i], slot_amp_col[i])
         for b in range(b_count):
             cyc = unit[ax, lk, b] * ca
             cyc += frac[fc, b] * cf
             cyc -= np.rint(cyc)
-            ang[i, b] = np.float32(cyc) * _TWO_PI_F32
-    return los, in_front, amp, ang
+            c, sn = sincos_f32(np.float32(cyc) * _TWO_PI_F32)
+            a = amp[ac, b]
+            vec[i, b] = complex(c * a, sn * a)
+    return los, in_front, amp, vec
 
 
 @njit(**_JIT)
