@@ -80,6 +80,7 @@ def noma_pairs_kernel(hh, power_w, clusters, fixed, fixed_strong, noise, bw, rmi
     strong_out = np.empty((b_count, 2), dtype=np.int64)
     ok_out = np.empty((b_count, 2), dtype=np.bool_)
     G = np.empty((k, k), dtype=np.complex128)
+    Hc = np.empty((k, m), dtype=np.complex128)
     perm = np.empty(k, dtype=np.int64)
     pc = np.empty(k)
     rate = np.empty(k)
@@ -98,13 +99,16 @@ def noma_pairs_kernel(hh, power_w, clusters, fixed, fixed_strong, noise, bw, rmi
         for i in range(k):
             perm[i] = clusters[b, i // 2, i % 2]
             pc[i] = power_w[b, perm[i]]
-        for i in range(k):  # the Gram matrix in cluster order, complex128
-            for j in range(k):
-                acc = np.complex128(hh[perm[i], 0, b]) * np.conj(np.complex128(hh[perm[j], 0, b]))
+        for i in range(k):  # this row's channels in cluster order, complex128
+            for mm in range(m):
+                Hc[i, mm] = np.complex128(hh[perm[i], mm, b])
+        for i in range(k):  # the Gram matrix, G[j, i] = conj(G[i, j]) exactly
+            for j in range(i, k):
+                acc = Hc[i, 0] * np.conj(Hc[j, 0])
                 for mm in range(1, m):
-                    acc += (np.complex128(hh[perm[i], mm, b])
-                            * np.conj(np.complex128(hh[perm[j], mm, b])))
+                    acc += Hc[i, mm] * np.conj(Hc[j, mm])
                 G[i, j] = acc
+                G[j, i] = np.conj(acc)
         n_orders = 1 if fixed else 4
         best_key = -1
         best_sum = -np.inf
