@@ -125,15 +125,14 @@ def test_same_seed_bit_identical_and_rows_independent_of_batch():
 
 
 def test_los_kernel_gives_the_reference_booleans():
-    """The compiled slab test (every box; on the grid of footprints) against
-    radiomap.segments_blocked (float32) on random segments and adversarial ones: through
-    roof corners, along faces, inside a box, outside the grid."""
+    """The compiled every-pair slab test against radiomap.segments_blocked (float32) on
+    random segments and adversarial ones: through roof corners, along faces, inside."""
     rng = np.random.default_rng(3)
     lo = np.array([[0.0, 0.0, 0.0], [30.0, 10.0, 0.0], [-20.0, 40.0, 0.0]])
     hi = np.array([[10.0, 10.0, 20.0], [45.0, 25.0, 35.0], [-5.0, 60.0, 8.0]])
     bm = radiomap.BuildingMap(lo, hi)
     n = 4000
-    s = np.column_stack([rng.uniform(-90, 120, n), rng.uniform(-70, 130, n),
+    s = np.column_stack([rng.uniform(-40, 70, n), rng.uniform(-20, 80, n),
                          rng.choice([1.5, 100.0, 20.0, 10.0], n)])
     e = np.column_stack([rng.uniform(-40, 70, n), rng.uniform(-20, 80, n),
                          rng.choice([1.5, 100.0, 35.0, 0.0], n)])
@@ -145,17 +144,10 @@ def test_los_kernel_gives_the_reference_booleans():
     ref = radiomap.segments_blocked(s, e, bm)
     margin = 1e-4 * 100.0 + 1e-3
     lo32, hi32 = lo.T.astype(np.float32), hi.T.astype(np.float32)
-    lo64, hi64 = np.ascontiguousarray(lo.T), np.ascontiguousarray(hi.T)
-    tol = np.float32(1e-6)
-    got = np.array([links_nb.blocked_pairs(*s[i], *e[i], lo32, hi32, lo64, hi64, margin, tol)
+    got = np.array([links_nb._blocked(*s[i], *e[i], lo32, hi32, np.ascontiguousarray(lo.T),
+                                      np.ascontiguousarray(hi.T), margin, np.float32(1e-6))
                     for i in range(s.shape[0])])
     np.testing.assert_array_equal(got, ref)
-    for cells in (1, 4, 32):  # the grid the simulator uses, and coarser ones
-        g = links_nb.building_grid(lo, hi, margin, cells)
-        got = np.array([links_nb.blocked_grid(*s[i], *e[i], lo32, hi32, lo64, hi64, margin,
-                                              tol, g[0], g[1], g[2], float(g[3]), g[4], g[5],
-                                              g[6], g[7]) for i in range(s.shape[0])])
-        np.testing.assert_array_equal(got, ref)
     assert ref.any() and not ref.all()
 
 

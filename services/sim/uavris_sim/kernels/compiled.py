@@ -54,16 +54,10 @@ class _Tables:
                               0.0 if p.area_max_m is None else np.abs(p.area_max_m).max(),
                               0.0 if p.area_min_m is None else np.abs(p.area_min_m).max()))
             self.margin = 1e-4 * scale + 1e-3
-            g = links_nb.building_grid(bm.lo_m, bm.hi_m, self.margin)
-            # (x0, y0, 1 / cell, cells, highest roof, lowest floor), CSR start, items
-            self.grid = np.array([g[0], g[1], g[2], g[3], g[6], g[7]])
-            self.grid_start, self.grid_item = g[4], g[5]
         else:
             self.lo64 = self.hi64 = np.zeros((3, 0))
             self.lo32 = self.hi32 = np.zeros((3, 0), dtype=np.float32)
             self.margin = 0.0
-            self.grid = np.zeros(6)
-            self.grid_start = self.grid_item = np.zeros(1, dtype=np.int64)
         self.tol = np.float32(radiomap._T_TOLERANCE[np.dtype(np.float32)])
         sh = p.shadow_std_db
         self.shadow = (0.0, 0.0) if sh is None else (float(sh[0]), float(sh[1]))
@@ -79,14 +73,57 @@ def _tables(p: LinkPlan, which: str) -> _Tables:
     return t
 
 
+def _geom(m) -> np.ndarray:
+    (x0, y0), (x1, y1) = m.xy_min_m.tolist(), m.xy_max_m.tolist()
+    return np.array([m.shape[0], m.shape[1], x0, y0, x1, y1, *m.inv_cell_per_m.tolist()])
+
+
+def _map_tables(p: LinkPlan):
+    """The radio-map accelerators' arrays for :func:`.links_nb.los_maps_kernel`."""
+    tabs = p._templates.get(("numba", "maps"))
+    if tabs is None:
+        uu, ur, ru = p.los_maps()
+        none_i = np.zeros(1, dtype=np.intp)
+        none_s = np.zeros(1, dtype=np.uint8)
+        fixed = []
+        for m in (ur, ru):
+            if m is None:
+                fixed += [none_s, np.zeros(2, dtype=np.intp), none_i, np.zeros(8)]
+            else:
+                fixed += [np.ascontiguousarray(m.status), np.ascontiguousarray(m.cand_start),
+                          np.ascontiguousarray(m.cand_building), _geom(m)]
+        tabs = (np.ascontiguousarray(uu.table_kappa), np.ascontiguousarray(uu.table_building),
+                _geom(uu), float(uu.bins), (1.0 + 1e-9) / (uu.z_hi_m - uu.z_lo_m), *fixed)
+        p._templates[("numba", "maps")] = tabs
+    return tabs
+
+
+def _given_los(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, b: int):
+    """(n, B) LoS of the group from the radio-map accelerators (compiled lookups), or None
+    when the kernel's every-pair test is used (small batches, as in the reference)."""
+    if p.los_model != "radiomap" or p.buildings is None:
+        return None
+    if b * t.n * p.buildings.num_buildings <= links._MAP_MIN_PAIRS:
+        return None
+    if p.los_maps() is None:
+        return None
+    return links_nb.los_maps_kernel(
+        t.kind, t.user_of, t.z_start, t.z_end, uav_xy_t, user_xy_t, t.ris_x, t.ris_y,
+        float(p.ris_position_m[2]), *_map_tables(p), t.lo32, t.hi32, t.lo64, t.hi64, t.margin,
+        t.tol)
+
+
 def _rows(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, shadow_t, los_uniform_t):
     b = (user_xy_t if user_xy_t is not None else uav_xy_t).shape[-1]
     if uav_xy_t is None:
         uav_xy_t = np.zeros((2, b))
     uav_xy_t = np.ascontiguousarray(uav_xy_t, dtype=np.float64)
     user_xy_t = np.ascontiguousarray(user_xy_t, dtype=np.float64)
-    if p.los_model == "radiomap" and t.lo64.shape[1]:
-        mode = links_nb.LOS_BUILDINGS
+    given = _given_los(p, t, uav_xy_t, user_xy_t, b)
+    if given is not None:
+        mode = links_nb.LOS_GIVEN
+    elif p.los_model == "radiomap":
+        mode = links_nb.LOS_PAIRS
     elif p.los_model == "3gpp":
         mode = links_nb.LOS_3GPP
     else:
@@ -97,9 +134,8 @@ def _rows(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, shadow_t, los_uniform_t)
         t.slot_axis, t.slot_link, t.slot_a_coef, t.slot_f_col, t.slot_f_coef, t.slot_amp_col,
         np.ascontiguousarray(uav_xy_t, dtype=np.float64),
         np.ascontiguousarray(user_xy_t, dtype=np.float64), t.ris_x, t.ris_y,
-        p.ends_can_meet, mode,
-        t.lo32, t.hi32, t.lo64, t.hi64, t.margin, t.tol, t.grid, t.grid_start, t.grid_item,
-        p.los_d1_m, p.los_p1_m,
+        p.ends_can_meet, mode, _EMPTY_B if given is None else given,
+        t.lo32, t.hi32, t.lo64, t.hi64, t.margin, t.tol, p.los_d1_m, p.los_p1_m,
         _EMPTY_F if los_uniform_t is None else np.ascontiguousarray(los_uniform_t),
         _EMPTY_F if shadow_t is None else np.ascontiguousarray(shadow_t, dtype=np.float64),
         t.shadow[0], t.shadow[1], shadow_t is not None and p.shadow_std_db is not None,

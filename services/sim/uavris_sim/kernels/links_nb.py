@@ -11,13 +11,11 @@ float32 steering cosine and sine (:func:`sincos_f32` against numpy's loops), of 
 ``tests/test_kernels_equivalence.py``. Every operation is per row, so a row's numbers
 do not depend on the batch it is computed in.
 
-The LoS test (:func:`blocked_grid`, every batch size) is the slab test of
-:func:`..physics.radiomap.segments_blocked` in float32, evaluated on every face (the
-reference skips faces whose time is provably clamped, which never changes the answer),
-on the boxes a uniform grid of footprints leaves after a float64 cull with a margin ~150
-times the float32 test's error (the margin of the reference's radio-map accelerators), so
-it returns the reference's booleans; the same test with a
-bounding-box cull over every box (:func:`blocked_pairs`).
+The every-pair LoS test (:func:`_blocked`) is the slab test of
+:func:`..physics.radiomap.segments_blocked` in float32, evaluated on every face
+(the reference skips faces whose time is provably clamped, which never changes the
+answer), after a float64 bounding-box cull with a margin ~150 times the float32 test's
+error (as the radio-map accelerators use), so it returns the reference's booleans.
 """
 
 from __future__ import annotations
@@ -29,11 +27,46 @@ _LN10_OVER_20 = np.log(10.0) / 20.0
 _TWO_PI_F32 = np.float32(2.0 * np.pi)
 
 # the LoS model of rows_kernel
-LOS_OPEN, LOS_3GPP, LOS_BUILDINGS = 0, 1, 2
+LOS_OPEN, LOS_3GPP, LOS_PAIRS, LOS_GIVEN = 0, 1, 2, 3
 # the kind of a link (its two ends)
 UAV_USER, UAV_RIS, RIS_USER = 0, 1, 2
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+
+@njit(**_JIT)
+def _blocked(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol):
+    """Whether the segment s -> e runs through any box (float32 slab test, see module)."""
+    bx0, bx1 = min(sx, ex) - margin, max(sx, ex) + margin
+    by0, by1 = min(sy, ey) - margin, max(sy, ey) + margin
+    bz0, bz1 = min(sz, ez) - margin, max(sz, ez) + margin
+    dx, dy, dz = ex - sx + 0.0, ey - sy + 0.0, ez - sz + 0.0  # -0.0 -> +0.0
+    s = (np.float32(sx), np.float32(sy), np.float32(sz))
+    inv = (np.float32(1.0 / dx), np.float32(1.0 / dy), np.float32(1.0 / dz))
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    for i in range(lo64.shape[1]):
+        # a box the segment's bounding box misses by more than the margin cannot block
+        if (bx1 < lo64[0, i] or bx0 > hi64[0, i] or by1 < lo64[1, i] or by0 > hi64[1, i]
+                or bz1 < lo64[2, i] or bz0 > hi64[2, i]):
+            continue
+        t_in = zero
+        t_out = one
+        nan = False
+        for a in range(3):
+            t1 = (lo32[a, i] - s[a]) * inv[a]
+            t2 = (hi32[a, i] - s[a]) * inv[a]
+            if t1 != t1 or t2 != t2:  # 0 * inf: in a face's plane (never blocks)
+                nan = True
+                break
+            near, far = (t1, t2) if t1 <= t2 else (t2, t1)
+            if near > t_in:
+                t_in = near
+            if far < t_out:
+                t_out = far
+        if not nan and t_out > t_in + tol:
+            return True
+    return False
 
 
 _PIO2 = np.pi / 2.0
@@ -94,94 +127,97 @@ def _hit(s, inv, lo32, hi32, i, tol):
 
 
 @njit(**_JIT)
-def blocked_grid(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol, grid_x0, grid_y0,
-                 inv_cell, cells, cell_start, cell_item, roof_max, floor_min):
-    """:func:`_blocked` with a uniform grid of the boxes' footprints: only the part of the
-    segment below the highest roof (plus the margin) can enter a box, and only the boxes
-    registered in the grid cells that part's bounding box (plus the margin) touches are
-    given the float32 slab test. The cull is conservative by the margin, so the answer is
-    the every-pair test's (and the reference's)."""
-    dz = ez - sz
-    top = roof_max + margin
-    if min(sz, ez) > top or max(sz, ez) < floor_min - margin:
-        return False
-    ta, tb = 0.0, 1.0
-    if dz < 0.0:
-        ta = max((top - sz) / dz, 0.0)
-    elif dz > 0.0:
-        tb = min((top - sz) / dz, 1.0)
-    dx, dy = ex - sx, ey - sy
-    xa, xb = sx + ta * dx, sx + tb * dx
-    ya, yb = sy + ta * dy, sy + tb * dy
-    za, zb = sz + ta * dz, sz + tb * dz
-    bx0, bx1 = min(xa, xb) - margin, max(xa, xb) + margin
-    by0, by1 = min(ya, yb) - margin, max(ya, yb) + margin
-    bz0, bz1 = min(za, zb) - margin, max(za, zb) + margin
-    fx0, fx1 = (bx0 - grid_x0) * inv_cell, (bx1 - grid_x0) * inv_cell
-    fy0, fy1 = (by0 - grid_y0) * inv_cell, (by1 - grid_y0) * inv_cell
-    if fx1 < 0.0 or fy1 < 0.0 or fx0 >= cells or fy0 >= cells:
-        return False
-    ix0, ix1 = int(max(fx0, 0.0)), int(min(fx1, cells - 1.0))
-    iy0, iy1 = int(max(fy0, 0.0)), int(min(fy1, cells - 1.0))
-    n_cells = int(cells)
+def _fixed_map(status, cand_start, cand_building, nx, ny, x0, y0, x1, y1, inv_x, inv_y,
+               fixed_is_start, fx, fy, fz, mx, my, mz, lo32, hi32, lo64, hi64, margin, tol):
+    """radiomap.FixedEndMap.blocked_xy of one point: the cell's status, or its candidates."""
+    if fixed_is_start:
+        sx, sy, sz, ex, ey, ez = fx, fy, fz, mx, my, mz
+    else:
+        sx, sy, sz, ex, ey, ez = mx, my, mz, fx, fy, fz
+    if not (mx >= x0 and mx <= x1 and my >= y0 and my <= y1):  # off the plane: in full
+        return _blocked(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol)
+    ix = min(np.floor((mx - x0) * inv_x), nx - 1.0)
+    iy = min(np.floor((my - y0) * inv_y), ny - 1.0)
+    cell = int(ix * ny + iy)
+    st = status[cell]
+    if st != 2:
+        return st == 1
     s, inv = _seg(sx, sy, sz, ex, ey, ez)
-    for ix in range(ix0, ix1 + 1):
-        for iy in range(iy0, iy1 + 1):
-            c = ix * n_cells + iy
-            for e in range(cell_start[c], cell_start[c + 1]):
-                i = cell_item[e]
-                if (bx1 < lo64[0, i] or bx0 > hi64[0, i] or by1 < lo64[1, i]
-                        or by0 > hi64[1, i] or bz1 < lo64[2, i] or bz0 > hi64[2, i]):
-                    continue
-                if _hit(s, inv, lo32, hi32, i, tol):
-                    return True
-    return False
-
-
-@njit(**_JIT)
-def blocked_pairs(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol):
-    """The same test over every box, each culled by its bounding box (for tests)."""
-    bx0, bx1 = min(sx, ex) - margin, max(sx, ex) + margin
-    by0, by1 = min(sy, ey) - margin, max(sy, ey) + margin
-    bz0, bz1 = min(sz, ez) - margin, max(sz, ez) + margin
-    s, inv = _seg(sx, sy, sz, ex, ey, ez)
-    for i in range(lo64.shape[1]):
-        if (bx1 < lo64[0, i] or bx0 > hi64[0, i] or by1 < lo64[1, i] or by0 > hi64[1, i]
-                or bz1 < lo64[2, i] or bz0 > hi64[2, i]):
-            continue
-        if _hit(s, inv, lo32, hi32, i, tol):
+    for c in range(cand_start[cell], cand_start[cell + 1]):
+        if _hit(s, inv, lo32, hi32, cand_building[c], tol):
             return True
     return False
 
 
-def building_grid(lo_m, hi_m, margin: float, cells: int = 32):
-    """(x0, y0, 1 / cell, cells, cell_start, cell_item, roof_max, floor_min): the boxes'
-    footprints, grown by the margin, registered in a cells x cells grid over them."""
-    nb = lo_m.shape[0]
-    x0, y0 = float(lo_m[:, 0].min()) - margin, float(lo_m[:, 1].min()) - margin
-    span = max(float(hi_m[:, 0].max()) + margin - x0, float(hi_m[:, 1].max()) + margin - y0)
-    inv_cell = cells / span
-    lists = [[] for _ in range(cells * cells)]
-    for i in range(nb):
-        ix0 = max(int(np.floor((lo_m[i, 0] - margin - x0) * inv_cell)), 0)
-        ix1 = min(int(np.floor((hi_m[i, 0] + margin - x0) * inv_cell)), cells - 1)
-        iy0 = max(int(np.floor((lo_m[i, 1] - margin - y0) * inv_cell)), 0)
-        iy1 = min(int(np.floor((hi_m[i, 1] + margin - y0) * inv_cell)), cells - 1)
-        for ix in range(ix0, ix1 + 1):
-            for iy in range(iy0, iy1 + 1):
-                lists[ix * cells + iy].append(i)
-    start = np.zeros(cells * cells + 1, dtype=np.int64)
-    start[1:] = np.cumsum([len(x) for x in lists])
-    items = np.array([i for x in lists for i in x], dtype=np.int64)
-    return (x0, y0, float(inv_cell), cells, start, items, float(hi_m[:, 2].max()),
-            float(lo_m[:, 2].min()))
+@njit(**_JIT)
+def _two_plane(table_kappa, table_building, nx, ny, x0, y0, x1, y1, inv_x, inv_y, bins,
+               run_scale, hx, hy, hz, lx, ly, lz, lo32, hi32, lo64, hi64, margin, tol):
+    """radiomap.TwoPlaneMap.blocked_rows of one segment high (UAV) -> low (user)."""
+    if not (lx >= x0 and ly >= y0 and lx <= x1 and ly <= y1):
+        return _blocked(hx, hy, hz, lx, ly, lz, lo32, hi32, lo64, hi64, margin, tol)
+    ix = min(np.floor((lx - x0) * inv_x), nx - 1.0)
+    iy = min(np.floor((ly - y0) * inv_y), ny - 1.0)
+    dx, dy = hx - lx, hy - ly
+    phi = np.floor((np.arctan2(dy, dx) + np.pi) * (bins / (2.0 * np.pi)))
+    phi = min(phi, bins - 1.0)
+    lst = int((ix * ny + iy) * bins + phi)
+    run = np.sqrt(dx * dx + dy * dy) * run_scale
+    lv = np.floor(np.log2(min(run, 1e30) + 1.0) * 24.0 + 1e-9)  # radiomap._kappa_level
+    level = min(max(lv, 0.0), 254.0)
+    width = table_building.shape[1]
+    if table_kappa[lst, width] <= level:  # more candidates than the row holds: in full
+        return _blocked(hx, hy, hz, lx, ly, lz, lo32, hi32, lo64, hi64, margin, tol)
+    s, inv = _seg(hx, hy, hz, lx, ly, lz)
+    for c in range(width):
+        if table_kappa[lst, c] > level:
+            break  # the row is sorted: the rest cannot block
+        if _hit(s, inv, lo32, hi32, table_building[lst, c], tol):
+            return True
+    return False
+
+
+@njit(**_JIT)
+def los_maps_kernel(kind, user_of, z_start, z_end, uav_t, user_t, ris_x, ris_y, ris_z,
+                    uu_kappa, uu_building, uu_geom, uu_bins, uu_run_scale,
+                    ur_status, ur_start, ur_building, ur_geom,
+                    ru_status, ru_start, ru_building, ru_geom,
+                    lo32, hi32, lo64, hi64, margin, tol):
+    """LoS (n, B) of a link group from the radio-map accelerators (the reference's
+    ``links.LinkPlan.los_maps`` lookups, the same booleans). *_geom: (nx, ny, x0, y0, x1,
+    y1, inv_x, inv_y) of each map."""
+    n = kind.shape[0]
+    b_count = user_t.shape[2]
+    los = np.empty((n, b_count), dtype=np.bool_)
+    for j in range(n):
+        kd, u = kind[j], user_of[j]
+        for b in range(b_count):
+            if kd == UAV_USER:
+                g = uu_geom
+                hit = _two_plane(uu_kappa, uu_building, g[0], g[1], g[2], g[3], g[4], g[5],
+                                 g[6], g[7], uu_bins, uu_run_scale, uav_t[0, b], uav_t[1, b],
+                                 z_start[j], user_t[0, u, b], user_t[1, u, b], z_end[j],
+                                 lo32, hi32, lo64, hi64, margin, tol)
+            elif kd == UAV_RIS:
+                g = ur_geom
+                hit = _fixed_map(ur_status, ur_start, ur_building, g[0], g[1], g[2], g[3],
+                                 g[4], g[5], g[6], g[7], False, ris_x, ris_y, ris_z,
+                                 uav_t[0, b], uav_t[1, b], z_start[j], lo32, hi32, lo64,
+                                 hi64, margin, tol)
+            else:
+                g = ru_geom
+                hit = _fixed_map(ru_status, ru_start, ru_building, g[0], g[1], g[2], g[3],
+                                 g[4], g[5], g[6], g[7], True, ris_x, ris_y, ris_z,
+                                 user_t[0, u, b], user_t[1, u, b], z_end[j], lo32, hi32, lo64,
+                                 hi64, margin, tol)
+            los[j, b] = not hit
+    return los
 
 
 @njit(**_JIT)
 def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, w_nlos,
                 slot_axis, slot_link, slot_a_coef, slot_f_col, slot_f_coef, slot_amp_col,
-                uav_t, user_t, ris_x, ris_y, ends_can_meet, los_mode,
-                lo32, hi32, lo64, hi64, margin, tol, grid, grid_start, grid_item, d1, p1, los_u, shadow_t, sh_los, sh_nlos,
+                uav_t, user_t, ris_x, ris_y, ends_can_meet, los_mode, los_in,
+                lo32, hi32, lo64, hi64, margin, tol, d1, p1, los_u, shadow_t, sh_los, sh_nlos,
                 has_shadow, front_axis, front_sign, inv_lambda, num_users):
     """Geometry, LoS, amplitudes and steering entries of n links over B rows.
 
@@ -221,10 +257,10 @@ def rows_kernel(kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, 
                 dist = max(dist, 1e-9)
             unit[0, j, b], unit[1, j, b], unit[2, j, b] = rx / dist, ry / dist, rz / dist
 
-            if los_mode == LOS_BUILDINGS:
-                ok = not blocked_grid(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin,
-                                      tol, grid[0], grid[1], grid[2], grid[3], grid_start,
-                                      grid_item, grid[4], grid[5])
+            if los_mode == LOS_PAIRS:
+                ok = not _blocked(sx, sy, sz, ex, ey, ez, lo32, hi32, lo64, hi64, margin, tol)
+            elif los_mode == LOS_GIVEN:
+                ok = los_in[j, b]
             elif los_mode == LOS_3GPP and kd == UAV_USER:  # TR 36.777 eq. (2)
                 d2d = np.sqrt(rx * rx + ry * ry)
                 ratio = d1 / max(d2d, d1)
