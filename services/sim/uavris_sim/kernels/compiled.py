@@ -1,8 +1,13 @@
-"""The numba backend's entry points, with the signatures of the numpy reference:
-:func:`draw_links_t` (``physics.links.draw_links_t``), :func:`draw_ris_user_t`
-(``physics.links.draw_ris_user_t``) and :func:`rates_t` (``world.rates._rates`` of
-``world.rates.combined_t``). Per-scenario tables are built once per :class:`LinkPlan`
-and kept in its template cache.
+"""The numba backend's entry points, each with the signature (and the results, see
+``tests/sim/test_kernels_equivalence.py``) of the numpy function it stands for:
+:func:`fused_draw` (``BatchRng.words_t`` + ``world.channels._polar_t``), :func:`walk`
+(``mobility.walk_unchecked``), :func:`draw_links_t` / :func:`draw_ris_user_t`
+(``physics.links``), :func:`combined_t` and :func:`rates_t` (``world.rates``),
+:func:`apply_action`, :func:`correlated_shadow`, :func:`apply_power_deltas`,
+:func:`slot_energy`, :func:`summary`, :func:`reward_of` and :func:`observe` (the
+bookkeeping of ``world.transition``). ``world`` calls them when
+``uavris_sim.kernels.is_compiled()``. Per-scenario tables are built once per
+:class:`LinkPlan` and kept in its template cache.
 """
 
 from __future__ import annotations
@@ -42,7 +47,8 @@ class _Tables:
         self.slot_axis = c(g.slot_a_row // n, np.int64)
         self.slot_link = c(g.slot_a_row % n, np.int64)
         self.slot_a_coef, self.slot_f_coef = c(g.slot_a_coef), c(g.slot_f_coef)
-        self.slot_f_col, self.slot_amp_col = c(g.slot_f_col, np.int64), c(g.slot_amp_col, np.int64)
+        self.slot_f_col = c(g.slot_f_col, np.int64)
+        self.slot_amp_col = c(g.slot_amp_col, np.int64)
         self.ris_x, self.ris_y = float(p.ris_position_m[0]), float(p.ris_position_m[1])
         bm = p.buildings
         if p.los_model == "radiomap" and bm is not None and bm.num_buildings:
