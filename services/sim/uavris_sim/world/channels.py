@@ -6,6 +6,7 @@ import itertools
 
 import numpy as np
 
+from .. import kernels
 from ..physics import links
 from ..physics.shadowing import correlated_shadow
 from ..physics.rng import BatchRng, polar_from_words, uniform_from_words
@@ -97,10 +98,12 @@ def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=N
                                                                 lp.scatter_sizes)
     shadow = None
     if "shadow" in cols:
-        shadow = correlated_shadow(shadow_prev_t, normals[cols["shadow"]], moved_t,
-                                   params.scenario.channel.shadowing_decorrelation_m)
+        corr = kernels.compiled.correlated_shadow if kernels.is_compiled() else correlated_shadow
+        shadow = corr(shadow_prev_t, normals[cols["shadow"]], moved_t,
+                      params.scenario.channel.shadowing_decorrelation_m)
     los_u = uniform_from_words(words_t[cols["los"]]) if "los" in cols else None
-    t = links.draw_links_t(lp, np.ascontiguousarray(uav_xy_m.T),
+    draw = kernels.compiled.draw_links_t if kernels.is_compiled() else links.draw_links_t
+    t = draw(lp, np.ascontiguousarray(uav_xy_m.T),
                            np.ascontiguousarray(user_xy_m.transpose(2, 1, 0)), scatter, shadow,
                            los_u, ris_user)
     return Channels(t, lp, shadow)
@@ -118,7 +121,12 @@ def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng,
     moved since (default 0: the same places, so the same shadowing when it is correlated).
     """
     layout = params.plan.channel_draws
-    words_t = rng.words_t(layout[0], layout[1])
+    polar = None
+    if kernels.is_compiled():
+        words_t, polar = kernels.compiled.fused_draw(rng, layout,
+                                                     params.plan.links.scatter_sizes)
+    else:
+        words_t = rng.words_t(layout[0], layout[1])
     prev_t = moved_t = None
     if shadow_normal is not None and np.size(shadow_normal):
         prev_t = np.asarray(shadow_normal, dtype=np.float64).T
@@ -126,4 +134,4 @@ def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng,
             moved_m, dtype=np.float64).T
     return _channels(np.asarray(uav_xy_m, dtype=np.float64),
                      np.asarray(user_xy_m, dtype=np.float64), params, words_t, layout,
-                     shadow_prev_t=prev_t, moved_t=moved_t)
+                     polar, shadow_prev_t=prev_t, moved_t=moved_t)

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import kernels
 from ..physics import links, mobility, noma
 from ..physics.rng import BatchRng, uniform_from_words
 from .channels import Channels, _channels, _polar_t, draw_channels
@@ -29,13 +30,28 @@ def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fix
     mode = params.scenario.ris.mode
     if mode == "aligned":
         phase_index = _aligned_phase_index(ch, target_user, params)
-    rates = _rates(combined_t(ch, phase_index, params), power_w, clusters, fixed_strong, params)
-    power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params, velocity_mps,
-                                  prev_velocity_mps)
+    if kernels.is_compiled():
+        nb = kernels.compiled
+        rates = nb.rates_t(nb.combined_t(ch.t, phase_index, params), power_w, clusters,
+                           fixed_strong, params)
+    else:
+        rates = _rates(combined_t(ch, phase_index, params), power_w, clusters, fixed_strong,
+                       params)
+    if kernels.is_compiled():
+        power, energy_j = kernels.compiled.slot_energy(
+            moved_speed_mps, prev_speed_mps, params, velocity_mps, prev_velocity_mps)
+    else:
+        power, energy_j = slot_energy(moved_speed_mps, prev_speed_mps, params, velocity_mps,
+                                      prev_velocity_mps)
     rate = rates.rate_bps
-    satisfied = rate >= params.rate_min_bps
-    # The aligned reference serves the user with the least rate margin next.
-    target = np.argmin(rate / params.rate_min_bps, axis=1)
+    if kernels.is_compiled():
+        satisfied, target, sum_rate, tx_power = kernels.compiled.summary(
+            rate, params.rate_min_bps, power_w)
+    else:
+        satisfied = rate >= params.rate_min_bps
+        # The aligned reference serves the user with the least rate margin next.
+        target = np.argmin(rate / params.rate_min_bps, axis=1)
+        sum_rate, tx_power = rate.sum(axis=1), power_w.sum(axis=1)
     b = uav_xy.shape[0]
     uav3 = np.empty((b, 3))
     uav3[:, :2] = uav_xy
@@ -44,12 +60,12 @@ def _evaluate(ch: Channels, uav_xy, user_xy, phase_index, power_w, clusters, fix
         "propulsion_power_w": power,
         "energy_j": energy_j,
         "rates_bps": rate,
-        "sum_rate_bps": rate.sum(axis=1),
+        "sum_rate_bps": sum_rate,
         "rate_min_bps": np.full(b, params.rate_min_bps),
         "satisfied": satisfied,
         "uav_position_m": uav3,
         "user_positions_m": user_xy.copy(),
-        "tx_power_w": power_w.sum(axis=1),
+        "tx_power_w": tx_power,
         "los_uav_user": ch.los_uav_user,
         "los_uav_ris": ch.los_uav_ris,
         "los_ris_user": ch.los_ris_user,
@@ -170,18 +186,28 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
     plan = params.plan
     sizes, columns, cols, n_normal, _ = plan.step_draws
     # Every random number of the slot in one hash pass (same streams as separate draws).
-    words = rng.words_t(sizes, columns)  # (words, B): each draw a block of rows
+    fast = kernels.is_compiled()
+    if fast:
+        words, polar = kernels.compiled.fused_draw(rng, plan.step_draws,
+                                                   plan.links.scatter_sizes)
+    else:
+        words = rng.words_t(sizes, columns)  # (words, B): each draw a block of rows
     random_phase = None
     if s.ris.mode == "random":  # fresh random phases (the 'random' baseline)
         u = uniform_from_words(words[cols["phases"]])
         random_phase = np.ascontiguousarray(
             np.floor(u * s.ris.phase_levels).astype(np.int64).T)
-    polar = _polar_t(words, n_normal, plan.links.scatter_sizes)
+    if not fast:
+        polar = _polar_t(words, n_normal, plan.links.scatter_sizes)
     if params.trace is not None:
         t_next = (state.slot + 1) * params.slot_s
         user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])),
                                   state.user_xy_m.shape).copy()
         heading = state.user_heading_rad
+    elif fast:
+        user_xy, heading = kernels.compiled.walk(
+            state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
+            s.users.turn_std_rad, params.user_min_m, params.user_max_m, polar[0][cols["walk"]])
     else:
         user_xy, heading = mobility.walk_unchecked(
             state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
@@ -190,7 +216,9 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
         )
     ris_user = None
     if ris_links and params.has_ris:
-        ris_user = links.draw_ris_user_t(plan.links,
+        draw_ris_user_t = (kernels.compiled.draw_ris_user_t if kernels.is_compiled()
+                           else links.draw_ris_user_t)
+        ris_user = draw_ris_user_t(plan.links,
                                          np.ascontiguousarray(user_xy.transpose(2, 1, 0)),
                                          polar[1][-1])  # the RIS-user scatter: the last draw
     return StepPrep(state, words, polar, random_phase, user_xy, heading, ris_user)
@@ -212,29 +240,40 @@ def step_world(
     elif prep.state is not state:
         raise ValueError("prep was prepared from another state")
 
-    # 1. UAV move (eq. 21d keeps it in the area); the speed is what was flown.
-    if s.uav.mobility == "mobile":
-        if lay.move_action == "toward_user":
-            target = toward_user_target(state.uav_xy_m, state.user_xy_m, a[:, 0],
-                                        params.move_step_m)
-        else:
-            target = state.uav_xy_m + plan.move_m[a[:, 0]]
-        new_uav = np.minimum(np.maximum(target, params.area_min_m), params.area_max_m)
-        moved = new_uav - state.uav_xy_m
-        speed = np.sqrt((moved * moved).sum(axis=1)) / params.slot_s
-        velocity = moved / params.slot_s
+    fast = kernels.is_compiled()
+    need_moved = bool(state.shadow_normal.size and s.channel.shadowing_decorrelation_m > 0)
+    toward_user = s.uav.mobility == "mobile" and lay.move_action == "toward_user"
+    target = (toward_user_target(state.uav_xy_m, state.user_xy_m, a[:, 0], params.move_step_m)
+              if toward_user else None)
+    if fast:  # steps 1 and 3's distances in one compiled call (the same numbers)
+        # the kernel looks moves up in a table: the compass, or one row per world
+        move_m, move_index = ((target - state.uav_xy_m, np.arange(b)) if toward_user
+                              else (plan.move_m, a[:, 0]))
+        new_uav, speed, velocity, phase_index, moved_t = kernels.compiled.apply_action(
+            state, a, params, prep.user_xy_m, need_moved, move_m, move_index)
+        if s.ris.mode == "random":
+            phase_index = prep.random_phase_index
     else:
-        new_uav = state.uav_xy_m.copy()
-        speed = np.zeros(b)
-        velocity = np.zeros((b, 2))
+        # 1. UAV move (eq. 21d keeps it in the area); the speed is what was flown.
+        if s.uav.mobility == "mobile":
+            if not toward_user:
+                target = state.uav_xy_m + plan.move_m[a[:, 0]]
+            new_uav = np.minimum(np.maximum(target, params.area_min_m), params.area_max_m)
+            moved = new_uav - state.uav_xy_m
+            speed = np.sqrt((moved * moved).sum(axis=1)) / params.slot_s
+            velocity = moved / params.slot_s
+        else:
+            new_uav = state.uav_xy_m.copy()
+            speed = np.zeros(b)
+            velocity = np.zeros((b, 2))
 
-    # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
-    phase_index = state.phase_index
-    if s.ris.mode == "controlled":
-        # theta_n + delta in [-1, levels]: wrap by a table (same as mod, cheaper for ints)
-        phase_index = plan.phase_wrap.take(phase_index + a[:, lay.phase_slice])
-    elif s.ris.mode == "random":
-        phase_index = prep.random_phase_index
+        # RIS phases: agent deltas, or fresh random phases (the 'random' baseline).
+        phase_index = state.phase_index
+        if s.ris.mode == "controlled":
+            # theta_n + delta in [-1, levels]: wrap by a table (same as mod, cheaper for ints)
+            phase_index = plan.phase_wrap.take(phase_index + a[:, lay.phase_slice])
+        elif s.ris.mode == "random":
+            phase_index = prep.random_phase_index
 
     power_w = state.power_w
     if s.access.power_allocation == "agent":
@@ -244,14 +283,18 @@ def step_world(
         elif lay.power_action == "split":
             power_w = _apply_power_split(a[:, lay.power_slice], state.clusters,
                                          state.last_strong_index, params)
+        elif kernels.is_compiled():
+            power_w = kernels.compiled.apply_power_deltas(power_w, a[:, lay.power_slice] - 1,
+                                                          params)
         else:
             power_w = _apply_power_deltas(power_w, a[:, lay.power_slice] - 1, params)
 
     # 2. Users move (in the prep); 3. channels at the new positions.
     slot = state.slot + 1
     user_xy, heading = prep.user_xy_m, prep.user_heading_rad
-    moved_t = None
-    if state.shadow_normal.size and s.channel.shadowing_decorrelation_m > 0:
+    if not fast:
+        moved_t = None
+    if need_moved and not fast:
         # metres both ends of each UAV-user link moved (i.i.d. shadowing needs none)
         d_user = user_xy - state.user_xy_m
         d_uav = new_uav - state.uav_xy_m
@@ -266,9 +309,13 @@ def step_world(
         ch, new_uav, user_xy, phase_index, power_w, state.clusters, state.fixed_strong,
         state.target_user, params, speed, state.uav_speed_mps, velocity, state.uav_velocity_mps,
     )
-    reward, terms = reward_of(
-        info["energy_j"], state.prev_energy_j, info["satisfied"], info["rates_bps"], params
-    )
+    if kernels.is_compiled():
+        reward, terms = kernels.compiled.reward_of(info["energy_j"], state.prev_energy_j,
+                                                   info["satisfied"], info["sum_rate_bps"],
+                                                   params)
+    else:
+        reward, terms = reward_of(info["energy_j"], state.prev_energy_j, info["satisfied"],
+                                  info["rates_bps"], params)
     info["reward_terms"] = terms
     new_state = WorldState(
         uav_xy_m=new_uav,
@@ -289,4 +336,6 @@ def step_world(
         last_strong_index=_strong_state(info, state.clusters),
     )
     truncated = slot >= s.episode.length_slots
-    return new_state, SlotOutcome(observe(new_state, params), reward, truncated, info)
+    obs = (kernels.compiled.observe(new_state, params) if kernels.is_compiled()
+           else observe(new_state, params))
+    return new_state, SlotOutcome(obs, reward, truncated, info)
