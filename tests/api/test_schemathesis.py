@@ -89,10 +89,11 @@ def test_api_contract(case):
     # valid config may rightly get 422, so "positive data is accepted" does not apply.
     # Run options likewise follow the algorithm's own config model, with rules across
     # fields (lr_floor <= lr0, 'lr' or 'lr0', the schedule an algorithm fixes) and keys
-    # that depend on the algorithm: the schema can only say "an object".
+    # that depend on the algorithm: the schema can only say "an object". A sweep's grid
+    # keys and values are scenario fields (any dotted key), checked like the overrides.
     excluded = [positive_data_acceptance] if (
         case.operation.path.startswith("/scenarios") and case.method in ("POST", "PUT")
-        or case.operation.path == "/runs" and case.method == "POST") else []
+        or case.operation.path in ("/runs", "/sweeps") and case.method == "POST") else []
     response = case.call_and_validate(headers=AUTH, excluded_checks=excluded)
     CASES["n"] += 1
     CASES["by_status"][response.status_code] = CASES["by_status"].get(response.status_code, 0) + 1

@@ -36,7 +36,7 @@ from uavris_common.control import (
     RunRequest,
     RunStartError,
 )
-from uavris_common.messages import Status
+from uavris_common.messages import Control, Status
 
 from .adopt import backfill_metrics, record_of
 from .store import RunRecord, RunUpdate, Store
@@ -77,6 +77,9 @@ class Dispatcher:
         self._adopt_tried: dict[tuple[str, str | None], float] = {}  # (run, attempt) -> when
         self._backfill: set[str] = set()
         self.data_dir = None  # set by the gateway: where the agents' metrics.csv are
+        self.fleet = None  # fleet_store.FleetStore: attempts are recorded there
+        self._stale: dict[tuple[str, str], tuple[str, str]] = {}  # (run, attempt) -> node
+        self._stale_told: dict[tuple[str, str], float] = {}
 
     # -- control -----------------------------------------------------------------------
 
@@ -108,6 +111,15 @@ class Dispatcher:
             return
         if run_id not in self._adopt:
             self._adopt[run_id] = (kind, node_id, assignment_id)
+            self.wake()
+
+    def stop_stale(self, msg: Status) -> None:
+        """A node still runs a superseded attempt of a run (its host was cut off while the
+        run was requeued): tell it to stop that attempt, in the next pass (any thread)."""
+        key = (msg.run_id, msg.assignment_id or "")
+        told = self._stale_told.get(key)
+        if told is None or time.monotonic() - told >= ADOPT_RETRY_S:
+            self._stale[key] = (msg.node_kind, msg.node_id)
             self.wake()
 
     def backfill_soon(self, run_id: str) -> None:
@@ -158,6 +170,17 @@ class Dispatcher:
             self._adopt_run(run_id, kind, node_id, attempt)
         while self._backfill:
             self._fill_metrics(self._backfill.pop())
+        while self._stale:
+            (run_id, attempt), (kind, node_id) = self._stale.popitem()
+            self._stale_told[(run_id, attempt)] = time.monotonic()
+            try:
+                self.controller.command(kind, node_id, Control(
+                    command="stop_run", run_id=run_id, payload={
+                        "assignment_id": attempt,
+                        "reason": "this attempt was superseded (the run was requeued)"}),
+                    self.controller.ping_timeout_s)
+            except Exception:  # noqa: BLE001 - asked again on its next Status
+                log.debug("stop of stale attempt %s failed", attempt, exc_info=True)
         now = time.monotonic()
         if now - self._last_reconcile >= self.reconcile_every_s:
             self._last_reconcile = now
@@ -242,6 +265,8 @@ class Dispatcher:
         done: list[RunRecord | None] = []
 
         def apply() -> None:
+            if self.fleet is not None:
+                self.fleet.record_attempt(run.id, a.assignment_id, a.sim_node, a.agent_node)
             rec = self.store.update_run(run.id, upd)
             done.append(rec)
             if rec is not None and self.tracker.on_change is not None:
@@ -300,7 +325,10 @@ class Dispatcher:
                         if state == "completed" else {}))
 
     def _lost(self, run_id: str, kind: str, node_id: str) -> None:
-        rec = self.store.update_run(run_id, RunUpdate(
-            status="failed", reason=f"{kind} node {node_id} is not live"))
+        reason = f"{kind} node {node_id} is not live"
+        run = self.store.get_run(run_id)
+        if run is not None and self.tracker._requeued(run, reason):
+            return
+        rec = self.store.update_run(run_id, RunUpdate(status="failed", reason=reason))
         if rec is not None and self.tracker.on_change is not None:
             self.tracker.on_change(rec)

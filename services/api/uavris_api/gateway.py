@@ -5,6 +5,9 @@
   several gateway workers never fight over a port); or an injected bus (tests), or none;
 * ``controller`` (``uavris_common.control.RunController``), ``tracker`` (Status ->
   store) and ``dispatcher`` (queued runs -> idle nodes), when there is a bus;
+* ``fleet`` (run attempts, sweeps: ``fleet_store``) and, with a bus, the file store's
+  queryable (``uavris_common.shipping.FileReceiver``): workers on other hosts ship
+  their runs' files into this data dir;
 * ``hub``: live events for the SSE clients. Telemetry and Status are relayed raw from
   per-run subscriptions that exist only while a client of that run is connected.
 """
@@ -22,10 +25,13 @@ from uavris_common.bus import Bus, Handle
 from uavris_common.control import RunController, open_bus
 from uavris_common.messages import Status
 from uavris_common.settings import Settings
+from uavris_common.shipping import FileReceiver
 
 from .body_cache import BodyCache
 from .catalog import Catalog
 from .episodes import EpisodeIndex
+from .fleet import Requeue, accept_files
+from .fleet_store import FleetStore
 from .live import LiveHub
 from .store import RunRecord, Store
 from .tracker import RunTracker
@@ -67,6 +73,8 @@ class Gateway:
         self.store = Store.in_data_dir(settings.data_dir)
         self.catalog = Catalog(self.store)
         self.episodes = EpisodeIndex(settings.data_dir)
+        self.fleet = FleetStore(self.store)
+        self.receiver: FileReceiver | None = None
         self.bodies = BodyCache()
         self._injected_bus = bus
         self._use_zenoh = zenoh
@@ -97,7 +105,11 @@ class Gateway:
         from .dispatch import Dispatcher
 
         self.tracker = RunTracker(self.store, on_change=self._run_changed,
-                                  on_foreign=self._foreign_run)
+                                  on_foreign=self._foreign_run,
+                                  requeue=Requeue(self.fleet, self.settings.requeue_lost)
+                                  if self.settings.requeue_lost > 0 else None,
+                                  superseded=self.fleet.superseded,
+                                  on_stale=self._stale_attempt)
         # Status only: live telemetry is relayed per run while an SSE client listens
         # (open_live), never taken off the network for nothing.
         self.controller = RunController(self.bus, telemetry=False)
@@ -111,8 +123,13 @@ class Gateway:
                                      reconcile_every_s=self.options.reconcile_every_s,
                                      startup_grace_s=self.options.startup_grace_s)
         self.dispatcher.data_dir = self.settings.data_dir
+        self.dispatcher.fleet = self.fleet
         self.tracker.add_idle_listener(self.dispatcher.wake)
         self.dispatcher.start()
+        self.receiver = FileReceiver(self.settings.data_dir, accept_files(self.fleet),
+                                     on_stored=self._file_stored)
+        self._handles.append(self.bus.declare_queryable(topics.STORE_FILES,
+                                                        self.receiver.handle))
 
     async def close(self) -> None:
         if self.hub is not None:
@@ -150,6 +167,16 @@ class Gateway:
         if self.dispatcher is not None:
             self.dispatcher.adopt_soon(msg.run_id, msg.node_kind, msg.node_id,
                                        msg.assignment_id)
+
+    def _stale_attempt(self, msg: Status) -> None:
+        if self.dispatcher is not None:
+            self.dispatcher.stop_stale(msg)
+
+    def _file_stored(self, run_id: str, path: str) -> None:
+        """A shipped file is in place (receiver thread): metrics rows the Status missed
+        come from a shipped metrics.csv."""
+        if path == "metrics.csv" and self.dispatcher is not None:
+            self.dispatcher.backfill_soon(run_id)
 
     def _run_changed(self, run: RunRecord) -> None:
         """A stored run changed (tracker thread): tell its live clients; a finished run

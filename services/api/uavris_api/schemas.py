@@ -85,6 +85,22 @@ class NodeInfo(_Response):
     run_id: str | None = Field(None, description="Run the node last reported on.")
 
 
+class FleetNode(_Response):
+    host: str | None = Field(description="Host label of the node's worker (None: not "
+                             "given, e.g. a node started on its own).")
+    kind: Literal["sim", "agent"]
+    id: str
+    run: str | None = Field(None, description="A run the node carries now.")
+    runs: list[str] = Field(default_factory=list, description="Every run it carries now.")
+    capacity: int | None = Field(None, description="Runs it serves at once (None: it did "
+                                 "not answer the ping).")
+    last_seen: datetime | None = None
+
+
+class NodeList(_Response):
+    nodes: list[FleetNode]
+
+
 class Health(_Response):
     status: Literal["ok"]
     zenoh: Literal["connected", "disabled"]
@@ -179,6 +195,43 @@ class RunCreate(_Request):
 
     def knobs(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.KNOBS if getattr(self, k) is not None}
+
+
+class SweepCreate(_Request):
+    """A grid of runs: every cell of ``grid`` (dotted scenario keys, as ``--set``) x
+    ``algorithms`` x ``seeds``, each a run of ``episodes`` on ``scenario``."""
+
+    scenario: ScenarioName = Field(description="Built-in or stored base scenario.")
+    algorithms: list[Algorithm] = Field(min_length=1, max_length=len(ALGORITHMS),
+                                        json_schema_extra={"uniqueItems": True})
+    seeds: list[json_int(0, MAX_SEED)] = Field(min_length=1, max_length=1000,
+                                               json_schema_extra={"uniqueItems": True})
+    episodes: json_int(1, MAX_EPISODES)
+    grid: dict[str, Annotated[list[JsonValue], Field(min_length=1, max_length=1000)]] = Field(
+        default_factory=dict, description="Dotted scenario key -> values, e.g. "
+        "{'access.multiple_access': ['noma', 'oma']}; the cells are every combination.")
+    options: dict[str, dict[str, JsonValue]] = Field(
+        default_factory=dict, description="Agent options per algorithm, e.g. {'ddqn': "
+        "{'lr': 0.01}} (checked as for POST /runs).")
+    num_envs: json_int(1, MAX_NUM_ENVS) = 16
+    telemetry_every: json_int(0, 1_000_000) | None = None
+    log_envs: json_int(1, MAX_NUM_ENVS) | None = None
+    log_episodes: bool | None = None
+    checkpoint_every: json_int(1, MAX_EPISODES) | None = None
+
+    KNOBS: ClassVar[tuple[str, ...]] = ("telemetry_every", "log_envs", "log_episodes",
+                                        "checkpoint_every")
+
+    def knobs(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.KNOBS if getattr(self, k) is not None}
+
+    @model_validator(mode="after")
+    def _distinct(self) -> SweepCreate:
+        for name in ("algorithms", "seeds"):
+            values = getattr(self, name)
+            if len(set(values)) != len(values):
+                raise ValueError(f"{name} has repeated entries: {values}")
+        return self
 
 
 class Progress(_Response):

@@ -9,6 +9,10 @@ Rules (docs/protocol.md, ``RunController.outcome``):
 * progress is ``metrics["episodes_done"]`` (both nodes report it), and each node's
   metrics of a finished episode are merged into that episode's row;
 * a node whose liveliness token disappears fails the runs it carries;
+* with a ``requeue`` policy (the gateway's fleet: ``fleet.Requeue``), a run that ends
+  because a node was lost goes back to the queue instead of failing, and the Status of
+  its superseded attempt is ignored from then on (``on_stale`` hears of one that is
+  still running, e.g. on a host whose link came back);
 * a Status of a run the store does not know, or of an attempt other than the stored
   one while that attempt is active (a resume started elsewhere), is *foreign*: it is
   kept, and ``on_foreign(msg)`` asks for the run to be adopted or reopened once a node
@@ -49,10 +53,16 @@ class NodeSeen:
 
 class RunTracker:
     def __init__(self, store: Store, on_change: OnChange | None = None,
-                 on_foreign: Callable[[Status], None] | None = None):
+                 on_foreign: Callable[[Status], None] | None = None, *,
+                 requeue: Callable[[RunRecord, str], RunRecord | None] | None = None,
+                 superseded: Callable[[str, str], bool] | None = None,
+                 on_stale: Callable[[Status], None] | None = None):
         self.store = store
         self.on_change = on_change
         self.on_foreign = on_foreign
+        self.requeue = requeue
+        self.superseded = superseded
+        self.on_stale = on_stale
         self._foreign: dict[str, dict[str, Status]] = {}  # run -> node kind -> last Status
         self._nodes: dict[tuple[str, str], NodeSeen] = {}
         self._nodes_lock = threading.Lock()
@@ -139,6 +149,11 @@ class RunTracker:
         if msg.state in TERMINAL or msg.state == "idle":
             self._wake_dispatch()  # that node may take a queued run now
         run = self.store.get_run(msg.run_id)
+        if run is not None and msg.assignment_id and self.superseded is not None \
+                and self.superseded(run.id, msg.assignment_id):
+            if msg.state in ("queued", "running") and self.on_stale is not None:
+                self.on_stale(msg)
+            return  # an attempt that was requeued: the run lives on elsewhere
         other_attempt = run is not None and bool(run.assignment_id and msg.assignment_id
                                                  and msg.assignment_id != run.assignment_id)
         if run is None or (other_attempt and msg.state in ("queued", "running")):
@@ -161,8 +176,11 @@ class RunTracker:
                 self.store.record_episode(run.id, int(done) - 1, msg.metrics)
                 self._recorded[(run.id, kind)] = int(done)
         if msg.state in ("failed", "stopped"):
+            reason = f"{kind} node {msg.node_id}: {msg.reason or msg.state}"
+            if self._requeued(run, reason):
+                return
             upd.status = msg.state
-            upd.reason = f"{kind} node {msg.node_id}: {msg.reason or msg.state}"
+            upd.reason = reason
         elif msg.state == "completed":
             other = run.agent_state if kind == "sim" else run.sim_state
             if other == "completed":
@@ -200,12 +218,27 @@ class RunTracker:
         self.fail_runs_of(kind, node_id, f"{kind} node {node_id} lost (liveliness token gone)")
 
     def fail_runs_of(self, kind: str, node_id: str, reason: str) -> None:
-        """Fail every active run assigned to that node (tracker thread or tests)."""
+        """Fail (or requeue) every active run assigned to that node (tracker thread or
+        tests)."""
         for run in self.store.runs_with_status("running", "queued"):
             if (kind == "sim" and run.sim_node == node_id) or \
                     (kind == "agent" and run.agent_node == node_id):
+                if self._requeued(run, reason):
+                    continue
                 self._changed(self.store.update_run(
                     run.id, RunUpdate(status="failed", reason=reason)))
+
+    def _requeued(self, run: RunRecord, reason: str) -> bool:
+        """Whether the requeue policy put ``run`` back in the queue (tracker thread)."""
+        if self.requeue is None or run.status != "running":
+            return False
+        after = self.requeue(run, reason)
+        if after is None:
+            return False
+        log.warning("run %s requeued: %s", run.id, reason)
+        self._changed(after)
+        self._wake_dispatch()
+        return True
 
     def submit(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on the tracker thread (keeps store updates in one order)."""

@@ -386,8 +386,10 @@ class ZenohBus:
         self.close()
 
 
-def router_config(endpoint: str = "tcp/127.0.0.1:7447") -> zenoh.Config:
-    """Config of a router session listening on ``endpoint`` (multicast scouting off)."""
+def router_config(endpoint: str = "tcp/127.0.0.1:7447",
+                  connect: list[str] | tuple[str, ...] = ()) -> zenoh.Config:
+    """Config of a router session listening on ``endpoint`` (multicast scouting off) and
+    connecting to the routers at ``connect`` (a mesh across hosts: docs/fleet.md)."""
     config = zenoh.Config()
     config.insert_json5("mode", '"router"')
     config.insert_json5("scouting/multicast/enabled", "false")
@@ -395,17 +397,18 @@ def router_config(endpoint: str = "tcp/127.0.0.1:7447") -> zenoh.Config:
     # multicast off; there is nothing to scout for, so do not wait.
     config.insert_json5("scouting/delay", "0")
     config.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    config.insert_json5("connect/endpoints", "[]")
+    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     return config
 
 
-def open_router(endpoint: str = "tcp/127.0.0.1:7447") -> zenoh.Session:
+def open_router(endpoint: str = "tcp/127.0.0.1:7447",
+                connect: list[str] | tuple[str, ...] = ()) -> zenoh.Session:
     """Open a zenoh session in router mode listening on ``endpoint``.
 
     Stands in for ``zenohd`` (not on PyPI): it routes between client sessions, without
     REST or storage plugins. Keep the returned session referenced and ``close()`` it.
     """
-    return zenoh.open(router_config(endpoint))
+    return zenoh.open(router_config(endpoint, connect))
 
 
 # --- in memory -------------------------------------------------------------------------

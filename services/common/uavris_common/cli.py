@@ -24,6 +24,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
                  "serve live telemetry to Foxglove/Lichtblick (ws://127.0.0.1:8765)"),
     "run": ("uavris_common.launcher:run_main", "start a run on the live nodes"),
     "up": ("uavris_common.up:main", "start the whole twin on this machine"),
+    "worker": ("uavris_common.worker:main",
+               "run sim/agent pairs on this host that join a fleet's router"),
+    "worker-health": ("uavris_common.worker:health_main",
+                      "exit 0 when every node of a worker is healthy (healthchecks)"),
+    "sweep": ("uavris_common.sweep_cli:main", "submit a sweep to a gateway and follow it"),
     "recover": ("uavris_common.recover:main", "recover the torn episode files of a run"),
     "scenarios": ("uavris_common.cli:scenarios_main", "list packaged scenarios"),
 }

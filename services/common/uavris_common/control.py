@@ -176,6 +176,24 @@ def open_bus(settings: Any, *, retry_s: float = 30.0) -> Bus:
 # --- client ----------------------------------------------------------------------------
 
 
+def node_label(reply: ControlReply, name: str) -> str | None:
+    """``host`` or ``pair`` label a node gives in its ping reply (None: not given)."""
+    value = reply.payload.get(name)
+    return value if isinstance(value, str) and value else None
+
+
+def pair_agents(sim: ControlReply, agents: list[ControlReply]) -> list[ControlReply]:
+    """The agents ``sim`` may run with, best first: a sim and its agent stay on one host
+    (they keep their direct peer link; docs/fleet.md), so an agent that names another
+    host is left out; the agent of the sim's own pair (``uavris worker``) comes first.
+    Nodes without labels (older nodes, tests) pair with anyone."""
+    host, pair = node_label(sim, "host"), node_label(sim, "pair")
+    same = [a for a in agents
+            if host is None or node_label(a, "host") in (None, host)]
+    return sorted(same, key=lambda a: pair is None or node_label(a, "pair") != pair)
+
+
+
 class _Watchers:
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -401,6 +419,7 @@ class RunController:
                                     f"{r.node_id}")
         sims = self._candidates("sim", replies, sim_node)
         agents = self._candidates("agent", replies, agent_node)
+        sims = [s for s in sims if pair_agents(s, agents)] or sims
         assignment_id = _new_assignment_id()
         base = {"request": req.model_dump(mode="json"), "assignment_id": assignment_id}
         with self._lock:  # statuses of earlier attempts of this run id are stale from now on
@@ -410,7 +429,12 @@ class RunController:
         problems: list[str] = []
         try:
             for sim in sims:
-                agent_id, start_episode = self._start_agent(agents, run_id, base, sim.node_id)
+                mates = pair_agents(sim, agents)
+                if not mates:
+                    problems.append(f"sim node {sim.node_id}: no idle agent on host "
+                                    f"{node_label(sim, 'host')}")
+                    continue
+                agent_id, start_episode = self._start_agent(mates, run_id, base, sim.node_id)
                 reply = self.command("sim", sim.node_id, Control(
                     command="start_run", run_id=run_id,
                     payload={**base, "peer": agent_id, "start_episode": start_episode}))
@@ -758,7 +782,13 @@ class RunNode:
     kind: str = "sim"
 
     def __init__(self, bus: Bus, node_id: str, data_dir: Any, *, max_runs: int = 1,
-                 status_period_s: float = STATUS_PERIOD_S, health_file: str | None = None):
+                 status_period_s: float = STATUS_PERIOD_S, health_file: str | None = None,
+                 host: str | None = None, pair: str | None = None,
+                 before_start: Callable[[RunRequest], None] | None = None):
+        """``host`` / ``pair``: labels given in ping replies (the controller pairs a sim
+        with an agent of the same host, its own pair first); ``before_start(request)``
+        runs before a run's worker is built, outside the node's lock (e.g. fetching the
+        checkpoints of a resumed run from the gateway, ``shipping.fetch_run``)."""
         if isinstance(max_runs, bool) or int(max_runs) != max_runs or max_runs < 1:
             raise ValueError(f"max_runs must be an integer >= 1, got {max_runs!r}")
         self.bus = bus
@@ -767,6 +797,9 @@ class RunNode:
         self.max_runs = int(max_runs)
         self.status_period_s = status_period_s
         self.health_file = health_file
+        self.labels = {k: validate_id(v, k) for k, v in (("host", host), ("pair", pair))
+                       if v is not None}
+        self.before_start = before_start
         self._lock = threading.RLock()
         self.runs: dict[str, RunWorker] = {}
         self._handles: list[Handle] = []
@@ -846,7 +879,7 @@ class RunNode:
         except MessageError as exc:
             return self._reply("ping", False, reason=f"bad control message: {exc}")
         if msg.command == "ping":
-            return self._reply("ping", True)
+            return self._reply("ping", True, payload=dict(self.labels))
         if msg.command == "describe_run":
             return self._describe_run(msg)
         if self._stopped.is_set():
@@ -889,6 +922,12 @@ class RunNode:
         if request.run_id != run_id:
             return self._reply("start_run", False, run_id,
                                f"request.run_id {request.run_id!r} != run_id {run_id!r}")
+        if self.before_start is not None:
+            try:
+                self.before_start(request)
+            except Exception as exc:  # noqa: BLE001 - refused with the reason
+                log.warning("run %s: before_start failed: %s", run_id, exc)
+                return self._reply("start_run", False, run_id, f"cannot prepare run: {exc}")
         with self._lock:
             existing = self.runs.get(run_id)
             if existing is not None and existing.active:
@@ -985,8 +1024,17 @@ def serve_node(node_cls: type[RunNode], argv: list[str] | None = None) -> int:
     keep_freed_memory()  # before the session's threads: see uavris_common.memory
     bus = open_bus(settings)
     try:
+        fetch = None
+        if settings.ship:
+            from .shipping import Shipper
+
+            shipper = Shipper(bus, settings.data_dir, kind, node_id)
+            fetch = shipper.fetch_for
         node = node_cls(bus, node_id, settings.data_dir, max_runs=max_runs,
-                        health_file=args.health_file)
+                        health_file=args.health_file, host=settings.host,
+                        pair=settings.pair, before_start=fetch)
+        if settings.ship:
+            shipper.attach(node)
         node.start()
         while not stop.wait(0.5):
             if args.exit_with_parent and os.getppid() != parent:
@@ -994,6 +1042,8 @@ def serve_node(node_cls: type[RunNode], argv: list[str] | None = None) -> int:
                 break
         log.info("%s node %s stopping", kind, node_id)
         node.shutdown("node shutting down")
+        if settings.ship:
+            shipper.close()
     finally:
         bus.close()
     return 0

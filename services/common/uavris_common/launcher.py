@@ -99,9 +99,17 @@ def router_main(argv: list[str]) -> int:
                                      description="Run an embedded Zenoh router (no plugins).")
     parser.add_argument("--listen", help=f"endpoint (default: UAVRIS_ZENOH_LISTEN or "
                                          f"{DEFAULT_ROUTER})")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="another host's router to mesh with (repeatable)")
     parser.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     settings = Settings()
+    try:
+        from .settings import _check_endpoints
+
+        _check_endpoints(args.connect, "--connect")
+    except ValueError as exc:
+        parser.error(str(exc))
     logging.basicConfig(level=settings.log_level,
                         format="%(asctime)s router %(levelname)s %(name)s: %(message)s")
     endpoint = args.listen or (settings.zenoh_listen[0] if settings.zenoh_listen
@@ -116,11 +124,12 @@ def router_main(argv: list[str]) -> int:
     if args.exit_with_parent:
         die_with_parent(parent)  # SIGTERM from the kernel when the launcher dies
     try:
-        session = open_router(endpoint)
+        session = open_router(endpoint, args.connect)
     except zenoh.ZError as exc:
         print(f"uavris router: cannot listen on {endpoint}: {exc}", file=sys.stderr)
         return EXIT_UNAVAILABLE
-    log.info("router listening on %s", endpoint)
+    log.info("router listening on %s%s", endpoint,
+             f", meshed with {', '.join(args.connect)}" if args.connect else "")
     try:
         while not stop.wait(0.5):
             if args.exit_with_parent and os.getppid() != parent:

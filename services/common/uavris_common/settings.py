@@ -61,6 +61,17 @@ class Settings(BaseSettings):
     api_niceness: int = Field(10, ge=0, le=19)
     node_id: str | None = None
     max_runs: int = Field(1, ge=1, le=64)  # runs a sim/agent node serves at once
+    # Fleet labels of a node (uavris worker sets them): the controller keeps a run's sim
+    # and agent on one host, its own pair first; GET /nodes shows the host.
+    host: str | None = None
+    pair: str | None = None
+    # Ship finished run files (episodes, metrics, checkpoints) to the gateway's store
+    # (uavris_common.shipping): on for workers whose data dir is not the gateway's.
+    ship: bool = False
+    # Gateway: a run that ends because a node was lost goes back to the queue (resumed
+    # from its checkpoint by the next idle pair) up to this many times; 0 = it fails
+    # (then `uavris run --resume`). A fleet sets it (docs/fleet.md).
+    requeue_lost: int = Field(0, ge=0, le=100)
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"] = "INFO"
 
     @field_validator("zenoh_connect", "zenoh_listen", mode="before")
@@ -73,10 +84,10 @@ class Settings(BaseSettings):
     def _endpoints(cls, value: list[str], info: ValidationInfo) -> list[str]:
         return _check_endpoints(value, info.field_name)
 
-    @field_validator("node_id")
+    @field_validator("node_id", "host", "pair")
     @classmethod
-    def _node_id(cls, value: str | None) -> str | None:
-        return None if value is None else validate_id(value, "node_id")
+    def _node_id(cls, value: str | None, info: ValidationInfo) -> str | None:
+        return None if value is None or value == "" else validate_id(value, info.field_name)
 
     @field_validator("log_level", mode="before")
     @classmethod

@@ -9,6 +9,7 @@ Layout (one run = one simulator and one agent exchanging lockstep messages)::
     uavris/runs/{run_id}/spec        sim -> agent, JSON EnvSpec
     uavris/control/{kind}/{node_id}  gateway -> one node, JSON Control
     uavris/nodes/{kind}/{node_id}    liveliness token of a running node
+    uavris/store/files               node <-> gateway, run files shipped (query)
 
 Every id that becomes a key chunk (and, in ``settings``, a path component) goes
 through :func:`validate_id`, so no crafted id can add chunks, wildcards or
@@ -29,6 +30,9 @@ RUNS_ALL_STATUS = f"{ROOT}/runs/*/status"
 RUNS_ALL_TELEMETRY = f"{ROOT}/runs/*/telemetry"
 CONTROL_ALL = f"{ROOT}/control/**"
 NODES_ALL = f"{ROOT}/nodes/**"
+#: the gateway's file store: nodes ship finished run files to it and fetch checkpoints
+#: from it (uavris_common.shipping); one concrete key, the run id is in the request
+STORE_FILES = f"{ROOT}/store/files"
 
 _RUN_CHANNELS = ("state", "action", "telemetry", "status", "spec")
 

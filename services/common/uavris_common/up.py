@@ -47,6 +47,7 @@ from .launcher import (
 )
 from .settings import Settings
 from .supervisor import Child, GaveUp, Supervisor, port_free, wait_port
+from .worker import add_pairs
 
 log = logging.getLogger(__name__)
 
@@ -79,17 +80,20 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--foxglove", action="store_true",
                         help="also serve live telemetry to Foxglove (uavris foxglove)")
     parser.add_argument("--no-run", action="store_true", help="start the twin, run nothing")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="sim/agent pairs to start (default 1; the gateway dispatches "
+                             "queued runs to every idle pair)")
     parser.add_argument("--exit-when-done", action="store_true",
                         help="stop everything when the run ends (default when no API runs)")
     return parser
 
 
-def _wait_for_nodes(controller: Any, supervisor: Supervisor) -> None:
+def _wait_for_nodes(controller: Any, supervisor: Supervisor, sims: int = 1) -> None:
     deadline = time.monotonic() + NODES_TIMEOUT_S
     while True:
         supervisor.poll()
         try:
-            controller.wait_for_nodes(1, 1, 1.0)
+            controller.wait_for_nodes(sims, sims, 1.0)
             return
         except TimeoutError:
             if time.monotonic() > deadline:
@@ -106,6 +110,8 @@ def main(argv: list[str]) -> int:
     logging.basicConfig(level=logging.getLevelName(settings.log_level),
                         format="%(asctime)s up %(levelname)s: %(message)s")
     try:
+        if args.workers < 1:
+            raise UsageError(f"uavris up: --workers must be >= 1, got {args.workers}")
         host, port = _endpoint_port(args.router)
         request = None if args.no_run else build_request(args, None, False)
     except UsageError as exc:
@@ -128,6 +134,8 @@ def main(argv: list[str]) -> int:
     env = {**os.environ, "UAVRIS_DATA_DIR": str(data_dir), "UAVRIS_ZENOH_MODE": "client",
            "UAVRIS_ZENOH_CONNECT": args.router, "UAVRIS_ZENOH_LISTEN": "",
            "PYTHONUNBUFFERED": "1"}
+    if args.workers > 1:  # a run whose pair dies goes to another pair (docs/fleet.md)
+        env.setdefault("UAVRIS_REQUEUE_LOST", "3")
     cli = [sys.executable, "-m", "uavris_common.cli"]
     supervisor = Supervisor(say=_say)
     _install_stop_handlers()
@@ -138,9 +146,12 @@ def main(argv: list[str]) -> int:
                                                  "--exit-with-parent"],
                                       env, logs / "router.log"))
         wait_port(host, port, router, 15.0)
-        for kind in ("sim", "agent"):
-            supervisor.add(Child(kind, [*cli, kind, "--exit-with-parent"],
-                                 node_env(env, kind), logs / f"{kind}.log"))
+        if args.workers == 1:
+            for kind in ("sim", "agent"):
+                supervisor.add(Child(kind, [*cli, kind, "--exit-with-parent"],
+                                     node_env(env, kind), logs / f"{kind}.log"))
+        else:  # one data dir for all: the gateway reads it, nothing is shipped
+            add_pairs(supervisor, env, logs, "local", args.workers, ship=False)
         if with_api:
             supervisor.add(Child("api", [*cli, "api", "--exit-with-parent"], env,
                                  logs / "api.log"))
@@ -152,7 +163,7 @@ def main(argv: list[str]) -> int:
         bus = open_bus(Settings(zenoh_mode="client", zenoh_connect=[args.router],
                                 zenoh_listen=[]), retry_s=10.0)
         controller = RunController(bus, telemetry=False)  # the bar reads Status only
-        _wait_for_nodes(controller, supervisor)
+        _wait_for_nodes(controller, supervisor, args.workers)
         names = ", ".join(f"{c.name} (pid {c.proc.pid})" for c in supervisor.children)
         _say(f"twin up: {names}; logs in {logs}")
         if with_api:

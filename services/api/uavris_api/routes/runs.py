@@ -122,9 +122,13 @@ async def get_run(run_id: RunIdPath, gw: GatewayDep) -> Response:
              responses=responses(UNAUTHORIZED, NOT_FOUND, CONFLICT, TOO_LARGE, INVALID,
                                  UNAVAILABLE))
 async def stop_run(run: RunDep, gw: GatewayDep) -> RunDetail:
+    return detail(await stop_stored_run(gw, run, "stopped by request"))
+
+
+async def stop_stored_run(gw, run: RunRecord, reason: str) -> RunRecord:
+    """Stop a queued or running run (its nodes, then the record); 409 if it has ended."""
     if run.status in TERMINAL:
         raise http_error(409, f"run {run.id} is already {run.status}")
-    reason = "stopped by request"
     if run.status == "running":
         if gw.controller is None:
             raise http_error(503, "run control is not available (no Zenoh session)")
@@ -138,7 +142,7 @@ async def stop_run(run: RunDep, gw: GatewayDep) -> RunDetail:
             raise http_error(409, f"run {run.id} is already {upd.status}")
     elif gw.tracker is not None:
         gw.tracker.submit(lambda: gw._run_changed(upd))
-    return detail(upd)
+    return upd
 
 
 _METRICS_CONTENT = {
