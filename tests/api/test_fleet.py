@@ -276,7 +276,7 @@ def test_shipping_is_checked_idempotent_and_refuses_other_attempts(settings, tmp
             assert unframe(reply[0][1])[0]["ok"] is False
             # a resumed run on another host fetches the checkpoint back
             other = tmp_path / "other"
-            assert fetch_run(bus, rid, other) == ["checkpoint.pt"]
+            assert fetch_run(bus, rid, other) == ["checkpoint.pt", "episodes/000000.mcap"]
             assert (run_dir(other, rid) / "checkpoint.pt").read_bytes() == big.read_bytes()
             assert fetch_run(bus, rid, other) == []
             bus.close()

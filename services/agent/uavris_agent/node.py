@@ -62,7 +62,7 @@ from uavris_common.messages import (
     decode_state,
     encode_action,
 )
-from uavris_common.settings import run_dir
+from uavris_common.settings import run_dir, sim_checkpoint_file
 
 from . import run_files
 from .learner import ALGOS, AgentRun
@@ -375,6 +375,24 @@ class AgentRunWorker(RunWorker):
 
 class AgentNode(RunNode):
     kind = "agent"
+
+    def prepare_resume(self, run_id: str) -> None:
+        """After a resumed run's files came from the gateway's store (it ran on another
+        host): our checkpoint needs the simulator's of the same episode, which its host
+        may have died before shipping. Without it the run starts over (runs are
+        deterministic: the same numbers, later) instead of failing."""
+        folder = run_dir(self.data_dir, run_id)
+        path = folder / CHECKPOINT_NAME
+        if not path.is_file():
+            return
+        try:
+            done = int(load_agent_checkpoint(path)["episodes_done"])
+        except Exception:  # noqa: BLE001 - unreadable: the worker reports it
+            return
+        if done > 0 and not sim_checkpoint_file(folder, done).is_file():
+            log.warning("run %s: no simulator checkpoint for episode %d; starting over",
+                        run_id, done)
+            path.replace(path.with_name(CHECKPOINT_NAME + ".unpaired"))
 
     def create_worker(self, run_id: str, assignment_id: str, request: RunRequest,
                       payload: dict[str, Any]) -> AgentRunWorker:

@@ -327,6 +327,8 @@ class Dispatcher:
     def _lost(self, run_id: str, kind: str, node_id: str) -> None:
         reason = f"{kind} node {node_id} is not live"
         run = self.store.get_run(run_id)
+        if run is not None and getattr(run, f"{kind}_state") == "completed":
+            return  # it had finished its part: the peer's Status ends the run
         if run is not None and self.tracker._requeued(run, reason):
             return
         rec = self.store.update_run(run_id, RunUpdate(status="failed", reason=reason))

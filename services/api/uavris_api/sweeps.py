@@ -29,7 +29,8 @@ from .store import RunRecord, Store
 MAX_RUNS = 1000  # points of one sweep
 #: per-episode columns that are bookkeeping, not results
 NOT_RESULTS = frozenset({"episode", "episodes_done", "env_steps_per_s", "steps_per_s",
-                         "run_env_steps_per_s", "lr", "epsilon", "loss"})
+                         "run_env_steps_per_s", "lr", "epsilon", "loss", "wall_s",
+                         "env_steps"})
 
 
 class PlanError(ValueError):

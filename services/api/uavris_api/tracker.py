@@ -161,6 +161,12 @@ class RunTracker:
             return
         if run.terminal or other_attempt:
             return  # finished, or from an earlier attempt of this run id
+        if run.status == "queued" and msg.state in ("failed", "stopped") \
+                and self.requeue is not None:
+            # An attempt the dispatcher rolled back (the sim did not take it after the
+            # agent had): the run stays queued. A real end of a started attempt is also
+            # in the node's ping reply, which reconciliation applies once it is running.
+            return
         kind = msg.node_kind
         upd = RunUpdate(**{f"{kind}_state": msg.state})
         if kind == "sim" and run.sim_node is None:
@@ -223,6 +229,8 @@ class RunTracker:
         for run in self.store.runs_with_status("running", "queued"):
             if (kind == "sim" and run.sim_node == node_id) or \
                     (kind == "agent" and run.agent_node == node_id):
+                if getattr(run, f"{kind}_state") == "completed":
+                    continue  # it had finished its part: the peer's Status ends the run
                 if self._requeued(run, reason):
                     continue
                 self._changed(self.store.update_run(

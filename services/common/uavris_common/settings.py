@@ -150,3 +150,10 @@ def list_episodes(data_dir: Path | str, run_id: str) -> list[int]:
         if len(stem) == 6 and stem.isascii() and stem.isdigit() and path.is_file():
             found.append(int(stem))
     return sorted(found)
+
+
+def sim_checkpoint_file(folder: Path | str, episodes_done: int) -> Path:
+    """``{run folder}/sim/{episodes_done:06d}.npz``: the simulator's state after that
+    many episodes (written by the sim node; an agent checkpoint of the same episode is
+    its partner)."""
+    return Path(folder) / "sim" / f"{_check_episode(int(episodes_done)):06d}.npz"

@@ -49,9 +49,12 @@ QUERY_TIMEOUT_S = 10.0
 #: files of a run folder that travel, relative to it (nothing else is ever written)
 SHIPPED = re.compile(r"(episodes/\d{6}\.mcap|sim/\d{6}\.npz|metrics\.csv|checkpoint\.pt"
                      r"|config\.json|sim\.json|learning_curve\.png)")
-#: what a resumed run needs back (episode files stay in the store)
-RESUME_FILES = re.compile(r"(sim/\d{6}\.npz|metrics\.csv|checkpoint\.pt|config\.json"
-                          r"|sim\.json)")
+#: what a resumed run needs back, per node kind (episode files stay in the store); the
+#: agent also takes the simulator's checkpoints, to see that its own has a partner
+RESUME_FILES = {
+    "sim": re.compile(r"(sim/\d{6}\.npz|sim\.json)"),
+    "agent": re.compile(r"(sim/\d{6}\.npz|metrics\.csv|checkpoint\.pt|config\.json)"),
+}
 
 
 class ShippingError(RuntimeError):
@@ -121,7 +124,7 @@ class Shipper:
     """Ships the files of one node's runs to the gateway's store (see the module doc)."""
 
     def __init__(self, bus: Bus, data_dir: Path | str, kind: str, node_id: str, *,
-                 interval_s: float = 1.0):
+                 interval_s: float = 0.5):
         self.bus = bus
         self.data_dir = Path(data_dir)
         self.kind = kind
@@ -224,7 +227,10 @@ class Shipper:
         """``RunNode.before_start``: a resumed run gets its checkpoints from the store
         when this host does not have them (it ran elsewhere before)."""
         if getattr(request, "resume", False) and request.run_id:
-            fetch_run(self.bus, request.run_id, self.data_dir)
+            fetch_run(self.bus, request.run_id, self.data_dir, RESUME_FILES[self.kind])
+            check = getattr(self._node, "prepare_resume", None)
+            if check is not None:  # e.g. the agent: a checkpoint without its sim partner
+                check(request.run_id)
 
 
 class _Refused(ShippingError):
@@ -232,7 +238,7 @@ class _Refused(ShippingError):
 
 
 def fetch_run(bus: Bus, run_id: str, data_dir: Path | str,
-              wanted: re.Pattern = RESUME_FILES) -> list[str]:
+              wanted: re.Pattern = SHIPPED) -> list[str]:
     """Copy the store's ``wanted`` files of ``run_id`` that this data dir lacks (or has
     with another hash), each checked against its SHA-256 and renamed into place; the
     paths fetched. Nothing happens when no store answers (the run starts over)."""

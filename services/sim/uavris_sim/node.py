@@ -68,7 +68,7 @@ from uavris_common.messages import (
     encode_json,
     encode_state,
 )
-from uavris_common.settings import episodes_dir, run_dir
+from uavris_common.settings import episodes_dir, run_dir, sim_checkpoint_file
 
 from .episode_sink import EpisodeLogger, telemetry_message
 from .runner import SimRun, StepRecord
@@ -85,7 +85,7 @@ _LOG_EVERY = 100  # after the first few, log one malformed action in this many
 
 
 def sim_checkpoint_path(folder: Path, episodes_done: int) -> Path:
-    return Path(folder) / "sim" / f"{int(episodes_done):06d}.npz"
+    return sim_checkpoint_file(folder, episodes_done)
 
 
 def _flatten(obj: Any, arrays: dict[str, np.ndarray]) -> Any:
