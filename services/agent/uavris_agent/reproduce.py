@@ -51,35 +51,44 @@ def _rollout(sim, agent) -> tuple[list[dict], list[float]]:
     return agent.metrics, slots
 
 
-def run_point(point: Point, work_dir: str) -> dict[str, Any]:
+def point_scenario(point: Point):
+    """The point's scenario with what its algorithm needs (a 'controlled' RIS aligned for
+    the references; a control scenario's 'random' or 'none' RIS is kept)."""
+    from uavris_common.config import load_scenario
+
+    from .learner import algo_scenario_overrides
+
+    overrides = dict(point.overrides)
+    base = load_scenario(point.scenario, overrides or None)
+    overrides.update(algo_scenario_overrides(point.algo, overrides, base=base))
+    return load_scenario(point.scenario, overrides)
+
+
+def run_point(point: Point, work_dir: str,
+              trained: tuple[list[dict], Any] | None = None) -> dict[str, Any]:
+    """Train (unless ``trained`` = (train curve, policy state) came from elsewhere: the
+    fleet, :mod:`.fleet_reproduce`) and evaluate one point."""
     import torch
 
-    from uavris_common.config import load_scenario
     from uavris_sim.runner import SimRun
 
-    from .learner import AgentRun, algo_scenario_overrides
+    from .learner import AgentRun
     from .train import load_checkpoint, train
 
     torch.set_num_threads(1)
-    overrides = dict(point.overrides)
-    base = load_scenario(point.scenario, overrides or None)
-    # what the algorithm needs (a 'controlled' RIS aligned for the references; a control
-    # scenario's 'random' or 'none' RIS is kept)
-    overrides.update(algo_scenario_overrides(point.algo, overrides, base=base))
-    scenario = load_scenario(point.scenario, overrides)
+    scenario = point_scenario(point)
     result: dict[str, Any] = {"point": point.key() | {"seed": point.seed},
                               "point_id": point.point_id, "config_id": point.config_id,
                               "scenario_hash": scenario.stable_hash()}
     run_dir = Path(work_dir) / point.point_id
     policy_state = None
-    if point.train_episodes > 0:
+    if trained is not None:
+        result["train_curve"], policy_state = trained
+    elif point.train_episodes > 0:
         res = train(scenario, point.algo, point.train_episodes, point.seed, run_dir,
                     num_envs=point.num_envs, options=point.options or None, force=True,
                     progress=False, checkpoint_every=max(point.train_episodes, 1))
-        result["train_curve"] = [
-            {k: row[k] for k in ("episode", "energy_j", "reward", "satisfied_fraction")}
-            for row in res.metrics
-        ]
+        result["train_curve"] = [{k: row[k] for k in CURVE_KEYS} for row in res.metrics]
         policy_state = load_checkpoint(run_dir / "checkpoint.pt")["agent"]["policy"]
     if point.kind == "curve":
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -101,9 +110,14 @@ def run_point(point: Point, work_dir: str) -> dict[str, Any]:
     return result
 
 
-def _run_point_safe(point: Point, work_dir: str) -> tuple[Point, dict | None, str | None]:
+CURVE_KEYS = ("episode", "energy_j", "reward", "satisfied_fraction")
+
+
+def _run_point_safe(point: Point, work_dir: str,
+                    trained: tuple[list[dict], Any] | None = None
+                    ) -> tuple[Point, dict | None, str | None]:
     try:
-        return point, run_point(point, work_dir), None
+        return point, run_point(point, work_dir, trained), None
     except Exception as exc:  # reported per point; the others go on
         return point, None, f"{type(exc).__name__}: {exc}"
 
@@ -126,8 +140,11 @@ def _progress(total: int, initial: int, desc: str, enabled: bool):
                 file=sys.stderr, dynamic_ncols=True)
 
 
-def run_points(points: list[Point], out: Path, workers: int, progress: bool) -> dict[str, dict]:
-    """Run the points not finished yet; return {point_id: result} for all."""
+def run_points(points: list[Point], out: Path, workers: int, progress: bool,
+               gateway: str | None = None) -> dict[str, dict]:
+    """Run the points not finished yet; return {point_id: result} for all. With
+    ``gateway`` the training runs go to that gateway's fleet (one sweep) and only the
+    greedy evaluations run here."""
     results: dict[str, dict] = {}
     todo: list[Point] = []
     for p in points:
@@ -143,8 +160,19 @@ def run_points(points: list[Point], out: Path, workers: int, progress: bool) -> 
     work.mkdir(parents=True, exist_ok=True)
     bar = _progress(len(points), len(points) - len(todo), points[0].figure if points else "", progress)
     failures = []
+    trained: dict[str, tuple[list[dict], Any]] = {}
+    if gateway is not None and todo:
+        from .fleet_reproduce import train_on_fleet
+
+        trained = train_on_fleet(gateway, [p for p in todo if p.train_episodes > 0],
+                                 progress=progress)
     try:
-        if workers <= 1 or len(todo) <= 1:
+        if gateway is not None:
+            for p in todo:
+                _record(out, *_run_point_safe(p, str(work), trained.get(p.point_id)),
+                        results, failures)
+                bar.update(1)
+        elif workers <= 1 or len(todo) <= 1:
             outcomes = (_run_point_safe(p, str(work)) for p in todo)
             for point, res, err in outcomes:
                 _record(out, point, res, err, results, failures)
@@ -285,7 +313,7 @@ def plot(figure: str, aggregates: list[dict], path: Path, budget: str) -> None:
 
 def reproduce(figure: str, budget: str, seeds: int, out_dir: str | Path, workers: int | None = None,
               progress: bool = True, grid_limit: int | None = None,
-              train_episodes: int | None = None) -> dict[str, Any]:
+              train_episodes: int | None = None, gateway: str | None = None) -> dict[str, Any]:
     """Run (or resume) one figure and write its CSV, JSON, PNG and configs.
 
     ``grid_limit`` keeps only the first N points per seed and ``train_episodes``
@@ -303,7 +331,7 @@ def reproduce(figure: str, budget: str, seeds: int, out_dir: str | Path, workers
         points = [replace(p, train_episodes=train_episodes if p.train_episodes else 0)
                   for p in points]
     workers = workers or os.cpu_count() or 1
-    results = run_points(points, out, workers, progress)
+    results = run_points(points, out, workers, progress, gateway)
     for p in points:
         _atomic_json(out / "configs" / figure / f"{p.config_id}.json", p.key())
     rows = rows_for(figure, points, results)
@@ -327,6 +355,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--gateway", default=None, metavar="URL",
+                    help="train on that gateway's fleet (one sweep), evaluate here; the "
+                         "numbers are the in-process ones")
     try:
         args = ap.parse_args(argv)
     except SystemExit as exc:
@@ -355,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         try:
             summary = reproduce(name, args.budget, args.seeds, args.out, args.workers,
-                                progress=not args.no_progress)
+                                progress=not args.no_progress, gateway=args.gateway)
         except RuntimeError as exc:
             print(f"uavris reproduce: {name}: {exc}", file=sys.stderr)
             return 1

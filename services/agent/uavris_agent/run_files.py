@@ -28,6 +28,7 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
+from uavris_common.settings import CHECKPOINT_FILE, CONFIG_FILE, CURVE_FILE, METRICS_FILE
 
 from .learner import METRIC_COLUMNS, AgentRun
 
@@ -54,10 +55,10 @@ __all__ = [
     "curve_title",
 ]
 
-CONFIG_NAME = "config.json"
-METRICS_NAME = "metrics.csv"
-CHECKPOINT_NAME = "checkpoint.pt"
-CURVE_NAME = "learning_curve.png"
+CONFIG_NAME = CONFIG_FILE
+METRICS_NAME = METRICS_FILE
+CHECKPOINT_NAME = CHECKPOINT_FILE
+CURVE_NAME = CURVE_FILE
 CHECKPOINT_FORMAT = "uavris-train-checkpoint"
 CHECKPOINT_VERSION = 1
 VERSION_PACKAGES = ("uavris-twin", "numpy", "torch", "gymnasium", "pydantic", "matplotlib")

@@ -18,11 +18,10 @@ from pydantic import ValidationError
 from uavris_common.config import ScenarioConfig
 from uavris_common.control import RunRequest
 from uavris_common.messages import ControlReply
-from uavris_common.settings import run_dir
+from uavris_common.settings import METRICS_FILE, run_dir
 
 from .store import Store
 
-METRICS_FILE = "metrics.csv"  # the agent node's (uavris_agent.run_files.METRICS_NAME)
 KNOBS = ("telemetry_every", "log_envs", "log_episodes", "checkpoint_every")
 
 

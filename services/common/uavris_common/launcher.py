@@ -28,7 +28,7 @@ import yaml
 
 from .algorithms import ALGORITHMS, algo_scenario_overrides
 from .parent import die_with_parent
-from .settings import Settings, run_dir
+from .settings import SIM_INFO_FILE, Settings, run_dir
 from .supervisor import GRACE_S, Child, port_free, stop_children, wait_port  # noqa: F401
 
 log = logging.getLogger(__name__)
@@ -329,7 +329,7 @@ def _saved_request(data_dir: Path, run_id: str, episodes: int | None) -> Any:
     """The request a run was started with (``sim.json``), for ``--resume`` alone."""
     from .control import RunRequest
 
-    path = run_dir(data_dir, run_id) / "sim.json"
+    path = run_dir(data_dir, run_id) / SIM_INFO_FILE
     try:
         saved = json.loads(path.read_text())["request"]
     except (OSError, ValueError, KeyError):

@@ -112,6 +112,13 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
 # --- data paths ------------------------------------------------------------------------
 # Layout: {data_dir}/runs/{run_id}/episodes/{episode:06d}.mcap
 
+#: the agent's files in a run folder (uavris_agent.run_files writes them)
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
+CHECKPOINT_FILE = "checkpoint.pt"
+CURVE_FILE = "learning_curve.png"
+SIM_INFO_FILE = "sim.json"  # the sim node's
+
 
 def runs_dir(data_dir: Path | str) -> Path:
     """Folder holding one sub-folder per run."""

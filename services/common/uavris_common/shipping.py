@@ -39,7 +39,14 @@ from typing import Any
 
 from . import topics
 from .bus import Bus
-from .settings import run_dir
+from .settings import (
+    CHECKPOINT_FILE,
+    CONFIG_FILE,
+    CURVE_FILE,
+    METRICS_FILE,
+    SIM_INFO_FILE,
+    run_dir,
+)
 from .topics import validate_id
 
 log = logging.getLogger(__name__)
@@ -47,13 +54,14 @@ log = logging.getLogger(__name__)
 CHUNK_BYTES = 512 * 1024  # one query each; zenoh fragments larger messages anyway
 QUERY_TIMEOUT_S = 10.0
 #: files of a run folder that travel, relative to it (nothing else is ever written)
-SHIPPED = re.compile(r"(episodes/\d{6}\.mcap|sim/\d{6}\.npz|metrics\.csv|checkpoint\.pt"
-                     r"|config\.json|sim\.json|learning_curve\.png)")
+_AGENT = "|".join(re.escape(n) for n in (METRICS_FILE, CHECKPOINT_FILE, CONFIG_FILE))
+SHIPPED = re.compile(rf"(episodes/\d{{6}}\.mcap|sim/\d{{6}}\.npz|{_AGENT}"
+                     rf"|{re.escape(SIM_INFO_FILE)}|{re.escape(CURVE_FILE)})")
 #: what a resumed run needs back, per node kind (episode files stay in the store); the
 #: agent also takes the simulator's checkpoints, to see that its own has a partner
 RESUME_FILES = {
-    "sim": re.compile(r"(sim/\d{6}\.npz|sim\.json)"),
-    "agent": re.compile(r"(sim/\d{6}\.npz|metrics\.csv|checkpoint\.pt|config\.json)"),
+    "sim": re.compile(rf"(sim/\d{{6}}\.npz|{re.escape(SIM_INFO_FILE)})"),
+    "agent": re.compile(rf"(sim/\d{{6}}\.npz|{_AGENT})"),
 }
 
 

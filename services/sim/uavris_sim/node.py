@@ -68,7 +68,7 @@ from uavris_common.messages import (
     encode_json,
     encode_state,
 )
-from uavris_common.settings import episodes_dir, run_dir, sim_checkpoint_file
+from uavris_common.settings import SIM_INFO_FILE, episodes_dir, run_dir, sim_checkpoint_file
 
 from .episode_sink import EpisodeLogger, telemetry_message
 from .runner import SimRun, StepRecord
@@ -390,7 +390,7 @@ class SimRunWorker(RunWorker):
                 path.unlink(missing_ok=True)
 
     def _write_info(self) -> None:
-        info_path = self.folder / "sim.json"
+        info_path = self.folder / SIM_INFO_FILE
         resumed: list[int] = []
         if info_path.is_file():
             try:

@@ -8,11 +8,13 @@ from typing import Annotated
 
 import anyio
 from fastapi import APIRouter, Depends, Header, Query, Response, status
+from fastapi.responses import FileResponse
 from fastapi.exceptions import RequestValidationError
 from uavris_agent.algorithms import OptionsInvalid, check_options
 from uavris_common.algorithms import algo_scenario_overrides
 from uavris_common.config import ScenarioConfig, load_scenario
 from uavris_common.control import new_run_id
+from uavris_common.settings import CHECKPOINT_FILE, run_dir
 
 from ..auth import require_token
 from ..catalog import ConfigInvalid, UnknownScenario
@@ -191,3 +193,17 @@ def run_metrics(run: RunDep, gw: GatewayDep,
     return MetricTable(run_id=run.id, rows=[
         MetricRow(episode=r.episode, metrics={k: float(v) for k, v in r.metrics.items()},
                   recorded_at=_utc(r.recorded_at)) for r in rows])
+
+
+@router.get("/{run_id}/checkpoint", response_class=FileResponse,
+            summary="The agent's last checkpoint of the run (wherever it ran)",
+            responses=responses({200: {"content": {"application/octet-stream": {}}}},
+                                NOT_FOUND, INVALID))
+def run_checkpoint(run: RunDep, gw: GatewayDep) -> FileResponse:
+    # The agent's own format (torch.load(weights_only=True), uavris eval reads it); a
+    # worker on another host shipped it here (uavris_common.shipping).
+    path = run_dir(gw.settings.data_dir, run.id) / CHECKPOINT_FILE
+    if not path.is_file():
+        raise http_error(404, f"run {run.id} has no checkpoint (yet)")
+    return FileResponse(path, media_type="application/octet-stream",
+                        filename=f"{run.id}-{CHECKPOINT_FILE}")
