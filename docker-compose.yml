@@ -96,6 +96,8 @@ services:
       # The gateway refuses a non-loopback address without a token: here the port is
       # published on the host's 127.0.0.1 only, so serving without one is meant.
       UAVRIS_API_INSECURE: "1"
+      # a run whose node dies goes back to the queue (resumed by another pair) 3 times
+      UAVRIS_REQUEUE_LOST: "3"
       # UAVRIS_API_TOKEN: set it (e.g. from an .env file) to require a bearer token
     ports:
       - "127.0.0.1:8000:8000"
@@ -112,6 +114,31 @@ services:
       timeout: 4s
       retries: 5
       start_period: 10s
+    restart: unless-stopped
+
+  # More sim/agent pairs (docs/fleet.md): `docker compose --profile fleet up --scale
+  # worker=3`. Each container is one `uavris worker` (a sim and an agent node on that
+  # container's loopback, so a run's pair keeps its direct link); the gateway hands
+  # queued runs to every idle pair and requeues the run of a worker that dies. The
+  # workers write to the gateway's own volume, so nothing needs shipping (--no-ship).
+  worker:
+    image: uavris-twin/agent:0.1.0  # the agent image runs the sim node too
+    profiles: ["fleet"]
+    command: ["uavris", "worker", "--no-ship", "--health-dir", "/tmp/uavris-health.d"]
+    environment:
+      <<: *node-env
+    volumes: ["uavris-data:/data"]
+    ipc: "service:router"
+    depends_on:
+      router: {condition: service_healthy}
+      agent: {condition: service_healthy}  # built by then
+    healthcheck:
+      test: ["CMD", "uavris", "worker-health", "/tmp/uavris-health.d"]
+      interval: 5s
+      timeout: 3s
+      retries: 5
+      start_period: 30s
+    stop_grace_period: 20s
     restart: unless-stopped
 
 volumes:

@@ -37,7 +37,25 @@ def _env(service: dict) -> dict[str, str]:
 
 
 def test_expected_services():
-    assert set(SERVICES) == {"router", *BUILT}
+    assert set(SERVICES) == {"router", "worker", *BUILT}
+
+
+def test_workers_scale():
+    """``--profile fleet up --scale worker=N``: nothing a second replica would clash on
+    (no fixed name, node id, listen address or host port), the agent's image (it runs
+    the sim node too), the worker entry point and its health command."""
+    w = SERVICES["worker"]
+    assert w["profiles"] == ["fleet"]
+    assert w["image"] == SERVICES["agent"]["image"]
+    assert w["command"][:2] == ["uavris", "worker"] and COMMANDS["worker"][0] == \
+        "uavris_common.worker:main"
+    assert "ports" not in w and "container_name" not in w
+    env = _env(w)
+    assert "UAVRIS_NODE_ID" not in env and "UAVRIS_ZENOH_LISTEN" not in env
+    assert env["UAVRIS_ZENOH_CONNECT"] == "tcp/router:7447"
+    health = w["healthcheck"]["test"]
+    assert health[1:3] == ["uavris", "worker-health"]
+    assert health[3] == w["command"][w["command"].index("--health-dir") + 1]
 
 
 @pytest.mark.parametrize("name", sorted(BUILT))
