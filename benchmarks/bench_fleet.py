@@ -1,7 +1,8 @@
 """A sweep on 1 and on 2 local workers against the same runs in-process; printed as JSON.
 
 The same ``--runs`` training runs (scenario ``--scenario``, algorithm ``--algo``,
-``--episodes`` each, seeds 0..runs-1, batch ``--num-envs``) three ways, in one go:
+``--episodes`` each, seeds 0..runs-1, batch ``--num-envs``) three ways, in one go,
+each after an untimed warm-up run (per pair):
 
 * ``in_process``: one after another in this process (``uavris_agent.train.train``,
   one torch thread), the baseline;
@@ -19,7 +20,7 @@ run and the start of the next (queue -> dispatch), and the *shipping lag* (from 
 sweep's completion until the store holds every file) with the bytes shipped.
 Everything is torn down at the end (or on error).
 
-Usage: python benchmarks/bench_fleet.py [--runs 4] [--episodes 6] [--algo ddqn]
+Usage: python benchmarks/bench_fleet.py [--runs 4] [--episodes 10] [--algo ddqn]
 """
 
 from __future__ import annotations
@@ -60,6 +61,9 @@ def in_process(args, tmp: Path) -> dict:
     from uavris_agent.train import train
 
     torch.set_num_threads(1)
+    # warm-up (imports, first allocations), untimed: the workers get one too
+    train(args.scenario, args.algo, episodes=1, seed=10_000, num_envs=args.num_envs,
+          options=OPTIONS.get(args.algo), out_dir=tmp / "warmup", progress=False)
     per_run = []
     t0 = time.perf_counter()
     for seed in range(args.runs):
@@ -107,6 +111,12 @@ def fleet(args, workers: int, root: Path, inproc_per_run: list[float]) -> dict:
                 "seeds": list(range(args.runs)), "episodes": args.episodes,
                 "num_envs": args.num_envs, "checkpoint_every": args.checkpoint_every,
                 "options": {args.algo: OPTIONS[args.algo]} if args.algo in OPTIONS else {}}
+        # warm-up, untimed: one 1-episode run per pair
+        warm = httpx.post(f"{url}/sweeps", timeout=30, json={
+            **body, "episodes": 1, "seeds": [10_000 + i for i in range(workers)]}).json()
+        while warm["status"] not in ("completed", "failed", "stopped"):
+            time.sleep(0.1)
+            warm = httpx.get(f"{url}/sweeps/{warm['id']}", timeout=10).json()
         t0 = time.time()
         sweep = httpx.post(f"{url}/sweeps", json=body, timeout=30).json()
         sid = sweep["id"]
@@ -139,7 +149,8 @@ def fleet(args, workers: int, root: Path, inproc_per_run: list[float]) -> dict:
         for spans in by_sim.values():
             spans.sort()
             gaps += [b[0] - a[1] for a, b in zip(spans, spans[1:])]
-        shipped = sum(f.stat().st_size for f in (gw_dir / "runs").rglob("*") if f.is_file())
+        shipped = sum(f.stat().st_size for rid in run_ids
+                      for f in run_dir(gw_dir, rid).rglob("*") if f.is_file())
         return {
             "workers": workers, "wall_s": t_stored - t0, "sweep_wall_s": t_done - t0,
             "runs_per_pair": {k: len(v) for k, v in by_sim.items()},
@@ -160,7 +171,7 @@ def fleet(args, workers: int, root: Path, inproc_per_run: list[float]) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=4)
-    ap.add_argument("--episodes", type=int, default=6)
+    ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--scenario", default="small")
     ap.add_argument("--algo", default="ddqn")
     ap.add_argument("--num-envs", type=int, default=8)

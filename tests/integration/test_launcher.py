@@ -286,3 +286,41 @@ def test_a_crashed_node_is_restarted_the_gateway_stays_up_and_the_run_resumes(tm
     finally:
         up.proc.send_signal(signal.SIGTERM)
         assert up.finish() == 0, "".join(up.lines)
+
+
+def test_up_with_workers_starts_that_many_labelled_pairs(tmp_path):
+    """``uavris up --workers 2``: two sim/agent pairs labelled host ``local``, pairs
+    ``local-0`` and ``local-1``; SIGTERM stops every child."""
+    from uavris_common.control import RunController, node_label
+    from uavris_common.settings import Settings
+
+    ep = free_endpoint()
+    proc = subprocess.Popen(
+        [*UAVRIS, "up", "--workers", "2", "--router", ep, "--scenario", "small",
+         "--episodes", "2", "--num-envs", "2", "--no-api", "--no-progress", "--no-run"],
+        env=env_for(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    bus = ctl = None
+    try:
+        from uavris_common.control import open_bus
+
+        bus = open_bus(Settings(zenoh_mode="client", zenoh_connect=[ep]), retry_s=30)
+        ctl = RunController(bus)
+        wait_for(lambda: len(ctl.nodes()) == 4, 60, "four nodes", poll=0.2)
+        replies = ctl.nodes()
+        assert {(r.node_kind, r.node_id) for r in replies} == {
+            (k, f"{k}-local-{i}") for k in ("sim", "agent") for i in (0, 1)}
+        assert {node_label(r, "host") for r in replies} == {"local"}
+        assert {node_label(r, "pair") for r in replies} == {"local-0", "local-1"}
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=40)
+    finally:
+        if ctl is not None:
+            ctl.close()
+        if bus is not None:
+            bus.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    pids = child_pids(err)
+    assert len(pids) == 5 and all(gone(pid) for pid in pids)  # router + 4 nodes
