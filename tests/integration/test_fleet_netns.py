@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import os
 import sys
@@ -243,4 +244,8 @@ def test_worker_killed_and_link_down_mid_sweep(fleet, tmp_path):
     for rid in (killed, cut):
         run = fleet.get(f"/runs/{rid}").json()
         assert run["status"] == "completed" and run["knobs"].get("resume") is True, run
+        # the attempt that finished it was a resume (from its checkpoint, or from the
+        # start when the lost host had not shipped the simulator's half of one)
+        info = json.loads((run_dir(fleet.data("gw"), rid) / "sim.json").read_text())
+        assert info["request"]["resume"] is True and info["resumed_at_episodes"], info
     wait_for(lambda: fleet.hosts_listed() == set(HOSTS), 90, "both hosts listed again")
