@@ -343,7 +343,7 @@ def test_run_over_rest_writes_mcap_to_the_volume_and_streams_telemetry_on_7447(s
     assert counts["/action"] == EPISODE_SLOTS  # one action a step
 
 
-def test_killed_sim_fails_the_run_and_its_restart_takes_the_next(stack):
+def test_killed_sim_requeues_the_run_and_its_restart_resumes_it(stack):
     before = containers()
     api_started = before["api"]["State"]["StartedAt"]
     sim_restarts = before["sim"]["RestartCount"]
@@ -355,17 +355,26 @@ def test_killed_sim_fails_the_run_and_its_restart_takes_the_next(stack):
     # would leave the container down.)
     os.kill(before["sim"]["State"]["Pid"], signal.SIGKILL)
 
-    run = stack.wait_run_end(rid, 60)
-    assert run["status"] == "failed", run
-    assert "sim" in run["reason"], run["reason"]
+    # The gateway puts the run back in the queue (UAVRIS_REQUEUE_LOST=3 in the compose
+    # file; docs/fleet.md), naming the lost sim, and stays up.
+    run = wait_for(lambda: (r := stack.run(rid))["knobs"].get("resume") and r, 60,
+                   "the run requeued", context=stack.logs)
+    assert run["status"] in ("queued", "running"), run
     assert stack.api("GET", "/health").status_code == 200
     assert containers()["api"]["State"]["StartedAt"] == api_started  # the gateway stayed up
 
-    # The compose file's restart policy brings the sim back; it takes the next run.
+    # The compose file's restart policy brings the sim back; it resumes the run.
     wait_for(lambda: containers()["sim"]["RestartCount"] > sim_restarts, 60,
              "the sim container restarted", context=stack.logs)
     stack.wait_healthy(["sim"], 120)
     wait_for(lambda: "sim-1" in stack.node_ids(), 60, "the restarted sim at the gateway")
+    run = wait_for(lambda: (r := stack.run(rid))["status"] == "running"
+                   and r["sim_node"] == "sim-1" and r["progress"]["episode"] >= 1 and r,
+                   120, "the run resumed by the restarted sim", context=stack.logs)
+    assert run["reason"] is None or "sim" in run["reason"], run
+    assert stack.api("POST", f"/runs/{rid}/stop").status_code == 200
+    assert stack.wait_run_end(rid, 60)["status"] == "stopped"
+    # and it takes the next run
     r = stack.api("POST", "/runs", json={**RUN, "episodes": 2})
     assert r.status_code == 201, r.text
     run = stack.wait_run_end(r.json()["id"], 240)

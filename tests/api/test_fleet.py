@@ -98,7 +98,9 @@ def test_sweep_runs_on_every_pair_and_reports_cells(settings, fleet):
         sid = sweep["id"]
         # both pairs take a run at once: every idle pair is used
         s = wait_for(lambda: (s := c.get(f"/sweeps/{sid}").json())["progress"]["running"]
-                     == 2 and s, what="two runs at once")
+                     == 2 and all(r["sim_node"] for r in s["runs"]
+                                  if r["status"] == "running") and s,
+                     what="two runs at once, both assigned")
         assert {r["sim_node"] for r in s["runs"] if r["status"] == "running"} == {
             "sim-h1-0", "sim-h2-0"}
         assert {n["run"] for n in c.get("/nodes").json()["nodes"]} == {

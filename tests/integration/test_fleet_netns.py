@@ -168,7 +168,9 @@ def same(a: float, b: float) -> bool:
 
 def check_results(fleet: FleetLab, sweep_id: str, episodes: int, tmp: Path) -> dict:
     sweep = fleet.get(f"/sweeps/{sweep_id}").json()
-    assert sweep["status"] == "completed", sweep["progress"]
+    failed = {r["run_id"]: fleet.get(f"/runs/{r['run_id']}").json()["reason"]
+              for r in sweep["runs"] if r["status"] != "completed"}
+    assert sweep["status"] == "completed", (sweep["progress"], failed)
     rows = list(csv.DictReader(io.StringIO(fleet.get(f"/sweeps/{sweep_id}/results.csv").text)))
     assert len(rows) == sweep["progress"]["runs"]
     from uavris_agent.train import read_metrics

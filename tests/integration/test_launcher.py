@@ -295,10 +295,12 @@ def test_up_with_workers_starts_that_many_labelled_pairs(tmp_path):
     from uavris_common.settings import Settings
 
     ep = free_endpoint()
-    proc = subprocess.Popen(
-        [*UAVRIS, "up", "--workers", "2", "--router", ep, "--scenario", "small",
-         "--episodes", "2", "--num-envs", "2", "--no-api", "--no-progress", "--no-run"],
-        env=env_for(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    errfile = tmp_path / "up.err"
+    with open(errfile, "w") as err_out:
+        proc = subprocess.Popen(
+            [*UAVRIS, "up", "--workers", "2", "--router", ep, "--scenario", "small",
+             "--episodes", "2", "--num-envs", "2", "--no-api", "--no-progress", "--no-run"],
+            env=env_for(tmp_path), stdout=subprocess.DEVNULL, stderr=err_out, text=True)
     bus = ctl = None
     try:
         from uavris_common.control import open_bus
@@ -311,8 +313,11 @@ def test_up_with_workers_starts_that_many_labelled_pairs(tmp_path):
             (k, f"{k}-local-{i}") for k in ("sim", "agent") for i in (0, 1)}
         assert {node_label(r, "host") for r in replies} == {"local"}
         assert {node_label(r, "pair") for r in replies} == {"local-0", "local-1"}
+        # the launcher has seen them too (it names its children then)
+        wait_for(lambda: "twin running" in errfile.read_text(), 60, "uavris up ready")
         proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=40)
+        proc.wait(timeout=40)
+        err = errfile.read_text()
     finally:
         if ctl is not None:
             ctl.close()

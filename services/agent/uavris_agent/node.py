@@ -376,11 +376,14 @@ class AgentRunWorker(RunWorker):
 class AgentNode(RunNode):
     kind = "agent"
 
-    def prepare_resume(self, run_id: str) -> None:
+    def prepare_resume(self, request: RunRequest) -> None:
         """After a resumed run's files came from the gateway's store (it ran on another
         host): our checkpoint needs the simulator's of the same episode, which its host
-        may have died before shipping. Without it the run starts over (runs are
-        deterministic: the same numbers, later) instead of failing."""
+        may have died before shipping; and a checkpoint of the whole run (its host was
+        cut off just after finishing, the gateway never heard) leaves nothing to resume.
+        In both cases the run starts over (runs are deterministic: the same numbers,
+        later) instead of failing."""
+        run_id = request.run_id
         folder = run_dir(self.data_dir, run_id)
         path = folder / CHECKPOINT_NAME
         if not path.is_file():
@@ -389,9 +392,11 @@ class AgentNode(RunNode):
             done = int(load_agent_checkpoint(path)["episodes_done"])
         except Exception:  # noqa: BLE001 - unreadable: the worker reports it
             return
-        if done > 0 and not sim_checkpoint_file(folder, done).is_file():
-            log.warning("run %s: no simulator checkpoint for episode %d; starting over",
-                        run_id, done)
+        if done >= request.episodes or (done > 0 and
+                                        not sim_checkpoint_file(folder, done).is_file()):
+            log.warning("run %s: checkpoint at episode %d has %s; starting over", run_id,
+                        done, "nothing left to resume" if done >= request.episodes
+                        else "no simulator checkpoint")
             path.replace(path.with_name(CHECKPOINT_NAME + ".unpaired"))
 
     def create_worker(self, run_id: str, assignment_id: str, request: RunRequest,

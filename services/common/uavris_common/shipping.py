@@ -238,7 +238,7 @@ class Shipper:
             fetch_run(self.bus, request.run_id, self.data_dir, RESUME_FILES[self.kind])
             check = getattr(self._node, "prepare_resume", None)
             if check is not None:  # e.g. the agent: a checkpoint without its sim partner
-                check(request.run_id)
+                check(request)
 
 
 class _Refused(ShippingError):
@@ -257,6 +257,14 @@ def fetch_run(bus: Bus, run_id: str, data_dir: Path | str,
         return []
     folder = run_dir(data_dir, run_id)
     fetched = []
+    # The store is the run's truth: a local file it does not hold is left over from an
+    # attempt that was superseded (this host ran the run before): set it aside.
+    held = {e.get("path") for e in listing.get("files", [])}
+    for rel in run_files(folder):
+        if wanted.fullmatch(rel) and rel not in held:
+            path = folder / rel
+            path.replace(path.with_name(path.name + ".superseded"))
+            log.info("run %s: %s is not in the store: set aside", run_id, rel)
     for entry in listing.get("files", []):
         rel = check_path(entry.get("path"))
         if wanted.fullmatch(rel) is None:
