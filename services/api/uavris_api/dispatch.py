@@ -327,10 +327,13 @@ class Dispatcher:
     def _lost(self, run_id: str, kind: str, node_id: str) -> None:
         reason = f"{kind} node {node_id} is not live"
         run = self.store.get_run(run_id)
-        if run is not None and getattr(run, f"{kind}_state") == "completed":
+        if run is None or run.status != "running" or getattr(run, f"{kind}_node") != node_id:
+            return  # moved on since the reconciliation looked (e.g. requeued meanwhile)
+        if getattr(run, f"{kind}_state") == "completed":
             return  # it had finished its part: the peer's Status ends the run
-        if run is not None and self.tracker._requeued(run, reason):
+        if self.tracker._requeued(run, reason):
             return
-        rec = self.store.update_run(run_id, RunUpdate(status="failed", reason=reason))
+        rec = self.store.update_run(run_id, RunUpdate(status="failed", reason=reason),
+                                    only_from={"running"})
         if rec is not None and self.tracker.on_change is not None:
             self.tracker.on_change(rec)
