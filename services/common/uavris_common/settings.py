@@ -61,6 +61,17 @@ class Settings(BaseSettings):
     api_niceness: int = Field(10, ge=0, le=19)
     node_id: str | None = None
     max_runs: int = Field(1, ge=1, le=64)  # runs a sim/agent node serves at once
+    # Fleet labels of a node (uavris worker sets them): the controller keeps a run's sim
+    # and agent on one host, its own pair first; GET /nodes shows the host.
+    host: str | None = None
+    pair: str | None = None
+    # Ship finished run files (episodes, metrics, checkpoints) to the gateway's store
+    # (uavris_common.shipping): on for workers whose data dir is not the gateway's.
+    ship: bool = False
+    # Gateway: a run that ends because a node was lost goes back to the queue (resumed
+    # from its checkpoint by the next idle pair) up to this many times; 0 = it fails
+    # (then `uavris run --resume`). A fleet sets it (docs/fleet.md).
+    requeue_lost: int = Field(0, ge=0, le=100)
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"] = "INFO"
 
     @field_validator("zenoh_connect", "zenoh_listen", mode="before")
@@ -73,10 +84,10 @@ class Settings(BaseSettings):
     def _endpoints(cls, value: list[str], info: ValidationInfo) -> list[str]:
         return _check_endpoints(value, info.field_name)
 
-    @field_validator("node_id")
+    @field_validator("node_id", "host", "pair")
     @classmethod
-    def _node_id(cls, value: str | None) -> str | None:
-        return None if value is None else validate_id(value, "node_id")
+    def _node_id(cls, value: str | None, info: ValidationInfo) -> str | None:
+        return None if value is None or value == "" else validate_id(value, info.field_name)
 
     @field_validator("log_level", mode="before")
     @classmethod
@@ -100,6 +111,13 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
 
 # --- data paths ------------------------------------------------------------------------
 # Layout: {data_dir}/runs/{run_id}/episodes/{episode:06d}.mcap
+
+#: the agent's files in a run folder (uavris_agent.run_files writes them)
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
+CHECKPOINT_FILE = "checkpoint.pt"
+CURVE_FILE = "learning_curve.png"
+SIM_INFO_FILE = "sim.json"  # the sim node's
 
 
 def runs_dir(data_dir: Path | str) -> Path:
@@ -139,3 +157,10 @@ def list_episodes(data_dir: Path | str, run_id: str) -> list[int]:
         if len(stem) == 6 and stem.isascii() and stem.isdigit() and path.is_file():
             found.append(int(stem))
     return sorted(found)
+
+
+def sim_checkpoint_file(folder: Path | str, episodes_done: int) -> Path:
+    """``{run folder}/sim/{episodes_done:06d}.npz``: the simulator's state after that
+    many episodes (written by the sim node; an agent checkpoint of the same episode is
+    its partner)."""
+    return Path(folder) / "sim" / f"{_check_episode(int(episodes_done)):06d}.npz"
