@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 from uavris_agent.train import evaluate
+from uavris_sim import kernels
 
 torch.set_num_threads(1)
 
@@ -19,8 +20,15 @@ def test_committed_checkpoint_reproduces_its_evaluation(scenario, tmp_path):
     committed = json.loads((ROOT / "learning" / scenario / "eval" / "ddqn-tuned-seed0"
                             / "eval.json").read_text())
     ckpt = ROOT / "checkpoints" / scenario / "ddqn-tuned-seed0"
-    got = evaluate(ckpt, committed["episodes"], committed["seed"], out_dir=tmp_path).config
+    # the committed numbers were made by the numpy reference: it gives them again exactly
+    with kernels.use("numpy"):
+        got = evaluate(ckpt, committed["episodes"], committed["seed"], out_dir=tmp_path).config
     for key in ("mean_return", "mean_energy_j", "satisfied_fraction"):
         # same seed, same weights: the same episodes (float summation order aside)
         assert got[key] == pytest.approx(committed[key], rel=1e-9), key
     assert json.loads((tmp_path / "eval.json").read_text())["mean_return"] == got["mean_return"]
+    # the default backend (numba where it imports) differs in the last bits of the channels;
+    # a greedy policy may then take another action somewhere: within the interval
+    fast = evaluate(ckpt, committed["episodes"], committed["seed"]).config
+    for key in ("mean_return", "mean_energy_j", "satisfied_fraction"):
+        assert abs(fast[key] - committed[key]) <= committed[key + "_ci95"], key
