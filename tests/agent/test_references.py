@@ -101,6 +101,12 @@ def test_compare_trains_resumes_and_writes_the_table(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["policies"]) == {"ddqn-tuned", "static", "weakest", "causal"}
     assert summary["policies"]["causal"]["gap_closed_static_to_causal"] == pytest.approx(1.0)
+    # the summary rebuilt from the evaluations alone is the same (nothing re-run)
+    (out / "summary.json").unlink()
+    assert compare_main(base + ["--algos", "ddqn-tuned,static,weakest,causal,oracle",
+                                "--rounds", "2", "--summarise-only"]) == 0
+    assert "oracle: no evaluation" in capsys.readouterr().err
+    assert json.loads((out / "summary.json").read_text()) == summary
     slim = out / "checkpoints" / "ddqn-tuned-seed0" / "checkpoint.pt"
     full = out / "runs" / "ddqn-tuned-seed0" / "checkpoint.pt"
     assert slim.stat().st_size < full.stat().st_size

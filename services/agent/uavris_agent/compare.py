@@ -29,6 +29,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +37,7 @@ import numpy as np
 
 from .stats import mean_ci
 
-__all__ = ["compare", "main", "REFERENCES", "slim_checkpoint"]
+__all__ = ["compare", "main", "REFERENCES", "slim_checkpoint", "summarise_existing"]
 
 REFERENCES = ("static", "weakest", "greedy", "random")
 PPO = "ppo"
@@ -191,6 +192,48 @@ def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 1
     if plots:
         _plot_curves(out, [a for a in algos if a in LEARNED], seeds, summary)
         _plot_trajectories(out, scenario, algos, seeds, eval_seed, overrides)
+    return summary
+
+
+def summarise_existing(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 100,
+                       eval_rounds: int = 4, eval_seed: int = 12345,
+                       out: str | Path = "out/compare", num_envs: int = 16,
+                       overrides: dict[str, Any] | None = None, plots: bool = True,
+                       warn=None) -> dict[str, Any]:
+    """The table, summary and plots from the evaluations already in ``OUT/eval`` (nothing is
+    trained or evaluated): for a sitting that ended before every policy was done, or to
+    redraw. A learner seed counts only if its evaluation is of a run trained for exactly
+    ``rounds`` rounds, and a policy only if it was evaluated on ``eval_seed`` for
+    ``eval_rounds`` rounds; what is left out is named through ``warn``."""
+    out = Path(out)
+    warn = warn or (lambda msg: None)
+    rows: list[dict[str, Any]] = []
+    for algo in algos:
+        names = [(f"{algo}-seed{s}", s) for s in seeds] if algo in LEARNED else [(algo, "")]
+        for name, seed in names:
+            path = out / "eval" / name / "eval.json"
+            if not path.is_file():
+                warn(f"{name}: no evaluation in {path.parent}, left out")
+                continue
+            body = json.loads(path.read_text())
+            if (body.get("seed") != eval_seed or body.get("episodes") != eval_rounds
+                    or (seed != "" and body.get("trained_episodes") != rounds)):
+                warn(f"{name}: evaluated with another budget or seed, left out")
+                continue
+            rows.append({"policy": algo, "seed": seed, **{k: body[k] for k in HEADLINE},
+                         **{k + "_ci95": body[k + "_ci95"] for k in HEADLINE},
+                         "train_env_episodes": rounds * num_envs if seed != "" else 0,
+                         "eval_rounds": eval_rounds, "rounds": []})
+    if not rows:
+        raise ValueError(f"no evaluations to summarise in {out / 'eval'}")
+    _write_table(out, rows)
+    summary = _summarise(rows, scenario, rounds, num_envs, eval_rounds, eval_seed, seeds)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "table.md").write_text(_markdown(summary) + "\n")
+    if plots:
+        present = list(dict.fromkeys(r["policy"] for r in rows))
+        _plot_curves(out, [a for a in present if a in LEARNED], seeds, summary)
+        _plot_trajectories(out, scenario, present, seeds, eval_seed, dict(overrides or {}))
     return summary
 
 
@@ -388,6 +431,8 @@ def _plot_trajectories(out: Path, scenario, algos, seeds, eval_seed, overrides) 
             actions = agent.on_record(rec)
             rec = None if actions is None else sim.advance(actions)
         uav, users = np.stack(uav), np.stack(users)  # (T, B, 2), (T, B, K, 2)
+        # how near the UAV keeps to some user: a number next to the picture
+        nearest_m = np.linalg.norm(users - uav[:, :, None, :], axis=-1).min(axis=-1)
         area = sc.area
         for j in range(rows_shown):
             ax = axes[i, j]
@@ -399,7 +444,8 @@ def _plot_trajectories(out: Path, scenario, algos, seeds, eval_seed, overrides) 
             ax.set_xlim(area.x_min_m, area.x_max_m)
             ax.set_ylim(area.y_min_m, area.y_max_m)
             ax.set_aspect("equal")
-            ax.set_title(f"{algo}, episode row {j}", fontsize=9)
+            ax.set_title(f"{algo}, episode row {j}: nearest user "
+                         f"{nearest_m[:, j].mean():.0f} m on average", fontsize=9)
     fig.suptitle("UAV path (red, square = start) and users (grey, dot = end), held-out seed")
     fig.tight_layout()
     fig.savefig(out / "trajectories.png", dpi=100)
@@ -431,6 +477,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="where the small run copies go (default OUT/checkpoints)")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--summarise-only", action="store_true",
+                    help="only rebuild the table, summary and plots from OUT/eval")
     try:
         args = ap.parse_args(argv)
     except _UsageError as exc:
@@ -444,6 +492,14 @@ def main(argv: list[str] | None = None) -> int:
         import torch
 
         torch.set_num_threads(1)
+        if args.summarise_only:
+            summary = summarise_existing(
+                args.scenario, _csv_list(args.algos), _csv_list(args.seeds, int), args.rounds,
+                args.eval_rounds, args.eval_seed, args.out, args.num_envs, overrides,
+                plots=not args.no_plots,
+                warn=lambda msg: print(f"uavris compare: {msg}", file=sys.stderr))
+            print(_markdown(summary))
+            return 0
         summary = compare(args.scenario, _csv_list(args.algos), _csv_list(args.seeds, int),
                           args.rounds, args.eval_rounds, args.eval_seed, args.out,
                           args.num_envs, overrides, ceiling_samples=args.ceiling_samples,
