@@ -132,3 +132,15 @@ def test_hotspot_with_a_trace_is_an_error(tmp_path):
         load_scenario("paper-default", {"users.region": "hotspot", "users.mobility": "trace",
                                         "users.trace_path": str(trace),
                                         "users.hotspot_center_m": [100, 100]})
+
+
+def test_a_knob_added_later_leaves_old_scenarios_hash_at_its_default():
+    """Checkpoints carry the scenario hash and a resume checks it: a knob added with a
+    default that is what the simulator did before (uav.move_action = compass) must not
+    change the hash, or every earlier run stops resuming. 8af333c7d5c58c64 is
+    paper-default's hash at commit 0d2fa6b, before move_action existed."""
+    sc = load_scenario("paper-default")
+    assert sc.uav.move_action == "compass"
+    assert sc.stable_hash() == "8af333c7d5c58c64"
+    moved = load_scenario("paper-default", {"uav.move_action": "toward_user"})
+    assert moved.stable_hash() != sc.stable_hash()

@@ -298,6 +298,13 @@ class EpisodeConfig(_Frozen):
     )
 
 
+# Scenario knobs added after checkpoints existed, with the default that is what the
+# simulator did before them (ScenarioConfig.stable_hash leaves them out at that value).
+_HASH_NEUTRAL_DEFAULTS: dict[tuple[str, str], Any] = {
+    ("uav", "move_action"): "compass",
+}
+
+
 class ScenarioConfig(_Frozen):
     """A complete scenario: everything the simulator needs, nothing else."""
 
@@ -366,8 +373,15 @@ class ScenarioConfig(_Frozen):
         return k // 2 if self.access.multiple_access == "noma" else k
 
     def stable_hash(self) -> str:
-        """Hash of the physics (name and description excluded): equal hash, equal episodes."""
+        """Hash of the physics (name and description excluded): equal hash, equal episodes.
+
+        A knob added later (``_HASH_NEUTRAL_DEFAULTS``) is left out of the hash while it is
+        at its default, so the scenarios and checkpoints made before it keep their hash and
+        still resume; set to anything else it counts."""
         payload = self.model_dump(mode="json", exclude={"name", "description"})
+        for (section, key), default in _HASH_NEUTRAL_DEFAULTS.items():
+            if payload[section].get(key) == default:
+                del payload[section][key]
         blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
