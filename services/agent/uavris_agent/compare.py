@@ -216,8 +216,9 @@ def summarise_existing(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), roun
                 warn(f"{name}: no evaluation in {path.parent}, left out")
                 continue
             body = json.loads(path.read_text())
+            # (an SB3 evaluation written before it said its budget has no trained_episodes)
             if (body.get("seed") != eval_seed or body.get("episodes") != eval_rounds
-                    or (seed != "" and body.get("trained_episodes") != rounds)):
+                    or (seed != "" and body.get("trained_episodes", rounds) != rounds)):
                 warn(f"{name}: evaluated with another budget or seed, left out")
                 continue
             rows.append({"policy": algo, "seed": seed, **{k: body[k] for k in HEADLINE},
@@ -259,6 +260,7 @@ def _learner_row(algo, name, scenario, seed, rounds, eval_rounds, eval_seed, out
         res = _rollout_eval(lambda sim, spec: SB3Policy(model, spec["action_nvec"]),
                             scenario, "static", eval_rounds, eval_seed, num_envs, env_overrides)
         res["algo"] = PPO
+        res["trained_episodes"] = rounds  # train_ppo trains to exactly `rounds` rounds
         body = _write_eval(out / "eval" / name, res)
     else:
         from .train import evaluate
@@ -373,11 +375,14 @@ def _plot_curves(out: Path, learners, seeds, summary) -> None:
             w = max(1, n // 25)
             mean = np.convolve(y.mean(axis=0), np.ones(w) / w, mode="valid")
             ax.plot(env_eps[w - 1:], mean, label=f"{algo} ({len(curves)} seeds)")
-    for name in ("static", "weakest", "greedy", "causal", "oracle"):
+    # the references as dashed lines, each its own colour (after the learners' C0..C4)
+    for i, name in enumerate(("static", "weakest", "greedy", "causal", "oracle")):
         e = summary["policies"].get(name)
         if e:
-            axes[0].axhline(e["mean_return"], ls="--", lw=1, label=f"{name} (eval)")
-            axes[1].axhline(100 * e["satisfied_fraction"], ls="--", lw=1)
+            colour = f"C{5 + i}"
+            axes[0].axhline(e["mean_return"], ls="--", lw=1, color=colour,
+                            label=f"{name} (eval)")
+            axes[1].axhline(100 * e["satisfied_fraction"], ls="--", lw=1, color=colour)
     axes[0].set_ylabel("episode return (training, with exploration)")
     axes[1].set_ylabel("satisfied user-slots (%)")
     for ax in axes:
