@@ -202,7 +202,8 @@ def test_dashboard_start_watch_stop_replay(twin, browser, tmp_path):
     page.wait_for_function("document.querySelector('#view').dataset.slot === '12'")
     page.keyboard.press("ArrowLeft")
     page.wait_for_function("document.querySelector('#view').dataset.slot === '11'")
-    assert page.get_attribute("#map", "data-step") == f"{index}:11"
+    # the map is redrawn on the next animation frame, after the view's slot changed
+    page.wait_for_function(f"document.querySelector('#map').dataset.step === '{index}:11'")
     logged = httpx.get(f"{twin.url}/runs/{rid}/episodes/{index}/messages",
                        params={"topic": "/telemetry"}).json()["messages"][11]["data"]
     assert page.get_attribute("#map", "data-uav") == ",".join(
