@@ -24,15 +24,14 @@ import json
 import math
 import os
 import sys
-import time
 from pathlib import Path
 
 import httpx
 import pytest
+from netns import Lab, can_make_namespaces
+from twinlib import wait_for as twinlib_wait_for
 from uavris_common.launcher import Child
 from uavris_common.settings import episode_path, run_dir
-
-from netns import Lab, can_make_namespaces
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
@@ -45,14 +44,8 @@ HOSTS = ("h2", "h3")
 
 
 def wait_for(pred, timeout: float, what: str, poll: float = 0.2):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(poll)
+    # twinlib's poll, at a slower pace: these waits span whole training runs
+    return twinlib_wait_for(pred, timeout, what, poll=poll)
 
 
 class FleetLab:
