@@ -24,21 +24,22 @@ def test_nodes_set_it_before_opening_the_bus(monkeypatch):
     # serve_node must call it before the zenoh session starts its threads
     import signal
 
-    from uavris_common import control
+    # patched where serve_node reads them (the package only re-exports them)
+    from uavris_common.control import process
 
     monkeypatch.setattr(signal, "signal", lambda *_: None)  # keep pytest's handlers
     calls = []
-    monkeypatch.setattr(control, "keep_freed_memory", lambda: calls.append("memory"))
+    monkeypatch.setattr(process, "keep_freed_memory", lambda: calls.append("memory"))
 
     def fake_bus(_settings):
         calls.append("bus")
         raise RuntimeError("stop here")
 
-    monkeypatch.setattr(control, "open_bus", fake_bus)
+    monkeypatch.setattr(process, "open_bus", fake_bus)
 
     class Node:
         kind = "sim"
 
     with pytest.raises(RuntimeError, match="stop here"):
-        control.serve_node(Node, ["--node-id", "n1"])
+        process.serve_node(Node, ["--node-id", "n1"])
     assert calls == ["memory", "bus"]
