@@ -8,7 +8,9 @@ Figures (all in one run, same machine state):
   bookkeeping; the simulator's own batch-innermost code) at B = 1024, and the same
   kernel at B = 1 (the share of a single env's step it takes); also the earlier
   ceiling (the checked batch-first functions), to compare with older figures;
-- ratios: batched(1024) / ceiling, batched(1024) / single.
+- ratios: batched(1024) / ceiling, batched(1024) / single;
+- numba only: B = 1024 on one thread (the default splits a large batch's rows over
+  ``UAVRIS_KERNEL_THREADS`` threads, ``uavris_sim.kernels.parallel``).
 
 Every figure is taken for each kernel backend of ``--kernels`` (default: numpy and
 numba, in the same run, alternating per figure), and the numba / numpy ratios are
@@ -164,6 +166,10 @@ def _figures(args, sim):
     figs = [("single_env_steps_per_s", lambda: bench_single(args.scenario, args.repeats))]
     for b in (1, 64, 1024):
         figs.append((f"batched_{b}", lambda b=b: bench_batched(args.scenario, b, args.repeats)))
+    # numba only: the same B = 1024 on one thread (kernels.parallel splits the rows over
+    # UAVRIS_KERNEL_THREADS threads by default)
+    figs.append(("batched_1024_one_thread_env_steps_per_s", lambda: _one_thread(
+        lambda: bench_batched(args.scenario, 1024, args.repeats))))
     figs.append(("bare_kernel_env_steps_per_s_b1024",
                  lambda: bench_kernel(args.scenario, 1024, args.repeats)))
     # The same kernel on one row: the share of a single env's step budget it takes.
@@ -175,6 +181,16 @@ def _figures(args, sim):
     return figs
 
 
+def _one_thread(fn):
+    from uavris_sim.kernels import parallel
+
+    parallel.set_threads(1)
+    try:
+        return fn()
+    finally:
+        parallel.set_threads(None)
+
+
 def bench_backends(args, sim, backends) -> dict:
     """Every figure for every backend, the backends alternating figure by figure (the
     shared machine's speed drifts over minutes: neighbouring figures see the same)."""
@@ -183,9 +199,11 @@ def bench_backends(args, sim, backends) -> dict:
         for b in backends:
             if name.startswith("bare_kernel_batch_first") and b != "numpy":
                 continue
+            if name.startswith("batched_1024_one_thread") and b != "numba":
+                continue
             with kernels.use(b):
                 value = fn()
-            if name.startswith("batched_"):
+            if name.startswith("batched_") and not name.startswith("batched_1024_one"):
                 out[b]["batched_env_steps_per_s"][name.split("_")[1]] = value
             else:
                 out[b][name] = value
@@ -193,6 +211,9 @@ def bench_backends(args, sim, backends) -> dict:
         b1024 = o["batched_env_steps_per_s"]["1024"]
         o["ratio_batched1024_to_kernel"] = b1024 / o["bare_kernel_env_steps_per_s_b1024"]
         o["ratio_batched1024_to_single"] = b1024 / o["single_env_steps_per_s"]
+        if "batched_1024_one_thread_env_steps_per_s" in o:
+            o["ratio_batched1024_threads_to_one"] = (
+                b1024 / o["batched_1024_one_thread_env_steps_per_s"])
     return out
 
 
@@ -221,7 +242,8 @@ def main(argv=None) -> int:
         "scenario": args.scenario,
         "scenario_hash": sim.scenario.stable_hash(),
         "machine": {"python": platform.python_version(), "numpy": np.__version__,
-                    "numba": _numba_version(), "cpu_count": os.cpu_count()},
+                    "numba": _numba_version(), "cpu_count": os.cpu_count(),
+                    "kernel_threads": _kernel_threads()},
         "repeats": args.repeats,
         "backends": {},
     }
@@ -243,6 +265,14 @@ def main(argv=None) -> int:
         out["numba_startup"] = bench_startup(args.scenario)
     print(json.dumps(out, indent=2))
     return 0
+
+
+def _kernel_threads():
+    if not kernels.numba_available():
+        return None
+    from uavris_sim.kernels import parallel
+
+    return parallel.configured_threads()
 
 
 def _numba_version():

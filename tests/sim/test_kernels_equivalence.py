@@ -188,3 +188,114 @@ def test_sincos_within_an_ulp_of_the_float64_values():
         ulp = np.spacing(np.abs(ref).astype(np.float32)).astype(np.float64)
         err = np.abs(got[:, col].astype(np.float64) - ref)
         assert np.all(err <= np.maximum(ulp, 2.0**-150)), float((err / ulp).max())
+
+
+def _assert_identical(a, b, where=""):
+    """The same nested dict / tuple of arrays, bit for bit (keys, dtypes, values)."""
+    if isinstance(a, dict):
+        assert sorted(a) == sorted(b), where
+        for key in a:
+            _assert_identical(a[key], b[key], f"{where}.{key}")
+    else:
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.dtype == b.dtype and a.shape == b.shape, (where, a.dtype, b.dtype,
+                                                           a.shape, b.shape)
+        np.testing.assert_array_equal(a, b, err_msg=where)
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+@pytest.mark.parametrize("b", [1, 7, pytest.param(300, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("prepare", [False, True])
+def test_fused_slot_equals_the_call_by_call_path(variant, b, prepare, monkeypatch):
+    """The one-call slot (kernels.slot) gives the call-by-call compiled path's numbers
+    bit for bit: observations, rewards, every info entry and the next state; and the
+    scenarios it does not cover take the call-by-call path."""
+    from uavris_sim.kernels import slot
+
+    scenario, overrides = VARIANTS[variant]
+    steps = 7 if b < 300 else 6
+    taken = []
+    real_step = slot.step
+    with monkeypatch.context() as m:
+        m.setattr(slot, "step", lambda *a: taken.append(1) or real_step(*a))
+        fused = _run_states("numba", scenario, overrides, b, steps, prepare)
+    cfg = BatchedSim(scenario, 1, **overrides).scenario
+    uncovered = (cfg.ris.mode == "aligned" or cfg.observation.feedback
+                 or cfg.users.num_users != 4)  # the three-clusters NOMA of K = 6
+    assert bool(taken) == (not uncovered)  # the fused slot served exactly the covered ones
+    with monkeypatch.context() as m:
+        m.setattr(slot, "covers", lambda params: False)
+        calls = _run_states("numba", scenario, overrides, b, steps, prepare)
+    for t, (x, y) in enumerate(zip(fused, calls)):
+        _assert_identical(x, y, f"{variant} slot {t}")
+
+
+def _run_states(backend, scenario, overrides, b, steps, prepare):
+    """(observation, reward, info, next state) of each slot, for _assert_identical."""
+    out = []
+    with kernels.use(backend):
+        sim = BatchedSim(scenario, b, **EPISODE, **overrides)
+        sim.reset(3)
+        nvec = np.asarray(sim.action_nvec)
+        acts = np.random.default_rng(3).integers(0, nvec, size=(steps, b, len(nvec)))
+        for t in range(steps):
+            if prepare:
+                sim.prepare()
+            obs, rew, _, trunc, info = sim.step(acts[t])
+            out.append({"obs": obs, "reward": rew, "info": info,
+                        "state": sim.state.as_dict()})
+            if trunc.all():
+                sim.reset(None)
+    return out
+
+
+def test_fused_slot_covers_exactly_the_compiled_scenarios():
+    from uavris_common.config import load_scenario
+    from uavris_sim.kernels import slot
+    from uavris_sim.world import WorldParams
+
+    def covered(scenario, overrides):
+        return slot.covers(WorldParams.from_scenario(load_scenario(scenario, overrides)))
+
+    assert covered("paper-default", None)
+    assert covered("paper-default", {"access__multiple_access": "oma"})
+    assert covered("paper-default", {"ris__mode": "random"})
+    assert not covered("paper-default", {"ris__mode": "aligned"})
+    assert not covered("paper-default", {"observation__feedback": True})
+    assert not covered("paper-default", {"access__power_action": "split"})
+    assert not covered("three-clusters", None)
+
+
+@pytest.mark.parametrize("variant", ["noma-radiomap"] + [
+    pytest.param(v, marks=pytest.mark.slow)
+    for v in ("oma", "3gpp", "uav-ris-scatter", "no-ris", "ris-random", "toward-user")])
+@pytest.mark.parametrize("prepare", [False, True])
+def test_rows_on_threads_give_the_same_numbers(variant, prepare, monkeypatch):
+    """The slot's rows split over threads (kernels.parallel) give the one-thread numbers bit
+    for bit: odd chunk sizes, the radio-map lookups at B = 300, a per-row move table."""
+    from uavris_sim.kernels import parallel
+
+    scenario, overrides = (("paper-default", {"uav__move_action": "toward_user"})
+                           if variant == "toward-user" else VARIANTS[variant])
+    runs = {}
+    for threads in (1, 3):
+        with monkeypatch.context() as m:
+            m.setattr(parallel, "MIN_ROWS_PER_THREAD", 8)
+            parallel.set_threads(threads)
+            try:
+                runs[threads] = _run_states("numba", scenario, overrides, 301, 6, prepare)
+                assert parallel.threads_for(301) == threads
+            finally:
+                parallel.set_threads(None)
+    for t, (x, y) in enumerate(zip(runs[1], runs[3])):
+        _assert_identical(x, y, f"{variant} slot {t}")
+
+
+def test_thread_count_from_environment():
+    code = ("from uavris_sim.kernels import parallel; print(parallel.configured_threads())")
+    env = dict(os.environ, UAVRIS_KERNEL_THREADS="3")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "3", out.stderr
+    env["UAVRIS_KERNEL_THREADS"] = "zero"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode != 0 and "UAVRIS_KERNEL_THREADS must be a positive integer" in out.stderr

@@ -7,6 +7,12 @@ the numba kernels (:mod:`.compiled`) compute the same slot (links, LoS, combined
 channel, rates) and are tested against it (``tests/test_kernels_equivalence.py``).
 Within one backend the same seed gives bit-identical episodes.
 
+On numba a slot is three compiled calls where :func:`.slot.covers` the scenario (the
+fused draw, its polar form by numpy's loops, then :func:`.slot_nb.act_kernel`: action,
+walk, links, LoS, rates, energy, reward, observation), else one call per kernel
+(:mod:`.compiled`); both give the same numbers bit for bit. A large batch's rows are
+split over ``UAVRIS_KERNEL_THREADS`` threads (:mod:`.parallel`), also bit for bit.
+
 :func:`use` switches in-process (tests, benchmarks); :func:`warm` compiles (or loads from
 numba's on-disk cache) every kernel, which the Dockerfiles run at build time.
 """

@@ -287,9 +287,11 @@ def apply_power_deltas(power_w, delta, params):
 _ACCEL = {"none": 0, "speed": 1, "vector": 2}
 
 
-def slot_energy(speed_mps, prev_speed_mps, params, velocity_mps, prev_velocity_mps):
-    """``world.reward.slot_energy``, compiled: (propulsion power W, slot energy J)."""
-    c = getattr(params, "_numba_energy_constants", None)  # cached on the (frozen) params
+def energy_constants(params) -> tuple:
+    """The propulsion constants of :func:`.post_nb.energy_kernel` (cached on the frozen
+    params): blade power, tip speed^2, hover induced velocity^2, induced power, zeng,
+    parasite coefficient, slot s, mass / 2, mass, acceleration model."""
+    c = params.__dict__.get("_numba_energy_constants")
     if c is None:
         p = params.propulsion
         c = (float(p.blade_profile_power_w), float(p.tip_speed_mps**2),
@@ -300,6 +302,12 @@ def slot_energy(speed_mps, prev_speed_mps, params, velocity_mps, prev_velocity_m
              float(params.slot_s), float(0.5 * p.mass_kg), float(p.mass_kg),
              _ACCEL[params.scenario.uav.propulsion.acceleration_energy])
         object.__setattr__(params, "_numba_energy_constants", c)
+    return c
+
+
+def slot_energy(speed_mps, prev_speed_mps, params, velocity_mps, prev_velocity_mps):
+    """``world.reward.slot_energy``, compiled: (propulsion power W, slot energy J)."""
+    c = energy_constants(params)
     f = np.ascontiguousarray
     return post_nb.energy_kernel(
         f(speed_mps, dtype=np.float64), f(prev_speed_mps, dtype=np.float64),
@@ -318,11 +326,21 @@ _TERMS = {post_nb.REWARD_PAPER: ("increased", "deficit"),
           post_nb.REWARD_EE: ("energy_efficiency_bits_per_j", "satisfaction_term")}
 
 
+def reward_variant(params) -> int:
+    """The scenario's reward as :func:`.post_nb.reward_kernel`'s variant code."""
+    return _REWARD.get(params.scenario.reward.variant, post_nb.REWARD_EE)
+
+
+def reward_term_names(params) -> tuple[str, str]:
+    """The names of the reward kernel's two terms for this scenario (the reference's)."""
+    return _TERMS[reward_variant(params)]
+
+
 def reward_of(energy_j, prev_energy_j, satisfied, sum_rate_bps, params):
     """``world.reward.reward_of`` (the same reward and terms), compiled; takes the rows'
     sum rate instead of the rates."""
     cfg = params.scenario.reward
-    variant = _REWARD.get(cfg.variant, post_nb.REWARD_EE)
+    variant = reward_variant(params)
     ee_scale = params.num_users * params.rate_min_bps / params.hover_energy_j
     r, t1, t2, n_sat = post_nb.reward_kernel(
         np.ascontiguousarray(energy_j, dtype=np.float64),
@@ -382,3 +400,6 @@ def correlated_shadow(prev_t, innovation, moved_t, decorrelation_m):
                                  np.ascontiguousarray(innovation, dtype=np.float64),
                                  np.ascontiguousarray(moved_t, dtype=np.float64),
                                  float(decorrelation_m))
+
+
+from . import slot  # noqa: E402  (the fused slot uses the tables above)

@@ -176,12 +176,13 @@ class StepPrep:
 
 
 def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
-                 ris_links: bool = True) -> StepPrep:
+                 ris_links: bool = True, walk: bool = True) -> StepPrep:
     """The action-independent part of ``step_world(state, ...)``; advances ``rng`` as the
     step would. ``ris_links``: also draw the RIS->user links (they depend on the users
     only); the step then computes the UAV's links alone (the same numbers; worth it when
     this runs while the agent acts, not when the step calls it: two passes over the links
-    cost more numpy calls than one)."""
+    cost more numpy calls than one). ``walk=False``: leave the users' move to the step
+    (user_xy_m and user_heading_rad None; the compiled slot walks them in its call)."""
     s = params.scenario
     plan = params.plan
     sizes, columns, cols, n_normal, _ = plan.step_draws
@@ -204,6 +205,8 @@ def prepare_step(state: WorldState, params: WorldParams, rng: BatchRng,
         user_xy = np.broadcast_to(params.trace.positions_at(float(t_next[0])),
                                   state.user_xy_m.shape).copy()
         heading = state.user_heading_rad
+    elif not walk:
+        user_xy = heading = None
     elif fast:
         user_xy, heading = kernels.compiled.walk(
             state.user_xy_m, state.user_heading_rad, state.user_speed_mps, params.slot_s,
@@ -235,8 +238,9 @@ def step_world(
     b = state.uav_xy_m.shape[0]
     a = params.actions.validate(actions, b)  # before any draw: a bad action draws nothing
     lay = params.actions
-    if prep is None:
-        prep = prepare_step(state, params, rng, ris_links=False)
+    fused = kernels.is_compiled() and kernels.compiled.slot.covers(params)
+    if prep is None:  # (the compiled slot walks the users in its own call)
+        prep = prepare_step(state, params, rng, ris_links=False, walk=not fused)
     elif prep.state is not state:
         raise ValueError("prep was prepared from another state")
 
@@ -245,6 +249,11 @@ def step_world(
     toward_user = s.uav.mobility == "mobile" and lay.move_action == "toward_user"
     target = (toward_user_target(state.uav_xy_m, state.user_xy_m, a[:, 0], params.move_step_m)
               if toward_user else None)
+    if fused:  # the rest of the slot in one call
+        if toward_user:  # one move per world; else the compass by the move branch
+            return kernels.compiled.slot.step(state, a, params, prep, target - state.uav_xy_m,
+                                              np.arange(b))
+        return kernels.compiled.slot.step(state, a, params, prep)
     if fast:  # steps 1 and 3's distances in one compiled call (the same numbers)
         # the kernel looks moves up in a table: the compass, or one row per world
         move_m, move_index = ((target - state.uav_xy_m, np.arange(b)) if toward_user
