@@ -151,6 +151,17 @@ def test_zenoh_config_has_scouting_off_and_endpoints():
     assert json.loads(cfg.get_json("listen/endpoints")) == []
 
 
+def test_zenoh_shared_memory_on_by_default_and_can_be_turned_off(monkeypatch):
+    assert json.loads(zenoh_config(Settings()).get_json("transport/shared_memory/enabled")) \
+        is True
+    monkeypatch.setenv("UAVRIS_ZENOH_SHM", "0")
+    cfg = zenoh_config(Settings())
+    assert json.loads(cfg.get_json("transport/shared_memory/enabled")) is False
+    monkeypatch.setenv("UAVRIS_ZENOH_SHM", "sometimes")
+    with pytest.raises(ValueError, match="zenoh_shm"):
+        Settings()
+
+
 def test_paths(tmp_path):
     assert episode_path(tmp_path, "r1", 7) == tmp_path / "runs" / "r1" / "episodes" / "000007.mcap"
     assert episode_path("d", "r1", 999_999).name == "999999.mcap"

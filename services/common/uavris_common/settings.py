@@ -73,6 +73,11 @@ class Settings(BaseSettings):
     # (then `uavris run --resume`). A fleet sets it (docs/fleet.md).
     requeue_lost: int = Field(0, ge=0, le=100)
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"] = "INFO"
+    # Zenoh shared memory between processes of one host (transport/shared_memory: payloads
+    # over 3 KiB go through a 16 MiB shared pool instead of the socket). zenoh-python 1.x
+    # has it on by default; UAVRIS_ZENOH_SHM=0 turns it off (docs/performance.md,
+    # Transport, measured both ways). Both ends must have it on to use it.
+    zenoh_shm: bool = True
 
     @field_validator("zenoh_connect", "zenoh_listen", mode="before")
     @classmethod
@@ -106,6 +111,7 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps(list(settings.zenoh_connect)))
     config.insert_json5("listen/endpoints", json.dumps(list(settings.zenoh_listen)))
+    config.insert_json5("transport/shared_memory/enabled", json.dumps(settings.zenoh_shm))
     return config
 
 
