@@ -299,3 +299,29 @@ def test_thread_count_from_environment():
     env["UAVRIS_KERNEL_THREADS"] = "zero"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.returncode != 0 and "UAVRIS_KERNEL_THREADS must be a positive integer" in out.stderr
+
+
+def test_a_forked_child_steps_on_threads_of_its_own():
+    """A child forked after the pool started has none of its threads: it makes its own
+    (else its first chunked step would wait forever)."""
+    code = """
+import os, sys, numpy as np
+from uavris_sim import BatchedSim
+from uavris_sim.kernels import parallel
+parallel.MIN_ROWS_PER_THREAD = 8
+parallel.set_threads(2)
+sim = BatchedSim("paper-default", 64)
+sim.reset(0)
+a = np.zeros((64, len(sim.action_nvec)), dtype=np.int64)
+sim.step(a)
+pid = os.fork()
+if pid == 0:
+    sim.step(a)
+    os._exit(0)
+_, status = os.waitpid(pid, 0)
+print(os.waitstatus_to_exitcode(status))
+"""
+    env = dict(os.environ, UAVRIS_KERNELS="numba")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "0", out.stderr[-2000:]

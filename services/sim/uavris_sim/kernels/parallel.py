@@ -30,6 +30,16 @@ _pool: ThreadPoolExecutor | None = None
 _threads: int | None = None
 
 
+def _forget_pool_in_child() -> None:
+    # a forked child has none of the parent's threads: a new pool on first use
+    global _pool
+    _pool = None
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool_in_child)
+
+
 def configured_threads() -> int:
     """``UAVRIS_KERNEL_THREADS``, or the CPUs available to this process."""
     global _threads

@@ -1,7 +1,9 @@
-"""The compiled slot: ``world.transition.step_world`` after the draw and the walk in one
-call of :func:`.slot_nb.act_kernel`, for the scenarios whose every step the kernels
-cover (:func:`covers`). The numbers are those of the call-by-call compiled path, bit for
-bit (``tests/sim/test_kernels_equivalence.py``); the other scenarios keep that path.
+"""The compiled slot: ``world.transition.step_world`` after the slot's draw in one call of
+:func:`.slot_nb.act_kernel` (with the users' walk, unless ``prepare_step`` walked them
+ahead), for the scenarios whose every step the kernels cover (:func:`covers`). The
+numbers are those of the call-by-call compiled path, bit for bit
+(``tests/sim/test_kernels_equivalence.py``); the other scenarios keep that path. A large
+batch's rows run on threads (:mod:`.parallel`), with the same numbers.
 """
 
 from __future__ import annotations
