@@ -4,7 +4,6 @@ compiled kernels warmed once per session."""
 from __future__ import annotations
 
 import pytest
-
 from uavris_common.bus import InMemoryBus, InMemoryNetwork
 from uavris_common.control import RunController
 

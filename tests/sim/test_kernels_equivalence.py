@@ -294,10 +294,12 @@ def test_rows_on_threads_give_the_same_numbers(variant, prepare, monkeypatch):
 def test_thread_count_from_environment():
     code = ("from uavris_sim.kernels import parallel; print(parallel.configured_threads())")
     env = dict(os.environ, UAVRIS_KERNEL_THREADS="3")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=False)
     assert out.returncode == 0 and out.stdout.strip() == "3", out.stderr
     env["UAVRIS_KERNEL_THREADS"] = "zero"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=False)
     assert out.returncode != 0 and "UAVRIS_KERNEL_THREADS must be a positive integer" in out.stderr
 
 
@@ -323,5 +325,5 @@ print(os.waitstatus_to_exitcode(status))
 """
     env = dict(os.environ, UAVRIS_KERNELS="numba")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                         text=True, timeout=300)
+                         text=True, timeout=300, check=False)
     assert out.returncode == 0 and out.stdout.strip() == "0", out.stderr[-2000:]

@@ -402,4 +402,4 @@ def correlated_shadow(prev_t, innovation, moved_t, decorrelation_m):
                                  float(decorrelation_m))
 
 
-from . import slot  # noqa: E402  (the fused slot uses the tables above)
+from . import slot  # noqa: F401  (kernels.compiled.slot: the one-call slot uses the tables above)

@@ -14,6 +14,7 @@ use; 1 turns it off).
 from __future__ import annotations
 
 import inspect
+import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
 
@@ -136,13 +137,13 @@ def run_in_chunks(kernel, args, roles_, rows: int, threads: int) -> None:
     at once. Inputs with the batch innermost are copied per chunk (contiguous), and so
     are outputs with the batch innermost (written back after)."""
     global _pool
-    if _pool is None or _pool._max_workers < threads:  # noqa: SLF001 (the pool's size)
+    if _pool is None or _pool._max_workers < threads:  # the pool's size
         if _pool is not None:
             _pool.shutdown(wait=True)
         _pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="uavris-kernel")
     edges = [rows * i // threads for i in range(threads + 1)]
     temps: list = []
-    chunks = [_chunk_args(args, roles_, lo, hi, temps) for lo, hi in zip(edges, edges[1:])]
+    chunks = [_chunk_args(args, roles_, lo, hi, temps) for lo, hi in itertools.pairwise(edges)]
     futures = [_pool.submit(kernel, *c) for c in chunks[1:]]
     kernel(*chunks[0])  # this thread takes the first chunk
     for f in futures:

@@ -31,7 +31,7 @@ I_NAMES = ("mobile", "controlled", "power_deltas", "power_levels", "ends_can_mee
            "has_ris", "full_H", "is_noma", "fixed_order", "zeng", "accel", "reward_variant",
            "obs_phases")
 F = {name: i for i, name in enumerate(F_NAMES)}
-I = {name: i for i, name in enumerate(I_NAMES)}  # noqa: E741
+I = {name: i for i, name in enumerate(I_NAMES)}
 
 # the per-row scalars of act_kernel's o_rows, in this order
 ROW_NAMES = ("speed_mps", "propulsion_power_w", "energy_j", "sum_rate_bps", "tx_power_w",
