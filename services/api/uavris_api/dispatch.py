@@ -69,6 +69,7 @@ class Dispatcher:
         self._wake = asyncio.Event()
         self._loop = asyncio.get_running_loop()
         self._task: asyncio.Task | None = None
+        self._closing = False
         self._pass_done = asyncio.Condition()
         self._passes = 0
         self._in_pass = False
@@ -88,11 +89,11 @@ class Dispatcher:
 
     async def close(self) -> None:
         if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
+            self._closing = True
+            # cancel until it ends: a cancellation can still be lost in a library await
+            while not self._task.done():
+                self._task.cancel()
+                await asyncio.wait({self._task}, timeout=0.5)
             self._task = None
 
     def wake(self) -> None:
@@ -134,15 +135,20 @@ class Dispatcher:
             target = self._passes + (2 if self._in_pass else 1)
             self._wake.set()
             try:
-                await asyncio.wait_for(
-                    self._pass_done.wait_for(lambda: self._passes >= target), timeout_s)
+                async with asyncio.timeout(timeout_s):  # (not wait_for: see _main)
+                    await self._pass_done.wait_for(lambda: self._passes >= target)
             except TimeoutError:
                 pass
 
     async def _main(self) -> None:
-        while True:
+        while not self._closing:
+            # asyncio.timeout, not wait_for: Python 3.11's wait_for can swallow a
+            # cancellation that arrives as the event is set (gh-86296), and the task then
+            # looped on through the gateway's shutdown (a rare hang, tests/api/
+            # test_dispatch_close.py)
             try:
-                await asyncio.wait_for(self._wake.wait(), self.interval_s)
+                async with asyncio.timeout(self.interval_s):
+                    await self._wake.wait()
             except TimeoutError:
                 pass
             self._wake.clear()

@@ -50,7 +50,10 @@ class ClientQueue:
         """Everything queued now; waits up to ``timeout`` s when empty ([] on timeout)."""
         if not self._items and not self.closed:
             try:
-                await asyncio.wait_for(self._ready.wait(), timeout)
+                # asyncio.timeout, not wait_for: Python 3.11's wait_for can swallow a
+                # cancellation (a client gone) that arrives as the event is set
+                async with asyncio.timeout(timeout):
+                    await self._ready.wait()
             except TimeoutError:
                 return []
         items = list(self._items)
