@@ -104,15 +104,22 @@ def _map_tables(p: LinkPlan):
     return tabs
 
 
-def _given_los(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, b: int):
-    """(n, B) LoS of the group from the radio-map accelerators (compiled lookups), or None
-    when the kernel's every-pair test is used (small batches, as in the reference)."""
-    if p.los_model != "radiomap" or p.buildings is None:
-        return None
-    if b * t.n * p.buildings.num_buildings <= links._MAP_MIN_PAIRS:
-        return None
-    if p.los_maps() is None:
-        return None
+def los_mode(p: LinkPlan, t: _Tables, b: int) -> int:
+    """How :func:`.links_nb.rows_kernel` gets the LoS of a link group over B rows: the
+    radio-map accelerators' lookups above the reference's map threshold
+    (``LOS_GIVEN``), the every-pair test below it (``LOS_PAIRS``), the 3GPP draw, or
+    open sky."""
+    if p.los_model == "radiomap":
+        if (p.buildings is not None
+                and b * t.n * p.buildings.num_buildings > links._MAP_MIN_PAIRS
+                and p.los_maps() is not None):
+            return links_nb.LOS_GIVEN
+        return links_nb.LOS_PAIRS
+    return links_nb.LOS_3GPP if p.los_model == "3gpp" else links_nb.LOS_OPEN
+
+
+def _given_los(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t):
+    """(n, B) LoS of the group from the radio-map accelerators (compiled lookups)."""
     return links_nb.los_maps_kernel(
         t.kind, t.user_of, t.z_start, t.z_end, uav_xy_t, user_xy_t, t.ris_x, t.ris_y,
         float(p.ris_position_m[2]), *_map_tables(p), t.lo32, t.hi32, t.lo64, t.hi64, t.margin,
@@ -125,15 +132,8 @@ def _rows(p: LinkPlan, t: _Tables, uav_xy_t, user_xy_t, shadow_t, los_uniform_t)
         uav_xy_t = np.zeros((2, b))
     uav_xy_t = np.ascontiguousarray(uav_xy_t, dtype=np.float64)
     user_xy_t = np.ascontiguousarray(user_xy_t, dtype=np.float64)
-    given = _given_los(p, t, uav_xy_t, user_xy_t, b)
-    if given is not None:
-        mode = links_nb.LOS_GIVEN
-    elif p.los_model == "radiomap":
-        mode = links_nb.LOS_PAIRS
-    elif p.los_model == "3gpp":
-        mode = links_nb.LOS_3GPP
-    else:
-        mode = links_nb.LOS_OPEN
+    mode = los_mode(p, t, b)
+    given = _given_los(p, t, uav_xy_t, user_xy_t) if mode == links_nb.LOS_GIVEN else None
     pl_a, pl_b, pl_an, pl_bn = t.pl
     return links_nb.rows_kernel(
         t.kind, t.user_of, t.z_start, t.z_end, pl_a, pl_b, pl_an, pl_bn, t.w_los, t.w_nlos,

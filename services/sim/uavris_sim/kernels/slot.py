@@ -10,17 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..physics import links
 from ..physics.rng import uniform_from_words
 from ..world.state import SlotOutcome, WorldState
 from . import compiled, links_nb, parallel, slot_nb
 
-_E_I = np.zeros((0, 0), dtype=np.int64)
-_E_I1 = np.zeros(0, dtype=np.int64)
-_E_F = np.zeros((0, 0))
-_E_F32 = np.zeros((0, 0), dtype=np.float32)
-_E_B = np.zeros((0, 0), dtype=np.bool_)
-_E_C3 = np.zeros((0, 0, 0), dtype=np.complex64)
+_E_F, _E_F32, _E_B, _E_C3 = (compiled._EMPTY_F, compiled._EMPTY_F32, compiled._EMPTY_B,
+                              compiled._EMPTY_C3)
+_E_I1 = compiled._EMPTY_I1
 # stand-ins for the radio maps' arrays (same dtypes) where no map is used
 _E_U8_2 = np.zeros((1, 1), dtype=np.uint8)
 _E_U8 = np.zeros(1, dtype=np.uint8)
@@ -84,8 +80,7 @@ class _Consts:
                  ee_scale=p.num_users * p.rate_min_bps / p.hover_energy_j, uu_bins=0.0,
                  uu_run_scale=0.0, altitude_m=p.altitude_m,
                  turn_std_rad=s.users.turn_std_rad)
-        mobile = s.uav.mobility == "mobile"
-        i = dict(mobile=mobile, controlled=s.ris.mode == "controlled",
+        i = dict(mobile=s.uav.mobility == "mobile", controlled=s.ris.mode == "controlled",
                  power_deltas=s.access.power_allocation == "agent",
                  power_levels=s.access.power_levels, ends_can_meet=lp.ends_can_meet,
                  has_shadow=lp.shadow_std_db is not None, front_axis=t.front[0],
@@ -96,8 +91,7 @@ class _Consts:
                  obs_phases=params.observations.num_phases > 0)
         self.fc = np.array([f[n] for n in slot_nb.F_NAMES], dtype=np.float64)
         self.ic = np.array([int(i[n]) for n in slot_nb.I_NAMES], dtype=np.int64)
-        self.maps_loaded = False
-        self.maps = _NO_MAPS
+        self.maps = None  # the radio maps' arguments, built on first use
         self.phi = (params.plan.phi if params.plan.phi is not None
                     else np.zeros(1, dtype=np.complex64))
         self.wrap = (params.plan.phase_wrap if s.ris.mode == "controlled" else _E_I1)
@@ -110,8 +104,6 @@ class _Consts:
         self.walk_cols = cols.get("walk")
         self.los_cols = cols.get("los")
         self.random_phases = s.ris.mode == "random"
-        self.mobile = mobile
-        self.power_deltas = bool(i["power_deltas"])
         self.need_moved = bool(lp.shadow_std_db is not None
                                and s.channel.shadowing_decorrelation_m > 0)
         self.phase_start = params.actions.phase_slice.start or 0
@@ -138,18 +130,18 @@ class _Consts:
         key = (b, with_ru)
         mode = self.modes.get(key)
         if mode is None:
-            t = compiled._tables(lp, "all" if with_ru else "uav")
-            mode = self.modes[key] = _los_mode(lp, t, b, self)
+            m = compiled.los_mode(lp, compiled._tables(lp, "all" if with_ru else "uav"), b)
+            mode = self.modes[key] = (m, self.radio_maps(lp) if m == links_nb.LOS_GIVEN
+                                      else _NO_MAPS)
         return mode
 
     def radio_maps(self, lp):
         """The radio-map accelerators' arrays (built on first use: large batches only)."""
-        if not self.maps_loaded:
+        if self.maps is None:
             kappa, building, geom, bins, run_scale, *fixed = compiled._map_tables(lp)
             self.maps = (kappa, building, geom, *fixed)
             self.fc[slot_nb.F["uu_bins"]] = bins
             self.fc[slot_nb.F["uu_run_scale"]] = run_scale
-            self.maps_loaded = True
         return self.maps
 
 
@@ -159,16 +151,6 @@ def _consts(params) -> _Consts:
         c = _Consts(params)
         object.__setattr__(params, "_numba_slot_consts", c)
     return c
-
-
-def _los_mode(lp, t, b: int, c: _Consts):
-    if lp.los_model == "radiomap" and lp.buildings is not None and lp.buildings.num_buildings:
-        if b * t.n * lp.buildings.num_buildings > links._MAP_MIN_PAIRS and lp.los_maps():
-            return links_nb.LOS_GIVEN, c.radio_maps(lp)
-        return links_nb.LOS_PAIRS, c.maps
-    if lp.los_model == "3gpp":
-        return links_nb.LOS_3GPP, c.maps
-    return links_nb.LOS_OPEN, c.maps
 
 
 def step(state: WorldState, a: np.ndarray, params, prep, move_m=None, move_index=None):
@@ -210,7 +192,7 @@ def step(state: WorldState, a: np.ndarray, params, prep, move_m=None, move_index
     satisfied, target = e((b, k), dtype=np.bool_), e(b, dtype=np.int64)
     obs = e((b, c.obs_dim), dtype=np.float32)
     args = (
-        c.fc, c.ic, los_mode, c.need_moved, c.need_moved, with_ru,
+        c.fc, c.ic, los_mode, c.need_moved, with_ru,
         state.uav_xy_m, state.uav_speed_mps, state.uav_velocity_mps, state.prev_energy_j,
         prep.random_phase_index if c.random_phases else state.phase_index, state.power_w,
         state.clusters, state.fixed_strong,

@@ -47,7 +47,7 @@ _F_SLOT, _F_STEP, _F_DCORR, _F_RX, _F_RY, _F_RZ, _F_MARGIN, _F_D1, _F_P1 = range
 
 
 @njit(**_JIT)
-def act_kernel(fc, ic, los_mode, need_moved, correlated, with_ris_user,
+def act_kernel(fc, ic, los_mode, need_moved, with_ris_user,
                # the state and the action
                uav_xy, uav_speed, uav_velocity, prev_energy, phase_index, power_w, clusters,
                fixed_strong, shadow_prev_t, move_m, move_index, phase_wrap, action,
@@ -92,7 +92,7 @@ def act_kernel(fc, ic, los_mode, need_moved, correlated, with_ris_user,
     if ic[_I_PDELTA] != 0:
         power_delta = action[:, power_start:power_start + k] - 1
         power_w = post_nb.power_deltas_kernel(power_w, power_delta, fc[_F_STEP], ic[_I_LEVELS])
-    if correlated:
+    if need_moved:  # correlated shadowing: one AR(1) step over the metres moved
         shadow_t = post_nb.shadow_kernel(shadow_prev_t, innovation_t, moved_t, fc[_F_DCORR])
     else:
         shadow_t = innovation_t  # i.i.d. (or no) shadowing: the fresh draw itself
