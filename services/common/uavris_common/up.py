@@ -88,6 +88,9 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+API_TIMEOUT_S = 60.0  # from the nodes up to the gateway listening
+
+
 def _wait_for_nodes(controller: Any, supervisor: Supervisor, sims: int = 1) -> None:
     deadline = time.monotonic() + NODES_TIMEOUT_S
     while True:
@@ -152,9 +155,10 @@ def main(argv: list[str]) -> int:
                                      node_env(env, kind), logs / f"{kind}.log"))
         else:  # one data dir for all: the gateway reads it, nothing is shipped
             add_pairs(supervisor, env, logs, "local", args.workers, ship=False)
+        api_child = None
         if with_api:
-            supervisor.add(Child("api", [*cli, "api", "--exit-with-parent"], env,
-                                 logs / "api.log"))
+            api_child = supervisor.add(Child("api", [*cli, "api", "--exit-with-parent"], env,
+                                             logs / "api.log"))
         if args.foxglove:
             supervisor.add(Child("foxglove", [*cli, "foxglove", "--exit-with-parent"], env,
                                  logs / "foxglove.log"))
@@ -164,6 +168,10 @@ def main(argv: list[str]) -> int:
                                 zenoh_listen=[]), retry_s=10.0)
         controller = RunController(bus, telemetry=False)  # the bar reads Status only
         _wait_for_nodes(controller, supervisor, args.workers)
+        if api_child is not None:
+            # the address printed below must answer: on a loaded machine uvicorn can still
+            # be importing when the nodes are up (a test's POST once got "refused")
+            wait_port(settings.api_host, settings.api_port, api_child, API_TIMEOUT_S)
         names = ", ".join(f"{c.name} (pid {c.proc.pid})" for c in supervisor.children)
         _say(f"twin up: {names}; logs in {logs}")
         if with_api:
