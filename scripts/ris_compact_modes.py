@@ -40,8 +40,12 @@ def _stats(values) -> dict:
 
 
 def run(seeds: int, envs: int, episodes: int) -> dict:
+    from uavris_agent.freshness import stamp
+
     out: dict = {"seeds": [s * SEED_STRIDE for s in range(seeds)], "envs": envs,
-                 "episodes": episodes, "policies": {}, "channel_gain": {}}
+                 "episodes": episodes, "policies": {}, "channel_gain": {},
+                 # which physics made it (docs/results is checked for staleness)
+                 **stamp()}
     with tempfile.TemporaryDirectory() as work:
         for algo in POLICIES:
             per_case = {}

@@ -32,3 +32,58 @@ def test_committed_checkpoint_reproduces_its_evaluation(scenario, tmp_path):
     fast = evaluate(ckpt, committed["episodes"], committed["seed"]).config
     for key in ("mean_return", "mean_energy_j", "satisfied_fraction"):
         assert abs(fast[key] - committed[key]) <= committed[key + "_ci95"], key
+
+
+@pytest.mark.slow  # plays 4 x 16 episodes of four policies per scenario
+@pytest.mark.parametrize("scenario", ["paper-default", "ris-compact"])
+def test_committed_protocol_rows_reproduce(scenario):
+    """docs/results/learning/SCENARIO/protocol.json (``uavris compare --protocol-only``):
+    the committed checkpoints, SB3's ppo.zip included, and the best constant give their
+    rows again on the evaluation seed, in the environment the table names."""
+    from uavris_agent.actors import ConstantActor, load_learner
+    from uavris_agent.episodes import play
+
+    result = json.loads((ROOT / "learning" / scenario / "protocol.json").read_text())
+    s = result["settings"]
+    ev = (s["eval_seed"], s["eval_rounds"], s["num_envs"])
+    envs = {e["environment_hash"]: e for e in result["environments"]}
+    for label in ("ddqn-tuned-seed0", "ppo-seed0"):
+        env, actor, _ = load_learner(ROOT / "checkpoints" / scenario / label, s["num_envs"])
+        entry = envs[env.stable_hash()]  # the environment is still the one in the table
+        row = entry["rows"][label]
+        got = play(env, actor, *ev)[0]
+        assert got.episodes == row["episodes"]
+        # made with the compiled kernels: another CPU may differ in the last bits of a
+        # channel and a greedy policy then act otherwise somewhere, so within the interval
+        assert abs(got.returns.mean() - row["mean_return"]) <= row["mean_return_ci95"], label
+        best = entry["rows"]["best constant"]
+        blind = play(env, ConstantActor(entry["best_constant"]["action"], s["num_envs"]), *ev)[0]
+        assert abs(blind.returns.mean() - best["mean_return"]) <= best["mean_return_ci95"]
+
+
+def test_uavris_eval_reads_a_committed_sb3_run(tmp_path):
+    """SB3's ppo.zip with the config.json beside it (its environment) evaluates like any
+    other run, and gives the committed evaluation again."""
+    from uavris_agent.cli import eval_main
+
+    committed = json.loads((ROOT / "learning" / "paper-default" / "eval" / "ppo-seed0"
+                            / "eval.json").read_text())
+    run = ROOT / "checkpoints" / "paper-default" / "ppo-seed0"
+    assert eval_main(["--checkpoint", str(run), "--episodes", str(committed["episodes"]),
+                      "--seed", str(committed["seed"]), "--no-progress",
+                      "--out", str(tmp_path / "ev")]) == 0
+    got = json.loads((tmp_path / "ev" / "eval.json").read_text())
+    assert got["algo"] == "ppo" and got["trained_episodes"] == 300
+    assert got["scenario_hash"] == committed["scenario_hash"]
+    assert abs(got["mean_return"] - committed["mean_return"]) <= committed["mean_return_ci95"]
+
+
+def test_uavris_eval_refuses_a_ppo_zip_without_its_environment(tmp_path, capsys):
+    import shutil
+
+    from uavris_agent.cli import eval_main
+
+    shutil.copyfile(ROOT / "checkpoints" / "paper-default" / "ppo-seed0" / "ppo.zip",
+                    tmp_path / "ppo.zip")
+    assert eval_main(["--checkpoint", str(tmp_path), "--episodes", "1", "--seed", "1"]) == 2
+    assert "no readable config.json" in capsys.readouterr().err

@@ -93,6 +93,7 @@ def test_causal_ceiling_is_deterministic_and_refuses_a_non_aligned_ris():
         CeilingPolicy("causal", sim, sim.spec())
 
 
+@pytest.mark.slow  # the whole compare CLI, three times, with the protocol
 def test_compare_trains_resumes_and_writes_the_table(tmp_path, capsys):
     out = tmp_path / "cmp"
     base = ["--scenario", "small", "--seeds", "0", "--eval-rounds", "2", "--num-envs", "2",
@@ -100,6 +101,13 @@ def test_compare_trains_resumes_and_writes_the_table(tmp_path, capsys):
     assert compare_main(base + ["--algos", "ddqn-tuned,static,weakest,causal", "--rounds", "2"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["policies"]) == {"ddqn-tuned", "static", "weakest", "causal"}
+    # the comparison protocol ran on the learner, in its own action space
+    protocol = json.loads((out / "protocol.json").read_text())
+    (env,) = protocol["environments"]
+    assert env["action_branch_names"][0] == "move_to_user"
+    assert {"best constant", "weakest", "greedy", "planner", "ddqn-tuned-seed0"} <= set(env["rows"])
+    assert "uses the state" in (out / "table.md").read_text()
+    assert "| ddqn-tuned-seed0 |" in capsys.readouterr().out
     assert summary["policies"]["causal"]["gap_closed_static_to_causal"] == pytest.approx(1.0)
     # the summary rebuilt from the evaluations alone is the same (nothing re-run)
     (out / "summary.json").unlink()

@@ -37,3 +37,27 @@ def test_sb3_policy_maps_joint_actions_to_branches():
 
     a = SB3Policy(Model(), [2, 4]).act(np.zeros((2, 3)))
     assert a.tolist() == [[0, 0], [1, 3]]
+
+
+def test_train_ppo_writes_a_learning_curve_and_continues_it(tmp_path):
+    """One metrics row per round, as ``uavris train`` writes (the curve of Fig. 6 for
+    PPO); a resumed run appends its rounds, numbered on."""
+    from uavris_agent.learner import METRIC_COLUMNS
+    from uavris_agent.run_files import read_metrics
+    from uavris_agent.sb3_adapter import train_ppo
+
+    opts = {"n_steps": 20, "batch_size": 20, "n_epochs": 1, "net_arch": [8]}
+    train_ppo("small", 2, 0, tmp_path, num_envs=2, options=opts)
+    rows = read_metrics(tmp_path / "metrics.csv")
+    assert [r["episode"] for r in rows] == [0, 1]
+    assert list(rows[0]) == list(METRIC_COLUMNS)
+    assert rows[1]["env_steps"] == 2 * 20 * 2  # two rounds of 20 slots x 2 rows
+    for r in rows:
+        assert 0.0 <= r["satisfied_fraction"] <= 1.0 and r["energy_j"] > 0
+    train_ppo("small", 3, 0, tmp_path, num_envs=2, options=opts, resume=True)
+    rows = read_metrics(tmp_path / "metrics.csv")
+    assert [r["episode"] for r in rows] == [0, 1, 2]
+    before = (tmp_path / "ppo.zip").read_bytes()
+    train_ppo("small", 3, 0, tmp_path, num_envs=2, options=opts, resume=True)  # done already
+    assert (tmp_path / "ppo.zip").read_bytes() == before
+    assert len(read_metrics(tmp_path / "metrics.csv")) == 3

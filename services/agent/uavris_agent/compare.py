@@ -17,11 +17,20 @@ The headline experiment of issue #13. For one scenario it
 4. writes ``OUT/table.csv`` (one row per policy and seed), ``OUT/summary.json`` (per
    policy: mean and 95 % interval), ``OUT/table.md``, ``OUT/learning_curves.png`` (return
    and satisfied fraction against environment episodes, Fig. 6 redrawn) and
-   ``OUT/trajectories.png`` (where the UAV flies, for a learned policy and the heuristic).
+   ``OUT/trajectories.png`` (where the UAV flies, for a learned policy and the heuristic);
+5. runs the comparison protocol (``protocol.py``) on every learner's copy: the best
+   constant action, the heuristics and a planner in *that learner's own* action space,
+   paired differences over the same evaluation episodes, and the state ablation;
+   ``OUT/protocol.json`` and ``OUT/protocol.md``. That table is the one a claim about a
+   learner rests on; ``--protocol-only`` runs it alone on committed copies.
 
-Intervals: for a learner, over its training seeds (each seed's value is its evaluation
-mean); for a reference or ceiling, over the evaluation rounds (they have no training
-seed). A round is ``--num-envs`` parallel environment episodes.
+The references of steps 3-4 (``static``, ``weakest``, ``greedy``, ``causal``,
+``oracle``) keep the scenario's own action space (compass moves, delta powers), not a
+learner's, so they are not like for like with ``ddqn-tuned`` or PPO. Intervals there: for
+a learner, over its training seeds (each seed's value is its evaluation mean); for a
+reference or ceiling, over the evaluation rounds. A round is ``--num-envs`` parallel
+environment episodes. Training seeds whose environment streams overlap are refused
+(``check_training_seeds``): the default seeds are 0, 1000, 2000.
 """
 
 from __future__ import annotations
@@ -35,14 +44,20 @@ from typing import Any
 
 import numpy as np
 
+from . import episodes
+from .episodes import check_disjoint_streams
+from .freshness import stamp
+from .protocol import ProtocolSettings, judge, protocol_markdown
 from .stats import mean_ci
 
-__all__ = ["compare", "main", "REFERENCES", "slim_checkpoint", "summarise_existing"]
+__all__ = ["REFERENCES", "compare", "main", "slim_checkpoint", "summarise_existing"]
 
 REFERENCES = ("static", "weakest", "greedy", "random")
 PPO = "ppo"
 LEARNED = ("ddqn", "dqn", "qlearning", "ddqn-tuned", PPO)
 HEADLINE = ("mean_return", "mean_energy_j", "satisfied_fraction")
+# spaced so that no two runs share an environment stream at up to 1,000 rows
+DEFAULT_SEEDS = (0, 1000, 2000)
 DEFAULT_ALGOS = ("ddqn", "ddqn-tuned", PPO, "static", "weakest", "greedy", "causal", "oracle")
 
 
@@ -129,7 +144,7 @@ def _rollout_eval(policy_factory, scenario, algo: str, rounds: int, eval_seed: i
 
 def _write_eval(dest: Path, result: dict[str, Any]) -> dict[str, Any]:
     dest.mkdir(parents=True, exist_ok=True)
-    body = {k: v for k, v in result.items() if k != "metrics"}
+    body = {k: v for k, v in result.items() if k != "metrics"} | stamp()
     (dest / "eval.json").write_text(json.dumps(body, indent=2) + "\n")
     return body
 
@@ -137,16 +152,21 @@ def _write_eval(dest: Path, result: dict[str, Any]) -> dict[str, Any]:
 # -- the experiment -----------------------------------------------------------------------
 
 
-def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 100,
+def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=DEFAULT_SEEDS, rounds: int = 100,
             eval_rounds: int = 4, eval_seed: int = 12345, out: str | Path = "out/compare",
             num_envs: int = 16, overrides: dict[str, Any] | None = None,
             options: dict[str, dict[str, Any]] | None = None, ceiling_samples: int = 4,
             progress: bool = True, plots: bool = True,
-            checkpoints: str | Path | None = None) -> dict[str, Any]:
+            checkpoints: str | Path | None = None,
+            protocol: ProtocolSettings | bool | None = None) -> dict[str, Any]:
     """Run (or continue) the comparison; returns the summary (also in OUT/summary.json).
 
     ``checkpoints``: where the slim copies go (default OUT/checkpoints); a run whose
-    directory under OUT/runs is missing continues from its copy there."""
+    directory under OUT/runs is missing continues from its copy there. ``protocol``:
+    the settings of the comparison protocol run at the end (``protocol.judge``: best
+    constant, heuristics and planner in each learner's own action space, paired
+    differences, state ablation; OUT/protocol.json and .md); None: its defaults with
+    this call's evaluation seed, rounds and batch; False: no protocol."""
     from uavris_common.algorithms import ALGORITHMS
 
     from .ceilings import CEILINGS, CeilingPolicy
@@ -161,6 +181,10 @@ def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 1
         raise ValueError(f"unknown algo(s) {', '.join(bad)}; allowed: {', '.join(sorted(allowed))}")
     if eval_seed in seeds:
         raise ValueError(f"eval_seed {eval_seed} is a training seed; evaluation must be held out")
+    settings = protocol if isinstance(protocol, ProtocolSettings) else ProtocolSettings(eval_seed=eval_seed, eval_rounds=eval_rounds,
+                                            num_envs=num_envs)
+    if any(a in LEARNED for a in algos):
+        check_training_seeds(seeds, num_envs, eval_seed, settings.selection_seed)
     rows: list[dict[str, Any]] = []
     for algo in algos:
         if algo in LEARNED:
@@ -192,7 +216,51 @@ def compare(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 1
     if plots:
         _plot_curves(out, [a for a in algos if a in LEARNED], seeds, summary)
         _plot_trajectories(out, scenario, algos, seeds, eval_seed, overrides)
+    learners = [a for a in algos if a in LEARNED]
+    if learners and protocol is not False:
+        result = run_protocol(scenario, learners, seeds, ckpt_root, settings, out, progress)
+        # the table a claim rests on goes with the others
+        with (out / "table.md").open("a") as f:
+            f.write("\n## The comparison protocol\n\n" + protocol_markdown(result) + "\n")
     return summary
+
+
+def check_training_seeds(seeds, num_envs: int, eval_seed: int, selection_seed: int) -> None:
+    """ValueError when two training seeds, or a training seed and the evaluation or
+    selection seed, share environment streams (``episodes.check_disjoint_streams``)."""
+    named = {f"training seed {s}": int(s) for s in seeds}
+    named["evaluation seed"] = int(eval_seed)
+    named["selection seed"] = int(selection_seed)
+    if len(named) != len(seeds) + 2:
+        raise ValueError(f"training seeds must be distinct, got {list(seeds)}")
+    check_disjoint_streams(named, num_envs)
+
+
+def shared_streams(seeds, num_envs: int) -> list[str]:
+    """Which pairs of training seeds share environment streams, in words (for a note on
+    runs trained before the check existed)."""
+    return [f"training seeds {a} and {b} share {n} of {num_envs} streams"
+            for a, b, n in episodes.shared_streams({s: int(s) for s in seeds}, num_envs)]
+
+
+def run_protocol(scenario: str, learners, seeds, ckpt_root: Path, settings: ProtocolSettings,
+                 out: Path, progress: bool = True) -> dict[str, Any]:
+    """The protocol over every learner run copy ``CHECKPOINTS/ALGO-seedN`` that exists
+    (each seed its own row); OUT/protocol.json, OUT/protocol.md."""
+    run_dirs = {}
+    for algo in learners:
+        for seed in seeds:
+            d = Path(ckpt_root) / f"{algo}-seed{seed}"
+            if (d / "checkpoint.pt").is_file() or (d / "ppo.zip").is_file():
+                run_dirs[f"{algo}-seed{seed}"] = d
+    if not run_dirs:
+        raise ValueError(f"no learner runs under {ckpt_root} for {', '.join(learners)} and "
+                         f"seeds {', '.join(map(str, seeds))}")
+    notes = shared_streams(seeds, settings.num_envs)
+    if notes:
+        notes = ["; ".join(notes) + ": those seeds are not independent replicates (trained "
+                 "before compare refused it), so their rows are shown apart and never pooled"]
+    return judge(scenario, run_dirs, settings, out=out, progress=progress, notes=notes)
 
 
 def summarise_existing(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), rounds: int = 100,
@@ -230,7 +298,11 @@ def summarise_existing(scenario: str, algos=DEFAULT_ALGOS, seeds=(0, 1, 2), roun
     _write_table(out, rows)
     summary = _summarise(rows, scenario, rounds, num_envs, eval_rounds, eval_seed, seeds)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out / "table.md").write_text(_markdown(summary) + "\n")
+    text = _markdown(summary) + "\n"
+    if (out / "protocol.json").is_file():  # the protocol's table, as compare appends it
+        text += ("\n## The comparison protocol\n\n"
+                 + protocol_markdown(json.loads((out / "protocol.json").read_text())) + "\n")
+    (out / "table.md").write_text(text)
     if plots:
         present = list(dict.fromkeys(r["policy"] for r in rows))
         _plot_curves(out, [a for a in present if a in LEARNED], seeds, summary)
@@ -244,10 +316,10 @@ def _learner_row(algo, name, scenario, seed, rounds, eval_rounds, eval_seed, out
     if algo == PPO:
         from uavris_common.algorithms import algo_scenario_overrides
 
-        from .sb3_adapter import SB3Policy, train_ppo
-
         # the same environment as ddqn-tuned (closed-form RIS): a like-for-like reference
         from uavris_common.config import load_scenario
+
+        from .sb3_adapter import SB3Policy, train_ppo
 
         base = load_scenario(scenario, overrides or None)
         env_overrides = {**overrides,
@@ -255,8 +327,12 @@ def _learner_row(algo, name, scenario, seed, rounds, eval_rounds, eval_seed, out
         _adopt_slim(run_dir, slim_dir, ("ppo.zip",))
         model = train_ppo(scenario, rounds, seed, run_dir, num_envs=num_envs,
                           overrides=env_overrides, options=options, resume=True)
+        write_ppo_config(run_dir, scenario, env_overrides, seed, rounds, num_envs, options)
         slim_dir.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(run_dir / "ppo.zip", slim_dir / "ppo.zip")  # SB3's file: no replay
+        shutil.copyfile(run_dir / "config.json", slim_dir / "config.json")
+        if (run_dir / "metrics.csv").is_file():  # the per-round curve (runs since #22)
+            shutil.copyfile(run_dir / "metrics.csv", slim_dir / "metrics.csv")
         res = _rollout_eval(lambda sim, spec: SB3Policy(model, spec["action_nvec"]),
                             scenario, "static", eval_rounds, eval_seed, num_envs, env_overrides)
         res["algo"] = PPO
@@ -276,15 +352,35 @@ def _learner_row(algo, name, scenario, seed, rounds, eval_rounds, eval_seed, out
             "train_env_episodes": rounds * num_envs, "eval_rounds": eval_rounds, "rounds": []}
 
 
+def write_ppo_config(run_dir: Path, scenario, env_overrides: dict, seed: int, rounds: int,
+                     num_envs: int, options: dict | None) -> Path:
+    """config.json beside an SB3 ``ppo.zip``: the environment it was trained in, so that
+    ``uavris eval --checkpoint DIR`` and the protocol can play it."""
+    from uavris_common.config import load_scenario
+
+    from .actors import PPO_CONFIG_KIND
+    from .sb3_adapter import PPO_DEFAULTS
+
+    sc = load_scenario(scenario, env_overrides or None)
+    body = {"algo": "ppo", "kind": PPO_CONFIG_KIND, "seed": int(seed), "episodes": int(rounds),
+            "num_envs": int(num_envs), "options": {**PPO_DEFAULTS, **(options or {})},
+            "overrides": dict(env_overrides), "scenario_name": sc.name,
+            "scenario_hash": sc.stable_hash(), "scenario": sc.model_dump(mode="json"),
+            **stamp()}
+    path = Path(run_dir) / "config.json"
+    path.write_text(json.dumps(body, indent=2) + "\n")
+    return path
+
+
 def _write_table(out: Path, rows: list[dict[str, Any]]) -> None:
     out.mkdir(parents=True, exist_ok=True)
     cols = ["policy", "seed", *HEADLINE, *(k + "_ci95" for k in HEADLINE),
-            "train_env_episodes", "eval_rounds"]
+            "train_env_episodes", "eval_rounds", "physics_version"]
     tmp = out / "table.csv.tmp"
     with tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
-        w.writerows(rows)
+        w.writerows(row | stamp() for row in rows)
     tmp.replace(out / "table.csv")
 
 
@@ -313,7 +409,8 @@ def _summarise(rows, scenario, rounds, num_envs, eval_rounds, eval_seed, seeds) 
                 (entry["mean_return"] - ref["mean_return"]) / gap if gap else None)
     return {"scenario": scenario, "train_rounds": rounds, "num_envs": num_envs,
             "train_env_episodes": rounds * num_envs, "training_seeds": list(seeds),
-            "eval_rounds": eval_rounds, "eval_seed": eval_seed, "policies": policies}
+            "eval_rounds": eval_rounds, "eval_seed": eval_seed, "policies": policies,
+            **stamp()}
 
 
 def _fmt(m, h, spec=".1f", scale=1.0) -> str:
@@ -470,7 +567,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = _Parser(prog="uavris compare", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", required=True)
     ap.add_argument("--algos", default=",".join(DEFAULT_ALGOS))
-    ap.add_argument("--seeds", default="0,1,2", help="training seeds, comma separated")
+    ap.add_argument("--seeds", default=",".join(map(str, DEFAULT_SEEDS)),
+                    help="training seeds, comma separated; runs whose environment streams "
+                         "overlap (row i of seed s plays stream s + i) are refused")
     ap.add_argument("--rounds", type=int, default=100, help="training rounds per learner")
     ap.add_argument("--eval-rounds", type=int, default=4)
     ap.add_argument("--eval-seed", type=int, default=12345)
@@ -484,6 +583,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--summarise-only", action="store_true",
                     help="only rebuild the table, summary and plots from OUT/eval")
+    ap.add_argument("--selection-seed", type=int, default=ProtocolSettings.selection_seed,
+                    help="seed the best constant action is selected on (not a training or "
+                         "the evaluation seed)")
+    ap.add_argument("--selection-rounds", type=int, default=ProtocolSettings.selection_rounds)
+    ap.add_argument("--planner-horizon", type=int, default=ProtocolSettings.planner_horizon)
+    ap.add_argument("--planner-samples", type=int, default=ProtocolSettings.planner_samples)
+    ap.add_argument("--protocol-only", action="store_true",
+                    help="only run the comparison protocol on the learner runs under "
+                         "--checkpoints (nothing is trained; the committed runs)")
+    ap.add_argument("--no-protocol", action="store_true",
+                    help="skip the comparison protocol at the end")
     try:
         args = ap.parse_args(argv)
     except _UsageError as exc:
@@ -497,6 +607,20 @@ def main(argv: list[str] | None = None) -> int:
         import torch
 
         torch.set_num_threads(1)
+        settings = ProtocolSettings(
+            eval_seed=args.eval_seed, eval_rounds=args.eval_rounds,
+            selection_seed=args.selection_seed, selection_rounds=args.selection_rounds,
+            num_envs=args.num_envs, planner_horizon=args.planner_horizon,
+            planner_samples=args.planner_samples)
+        settings.check()
+        if args.protocol_only:
+            ckpt_root = Path(args.checkpoints or Path(args.out) / "checkpoints")
+            learners = [a for a in _csv_list(args.algos) if a in LEARNED]
+            result = run_protocol(args.scenario, learners, _csv_list(args.seeds, int),
+                                  ckpt_root, settings, Path(args.out),
+                                  progress=not args.no_progress)
+            print(protocol_markdown(result))
+            return 0
         if args.summarise_only:
             summary = summarise_existing(
                 args.scenario, _csv_list(args.algos), _csv_list(args.seeds, int), args.rounds,
@@ -509,8 +633,12 @@ def main(argv: list[str] | None = None) -> int:
                           args.rounds, args.eval_rounds, args.eval_seed, args.out,
                           args.num_envs, overrides, ceiling_samples=args.ceiling_samples,
                           progress=not args.no_progress, plots=not args.no_plots,
-                          checkpoints=args.checkpoints)
+                          checkpoints=args.checkpoints,
+                          protocol=False if args.no_protocol else settings)
     except (ValueError, _UsageError) as exc:
         return _fail("uavris compare", str(exc))
     print(_markdown(summary))
+    protocol_md = Path(args.out) / "protocol.md"
+    if not args.no_protocol and protocol_md.is_file():
+        print("\n" + protocol_md.read_text(), end="")
     return 0

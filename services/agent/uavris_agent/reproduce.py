@@ -69,7 +69,6 @@ def run_point(point: Point, work_dir: str,
     """Train (unless ``trained`` = (train curve, policy state) came from elsewhere: the
     fleet, :mod:`.fleet_reproduce`) and evaluate one point."""
     import torch
-
     from uavris_sim.runner import SimRun
 
     from .learner import AgentRun
@@ -77,9 +76,12 @@ def run_point(point: Point, work_dir: str,
 
     torch.set_num_threads(1)
     scenario = point_scenario(point)
+    from uavris_sim.physics_version import PHYSICS_VERSION
+
     result: dict[str, Any] = {"point": point.key() | {"seed": point.seed},
                               "point_id": point.point_id, "config_id": point.config_id,
-                              "scenario_hash": scenario.stable_hash()}
+                              "scenario_hash": scenario.stable_hash(),
+                              "physics_version": PHYSICS_VERSION}
     run_dir = Path(work_dir) / point.point_id
     policy_state = None
     if trained is not None:
@@ -205,7 +207,7 @@ def _record(out, point, res, err, results, failures) -> None:
 
 CSV_COLUMNS = ("figure", "series", "x", "seed", "algo", "scenario", "config_id",
                "scenario_hash", "index", "energy_j", "satisfied_fraction", "sum_rate_mbps",
-               "reward")
+               "reward", "physics_version")
 
 
 def rows_for(figure: str, points: list[Point], results: dict[str, dict]) -> list[dict]:
@@ -214,7 +216,9 @@ def rows_for(figure: str, points: list[Point], results: dict[str, dict]) -> list
         r = results[p.point_id]
         base = {"figure": figure, "series": p.series, "x": p.x, "seed": p.seed, "algo": p.algo,
                 "scenario": p.scenario, "config_id": p.config_id,
-                "scenario_hash": r["scenario_hash"]}
+                "scenario_hash": r["scenario_hash"],
+                # a point cached by an older sitting keeps the version it was made with
+                "physics_version": r.get("physics_version")}
         if p.kind == "curve":
             for c in r["train_curve"]:
                 rows.append(base | {"index": int(c["episode"]), "energy_j": c["energy_j"],
@@ -246,7 +250,7 @@ def read_csv(path: Path) -> list[dict]:
     def conv(k, v):
         if v == "":
             return None
-        if k in ("seed", "index"):
+        if k in ("seed", "index", "physics_version"):
             return int(v)
         if k in ("x", "energy_j", "satisfied_fraction", "sum_rate_mbps", "reward"):
             return float(v)
@@ -337,8 +341,11 @@ def reproduce(figure: str, budget: str, seeds: int, out_dir: str | Path, workers
     rows = rows_for(figure, points, results)
     write_csv(out / f"{figure}.csv", rows)
     aggregates = aggregate(read_csv(out / f"{figure}.csv"))
+    versions = {r["physics_version"] for r in rows}
     summary = {"figure": figure, "budget": budget, "seeds": seeds, "grid_limit": grid_limit,
                "train_episodes_override": train_episodes, "points": len(points),
+               # one version for the whole figure, or none where cached points mix them
+               "physics_version": versions.pop() if len(versions) == 1 else None,
                "aggregates": aggregates}
     _atomic_json(out / f"{figure}.json", summary)
     plot(figure, aggregates, out / f"{figure}.png", budget)

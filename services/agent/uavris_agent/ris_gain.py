@@ -168,12 +168,13 @@ METRICS = ("frac_gain_ge_3db", "median_gain_db", "frac_random_gain_ge_3db",
            "median_random_gain_db", "median_reflected_over_direct_db",
            "frac_reflected_within_3db", "los_uav_user", "los_uav_ris", "los_ris_user")
 CSV_COLUMNS = ("ris_height_m", "hotspot_distance_m", "num_elements_h", "num_elements_v",
-               "num_elements", "seed", "samples", "scenario_hash") + METRICS
+               "num_elements", "seed", "samples", "scenario_hash") + METRICS + ("physics_version",)
 
 
 def sweep(grid: Grid, seeds: int, base_seed: int = 0, progress: bool = False) -> list[dict]:
     """One row per (RIS height, distance, RIS shape, seed); seed s draws rows s*B.."""
     from uavris_common.config import load_scenario
+    from uavris_sim.physics_version import PHYSICS_VERSION
 
     rows = []
     cells = [(z, d, shape) for shape in grid.ris_shapes for z in grid.ris_height_m
@@ -185,7 +186,8 @@ def sweep(grid: Grid, seeds: int, base_seed: int = 0, progress: bool = False) ->
             rows.append({"ris_height_m": z, "hotspot_distance_m": d, "num_elements_h": nh,
                          "num_elements_v": nv, "num_elements": nh * nv, "seed": s,
                          "samples": int(g["none"].size),
-                         "scenario_hash": scenario.stable_hash()} | point_metrics(g))
+                         "scenario_hash": scenario.stable_hash()} | point_metrics(g)
+                        | {"physics_version": PHYSICS_VERSION})
         if progress:
             print(f"ris-gain: {i + 1}/{len(cells)} grid points", flush=True)
     return rows
@@ -290,10 +292,19 @@ def plot(aggregates: list[dict], path: Path, budget: str, marker=None,
 
 def read_csv(path: Path) -> list[dict]:
     """The rows of a ``ris-gain.csv`` (inverse of :func:`write_csv`, floats rounded)."""
-    ints = {"num_elements_h", "num_elements_v", "num_elements", "seed", "samples"}
+    ints = {"num_elements_h", "num_elements_v", "num_elements", "seed", "samples",
+            "physics_version"}
     with Path(path).open(newline="") as f:
+        # (a file made before versions were recorded has no physics_version column)
         return [{k: (v if k == "scenario_hash" else int(v) if k in ints else float(v))
-                 for k, v in row.items()} for row in csv.DictReader(f)]
+                 for k, v in row.items() if v != "" or k != "physics_version"}
+                for row in csv.DictReader(f)]
+
+
+def _rows_version(rows: list[dict]) -> int | None:
+    """The physics version of every row, or None (none recorded, or mixed)."""
+    versions = {row.get("physics_version") for row in rows}
+    return versions.pop() if len(versions) == 1 else None
 
 
 def _summary_text(summary: dict) -> str:
@@ -310,7 +321,8 @@ def write_summary(out_dir: str | Path, budget: str, seeds: int, batch: int) -> d
     from uavris_common.config import load_scenario
 
     out = Path(out_dir)
-    aggregates = aggregate(read_csv(out / "ris-gain.csv"))
+    rows = read_csv(out / "ris-gain.csv")
+    aggregates = aggregate(rows)
     base = load_scenario(BASE_SCENARIO)
     marker = (base.ris.position_m[2], base.users.hotspot_center_m[1], base.ris.num_elements)
     summary = {"figure": "ris-gain", "budget": budget, "seeds": seeds,
@@ -318,7 +330,8 @@ def write_summary(out_dir: str | Path, budget: str, seeds: int, batch: int) -> d
                "threshold_db": GAIN_THRESHOLD_DB,
                "base_point": {"ris_height_m": marker[0], "hotspot_distance_m": marker[1],
                               "num_elements": marker[2]},
-               "points": len(aggregates), "aggregates": aggregates}
+               "points": len(aggregates), "physics_version": _rows_version(rows),
+               "aggregates": aggregates}
     _atomic_write(out / "ris-gain.json", _summary_text(summary))
     plot(aggregates, out / "ris-gain.png", budget, marker, base.uav.altitude_m)
     return summary

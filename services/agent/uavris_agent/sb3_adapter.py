@@ -12,6 +12,7 @@ pass). All rows end together at the time limit; the next episode then starts at 
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +57,41 @@ class BatchedSimVecEnv(VecEnv):
         self._seeded = False
         self._actions = None
         self.last_info: dict[str, Any] = {}
+        # one metrics row per round (learner.METRIC_COLUMNS): a learning curve for PPO too
+        self.rounds: list[dict[str, float]] = []
+        self.rounds_before = 0  # rounds of earlier sittings (a resumed run numbers on)
+        self.env_steps = 0
+        self._clear_sums()
+
+    def _clear_sums(self) -> None:
+        b = self.num_envs
+        self._ret, self._energy = np.zeros(b), np.zeros(b)
+        self._power = self._rate = 0.0
+        self._sat = self._sat_n = self._slots = 0
+        self._t0 = time.perf_counter()
+
+    def _accumulate(self, reward, info) -> None:
+        self._ret += reward
+        self._energy += np.asarray(info["energy_j"], dtype=np.float64)
+        self._power += float(np.mean(info["propulsion_power_w"]))
+        self._rate += float(np.mean(info["sum_rate_bps"]))
+        sat = np.asarray(info["satisfied"], dtype=bool)
+        self._sat += int(sat.sum())
+        self._sat_n += int(sat.size)
+        self._slots += 1
+        self.env_steps += self.num_envs
+
+    def _finish_round(self) -> None:
+        n = max(self._slots, 1)
+        self.rounds.append({
+            "episode": self.rounds_before + len(self.rounds),
+            "reward": float(self._ret.mean()), "energy_j": float(self._energy.mean()),
+            "mean_power_w": self._power / n,
+            "satisfied_fraction": self._sat / self._sat_n if self._sat_n else float("nan"),
+            "sum_rate_mbps": self._rate / n / 1e6, "loss": float("nan"),
+            "lr": float("nan"), "epsilon": float("nan"), "env_steps": int(self.env_steps),
+            "wall_s": time.perf_counter() - self._t0})
+        self._clear_sums()
 
     def reset(self):
         obs, info = self.sim.reset(self._seed if not self._seeded else None)
@@ -70,9 +106,11 @@ class BatchedSimVecEnv(VecEnv):
     def step_wait(self):
         obs, reward, terminated, truncated, info = self.sim.step(self._actions)
         self.last_info = info
+        self._accumulate(reward, info)
         done = terminated | truncated
         infos = [{} for _ in range(self.num_envs)]
         if done.all():
+            self._finish_round()
             for i in range(self.num_envs):
                 infos[i] = {"terminal_observation": obs[i],
                             "TimeLimit.truncated": bool(truncated[i] and not terminated[i])}
@@ -136,6 +174,8 @@ def train_ppo(scenario: ScenarioConfig | str, episodes: int, seed: int, out_dir:
     import torch
     from stable_baselines3 import PPO
 
+    from .run_files import METRICS_NAME, append_metrics, write_metrics
+
     opts = {**PPO_DEFAULTS, **(options or {})}
     net = opts.pop("net_arch")
     env = BatchedSimVecEnv(scenario, num_envs, seed, overrides=overrides)
@@ -144,15 +184,25 @@ def train_ppo(scenario: ScenarioConfig | str, episodes: int, seed: int, out_dir:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "ppo.zip"
+    metrics = out / METRICS_NAME
     if resume and path.is_file():
         model = PPO.load(path, env=env, device="cpu")
         remaining = max(0, total - int(model.num_timesteps))
+        if remaining == 0:  # nothing to learn: leave the run's files as they are
+            return model
+        env.rounds_before = int(model.num_timesteps) // (length * int(num_envs))
+        env.env_steps = int(model.num_timesteps)
         # the env restarts its streams from the seed: resumed runs are not bit-identical
         model.learn(remaining, reset_num_timesteps=False)
     else:
         model = PPO("MlpPolicy", env, device="cpu", seed=int(seed), verbose=0,
                     policy_kwargs={"net_arch": {"pi": net, "vf": net},
                                    "activation_fn": torch.nn.ReLU}, **opts)
+        write_metrics(metrics, [])
         model.learn(total)
     model.save(path)
+    if not metrics.is_file():  # a run made before PPO wrote its curve
+        write_metrics(metrics, [])
+    for row in env.rounds:  # the rounds of this sitting (with exploration, as DQN's)
+        append_metrics(metrics, row)
     return model

@@ -35,6 +35,7 @@ from uavris_common.topics import validate_id
 from uavris_sim.episode_sink import EpisodeLogger
 from uavris_sim.runner import SimRun
 
+from .freshness import stamp  # the physics version every result file records
 from .stats import mean_ci
 from .learner import (
     ALGOS,
@@ -343,6 +344,7 @@ def train(
         "agent_config": _agent_config_dump(agent),
         "spec": sim.spec(),
         "versions": package_versions(),
+        **stamp(),
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "resumed_at_episodes": [],
     }
@@ -403,6 +405,27 @@ def _eval_headline(rows: list[dict[str, float]], num_envs: int) -> dict[str, Any
     return out
 
 
+def _sb3_run(run_dir: Path, episodes: int, seed: int, num_envs: int | None):
+    """An SB3 run directory (``ppo.zip`` + ``config.json``) as the pieces ``evaluate``
+    plays: the policy in an AgentRun whose metrics are those of every other run."""
+    from .actors import load_learner
+
+    cfg_path = run_dir / CONFIG_NAME
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except (OSError, ValueError):
+        raise CheckpointError(f"{str(run_dir)!r} holds ppo.zip but no readable {CONFIG_NAME} "
+                              f"naming its scenario") from None
+    b = int(cfg.get("num_envs", 16)) if num_envs is None else _check_int("num_envs", num_envs, 1)
+    sc, actor, _ = load_learner(run_dir, b)
+    sim = SimRun(sc, b, seed, episodes)
+    agent = AgentRun(sim.spec(), "static", {}, 0, learn=False, explore=False)
+    agent.policy = actor.policy
+    agent.algo = "ppo"
+    ckpt = {"algo": "ppo", "episodes_done": int(cfg.get("episodes", 0))}
+    return ckpt, sc, b, sim, agent
+
+
 def evaluate(
     checkpoint_path: str | Path,
     episodes: int,
@@ -420,16 +443,19 @@ def evaluate(
     """
     episodes = _check_int("episodes", episodes, 1)
     seed = _check_int("seed", seed, 0)
-    ckpt = load_checkpoint(checkpoint_path)
-    sc = _checkpoint_scenario(ckpt)
-    b = int(ckpt["num_envs"]) if num_envs is None else _check_int("num_envs", num_envs, 1)
-    sim = SimRun(sc, b, seed, episodes)
-    try:
-        agent = AgentRun(sim.spec(), ckpt["algo"], ckpt["options"], int(ckpt["seed"]),
-                         learn=False, explore=False)
-        agent.policy.load_state_dict(ckpt["agent"]["policy"])
-    except (KeyError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint does not fit its own scenario: {exc}") from None
+    if Path(checkpoint_path).is_dir() and (Path(checkpoint_path) / "ppo.zip").is_file():
+        ckpt, sc, b, sim, agent = _sb3_run(Path(checkpoint_path), episodes, seed, num_envs)
+    else:
+        ckpt = load_checkpoint(checkpoint_path)
+        sc = _checkpoint_scenario(ckpt)
+        b = int(ckpt["num_envs"]) if num_envs is None else _check_int("num_envs", num_envs, 1)
+        sim = SimRun(sc, b, seed, episodes)
+        try:
+            agent = AgentRun(sim.spec(), ckpt["algo"], ckpt["options"], int(ckpt["seed"]),
+                             learn=False, explore=False)
+            agent.policy.load_state_dict(ckpt["agent"]["policy"])
+        except (KeyError, ValueError) as exc:
+            raise CheckpointError(f"checkpoint does not fit its own scenario: {exc}") from None
     out = None
     if out_dir is not None:
         out = Path(out_dir)
@@ -467,6 +493,7 @@ def evaluate(
         **headline,
         "summary": summary,
         "versions": package_versions(),
+        **stamp(),
     }
     if out is not None:
         atomic_write_text(out / EVAL_NAME, json.dumps(config, indent=2) + "\n")

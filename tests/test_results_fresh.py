@@ -1,0 +1,69 @@
+"""Committed results are never stale without saying so (issue #23).
+
+* ``docs/results/physics.json`` holds the fingerprint of ``PHYSICS_VERSION``: when the
+  simulator's numbers move and the version does not, this fails (bump it, regenerate).
+* Every file under docs/results records the physics version and the scenario hash this
+  code gives it (``uavris_agent.freshness``). The files made before versions were
+  recorded, and not re-verified since, are listed in ``KNOWN_STALE``: the list may only
+  shrink. A stale file that is not on it fails the test, and so does a listed file that
+  is fresh again (take it off the list). docs/results.md marks the same files stale.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from uavris_agent.freshness import check
+from uavris_sim.physics_version import PHYSICS_VERSION, fingerprint
+
+ROOT = Path(__file__).resolve().parents[1] / "docs" / "results"
+
+# Figs. 6-11, the energy models and the headline claims: made at 237051b / 67720da on the
+# physics before version 1; issue #23 regenerates them.
+_FIGURES = ("ablation", "altitude", "convergence", "energy-models", "energy-vs-elements",
+            "energy-vs-power", "rate-over-time")
+KNOWN_STALE = {f"{f}.{ext}" for f in _FIGURES for ext in ("csv", "json")} | {"headline.json"}
+
+
+def test_the_physics_fingerprint_is_the_one_of_this_version():
+    stored = json.loads((ROOT / "physics.json").read_text())
+    assert stored["physics_version"] == PHYSICS_VERSION, (
+        "docs/results/physics.json is of another physics version: after a deliberate bump "
+        "write it with `python -m uavris_sim.physics_version --write docs/results/physics.json`")
+    assert fingerprint() == stored["fingerprint"], (
+        "the simulator's numbers changed for unchanged scenarios: bump PHYSICS_VERSION in "
+        "uavris_sim/physics_version.py (say what changed there), rewrite physics.json and "
+        "regenerate or mark stale the results in docs/results")
+
+
+def test_every_committed_result_is_fresh_or_known_stale():
+    found = {f.path: f.reason for f in check(ROOT)}
+    unexpected = {p: r for p, r in found.items() if p not in KNOWN_STALE}
+    assert not unexpected, "stale results: " + "; ".join(f"{p}: {r}" for p, r in
+                                                        sorted(unexpected.items()))
+    fresh_again = sorted(KNOWN_STALE - set(found))
+    assert not fresh_again, f"fresh again, take them off KNOWN_STALE: {fresh_again}"
+
+
+def test_the_checker_names_what_is_stale(tmp_path):
+    from uavris_common.config import load_scenario
+
+    sc = load_scenario("small")
+    good = {"scenario": sc.model_dump(mode="json"), "scenario_hash": sc.stable_hash(),
+            "physics_version": PHYSICS_VERSION}
+    run = tmp_path / "checkpoints" / "small" / "ddqn-seed0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps(good))
+    assert check(tmp_path) == []
+    (run / "config.json").write_text(json.dumps(good | {"scenario_hash": "0" * 16}))
+    (tmp_path / "old.json").write_text(json.dumps({"figure": "x"}))
+    (tmp_path / "later.json").write_text(json.dumps({"physics_version": PHYSICS_VERSION + 1}))
+    (tmp_path / "table.csv").write_text("a,physics_version\n1,1\n2,0\n")
+    (tmp_path / "plain.csv").write_text("a,b\n1,2\n")
+    got = {f.path: f.reason for f in check(tmp_path)}
+    assert "this code gives its scenario" in got["checkpoints/small/ddqn-seed0/config.json"]
+    assert "no physics_version" in got["old.json"]
+    assert f"this code is {PHYSICS_VERSION}" in got["later.json"]
+    assert "physics_version 0 in some rows" in got["table.csv"]
+    assert "no physics_version column" in got["plain.csv"]
