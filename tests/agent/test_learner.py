@@ -188,7 +188,7 @@ def test_make_policy_rejects_bad_input(algo, options, match):
 
 def test_algo_list():
     assert ALGOS == ("ddqn", "dqn", "qlearning", "random", "static", "greedy", "ddqn-tuned",
-                     "weakest")
+                     "weakest", "ppo-batched")
 
 
 def _short_run(seed, episodes=2):
@@ -210,3 +210,20 @@ def test_same_seed_same_first_actions_and_losses():
     assert [r["reward"] for r in m1] == [r["reward"] for r in m2]
     a3, m3 = _short_run(5)
     assert not np.array_equal(a1, a3) or m1[0]["loss"] != m3[0]["loss"]
+
+
+def test_updates_per_env_step_sets_the_update_rate_whatever_the_batch():
+    """updates_per_env_step r: after n transitions floor(r n) gradient steps, at B = 64 as
+    at B = 4 (a large batch keeps the paper's updates per transition)."""
+    from uavris_sim.runner import SimRun
+
+    for b, r in ((64, 1 / 16), (4, 0.3)):
+        sim = SimRun("small", b, 0, 2)
+        agent = AgentRun(sim.spec(), "ddqn", {"updates_per_env_step": r, "learning_starts": 1,
+                                               "batch_size": 8}, 0)
+        drive(sim, agent, sim.start())
+        assert agent.env_steps == 2 * 20 * b
+        assert agent.policy.grad_steps == int(r * agent.env_steps + 1e-9), (b, r)
+    with pytest.raises(ValueError, match="updates_per_step or updates_per_env_step"):
+        AgentRun(SimRun("small", 2, 0, 1).spec(), "ddqn",
+                 {"updates_per_env_step": 0.5, "updates_per_step": 2}, 0)

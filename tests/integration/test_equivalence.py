@@ -1,6 +1,7 @@
 """Over Zenoh (router + sim node + agent node, separate processes) == in-process.
 
-Same scenario (``small``), algorithm (D-DQN, learning from the first episode), seed:
+Same scenario (``small``), algorithm (D-DQN, learning from the first episode; and the
+batched PPO, updating within the first episode), seed:
 the networked run's metrics.csv equals the in-process trainer's (``wall_s`` apart), and
 every MCAP episode file holds the same messages (payloads, log times, sequence numbers)
 and metadata as the trainer's own logs (``train(log_episodes=True)`` with the same run
@@ -12,9 +13,13 @@ import math
 from collections import defaultdict
 
 import pytest
+import torch
 
 from uavris_agent.train import read_metrics, train
+from uavris_common.algorithms import algo_scenario_overrides
+from uavris_common.config import load_scenario
 from uavris_common.episode_log import iter_episode, read_episode
+from uavris_common.launcher import peer_env
 from uavris_common.settings import episode_path, list_episodes, run_dir
 
 from twinlib import DDQN_OPTIONS, small_request, wait_for
@@ -43,20 +48,33 @@ def by_topic(path):
     return {t: sorted(v, key=lambda x: x[0]) for t, v in out.items()}
 
 
-def test_zenoh_run_equals_in_process_run(twin, tmp_path):
+# ppo-batched: rollouts of 8 slots (2 updates per 20-slot episode, one cut mid-rollout)
+CASES = {"ddqn": DDQN_OPTIONS, "ppo-batched": {"rollout_steps": 8, "minibatches": 2}}
+
+
+@pytest.mark.parametrize("algo", list(CASES))
+def test_zenoh_run_equals_in_process_run(twin, tmp_path, algo):
     twin.start_node("sim", "s1")
-    twin.start_node("agent", "a1")
+    # on the CPU as the in-process run below, also on a machine with a GPU
+    twin.spawn("a1", "agent", "--node-id", "a1", "--max-runs", "1", "--device", "cpu",
+               env=peer_env(twin.env))
     twin.wait_nodes("s1", "a1")
+    base = load_scenario("small")
+    # the settings the gateway adds for the algorithm (ppo-batched: ddqn-tuned's spaces)
+    scenario = load_scenario("small", algo_scenario_overrides(algo, base=base) or None)
     req = small_request(RUN_ID, episodes=EPISODES, seed=SEED, num_envs=NUM_ENVS,
-                        checkpoint_every=2)
+                        checkpoint_every=2, algorithm=algo, options=CASES[algo],
+                        scenario=scenario.model_dump(mode="json"))
     a = twin.ctl.start_run(req)
     assert (a.sim_node, a.agent_node) == ("s1", "a1")
 
-    # In-process, meanwhile: the trainer, logging its episodes (4 rows = the whole batch).
+    # In-process, meanwhile: the trainer, logging its episodes (4 rows = the whole batch),
+    # with the agent node's torch threads (its default, 1): thread counts change rounding
+    torch.set_num_threads(1)
     inproc_dir = tmp_path / "inproc"
-    inproc = train("small", "ddqn", episodes=EPISODES, seed=SEED, num_envs=NUM_ENVS,
-                   options=DDQN_OPTIONS, out_dir=inproc_dir, progress=False,
-                   checkpoint_every=2, log_episodes=True, run_id=RUN_ID)
+    inproc = train(scenario, algo, episodes=EPISODES, seed=SEED, num_envs=NUM_ENVS,
+                   options=CASES[algo], out_dir=inproc_dir, progress=False,
+                   checkpoint_every=2, log_episodes=True, run_id=RUN_ID, device="cpu")
     assert any(not math.isnan(r["loss"]) for r in inproc.metrics), "no learning happened"
 
     outcome = twin.ctl.wait_run(RUN_ID, timeout_s=90)

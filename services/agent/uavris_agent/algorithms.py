@@ -23,12 +23,12 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ValidationError
 
-from .configs import DQNConfig, QLearningConfig
+from .configs import DQNConfig, PPOConfig, QLearningConfig
 
 __all__ = ["Algorithm", "ALGORITHMS", "OptionsInvalid", "TUNED_OPTIONS", "agent_config",
            "check_options", "algorithm_names"]
 
-PolicyKind = Literal["dqn", "qlearning", "random", "static", "greedy", "weakest"]
+PolicyKind = Literal["dqn", "qlearning", "random", "static", "greedy", "weakest", "ppo"]
 
 # ``ddqn-tuned``: D-DQN as a practitioner would run it on this problem (issue #13; the
 # reasons, with numbers, in docs/results.md "Why the paper's D-DQN does not learn here").
@@ -89,6 +89,8 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
     Algorithm("ddqn-tuned", "dqn", "D-DQN as a practitioner runs it (TUNED_OPTIONS)",
               DQNConfig, fixed={"lr_schedule": "decaying"}, defaults=TUNED_OPTIONS),
     Algorithm("weakest", "weakest", "weakest-user heuristic (aligned RIS)"),
+    Algorithm("ppo-batched", "ppo", "PPO with GAE on the whole batch of worlds (ppo.py), "
+              "in ddqn-tuned's action space", PPOConfig),
 )}
 
 

@@ -71,8 +71,17 @@ def _train_parser() -> _Parser:
     from uavris_common.algorithms import ALGORITHMS
 
     p.add_argument("--algo", help=" | ".join(ALGORITHMS))
-    p.add_argument("--episodes", type=int, required=True,
-                   help="total episodes of the run (with --resume: the new total)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="total episodes of the run (with --resume: the new total); "
+                   "needed unless --wall-clock or --resume")
+    p.add_argument("--wall-clock", type=float, default=None, metavar="SECONDS",
+                   help="train for this much wall time (summed over resumed sittings), "
+                   "stopping at an episode boundary; --episodes is then a bound")
+    from .devices import DEVICE_CHOICES
+
+    p.add_argument("--device", default="auto", metavar="|".join(DEVICE_CHOICES),
+                   help="where a torch learner runs (default auto: a CUDA GPU if torch "
+                   "sees one); cuda:N picks a GPU")
     p.add_argument("--seed", type=int, default=None, help="seed, integer >= 0 (default 0)")
     p.add_argument("--out", help="run directory (refused if not empty, unless --force)")
     p.add_argument("--num-envs", type=int, default=None, help="batch of worlds B (default 16)")
@@ -111,6 +120,8 @@ def train_main(argv: list[str] | None = None) -> int:
         if "lr" in options or "lr0" in options:
             return _fail(prog, "give the learning rate once (--lr or --opt lr=...)")
         options["lr"] = args.lr
+    if args.episodes is None and args.wall_clock is None and not args.resume:
+        return _fail(prog, "give --episodes N, --wall-clock SECONDS, or both")
     if args.resume:
         if args.out and args.out != args.resume:
             return _fail(prog, f"--out {args.out!r} differs from --resume {args.resume!r}")
@@ -141,14 +152,17 @@ def train_main(argv: list[str] | None = None) -> int:
             progress=not args.no_progress,
             checkpoint_every=args.checkpoint_every,
             log_episodes=args.log_episodes,
+            wall_clock_s=args.wall_clock,
+            device=args.device,
         )
     except (TrainError, ValueError) as exc:
         return _fail(prog, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     except OSError as exc:
         return _fail(prog, f"{exc.strerror or exc}: {exc.filename or out}")
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted; continue with: uavris train --resume {out} "
-              f"--episodes {args.episodes}", file=sys.stderr)
+        more = (f" --episodes {args.episodes}" if args.episodes is not None else "")
+        print(f"{prog}: interrupted; continue with: uavris train --resume {out}{more}",
+              file=sys.stderr)
         return 130
     s = result.summary
     cfg = result.config

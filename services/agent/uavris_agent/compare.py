@@ -2,9 +2,12 @@
 
 The headline experiment of issue #13. For one scenario it
 
-1. trains every learner (``ddqn``, ``ddqn-tuned``, SB3 ``ppo``, ...) for each seed in
-   ``OUT/runs/ALGO-seedN/`` (``uavris train`` run directories; a second call continues
-   each run from its checkpoint up to ``--rounds``, so a budget may span sittings);
+1. trains every learner (``ddqn``, ``ddqn-tuned``, SB3 ``ppo``, ``ppo-batched``, ...) for
+   each seed in ``OUT/runs/ALGO-seedN/`` (``uavris train`` run directories; a second
+   call continues each run from its checkpoint up to ``--rounds``, so a budget may span
+   sittings; every learner trains at ``--num-envs``: ``ppo-batched`` is meant for
+   hundreds of worlds, and ``scripts/ppo_batched_runs.py`` trains its committed runs
+   at B = 1,024);
 2. writes a small copy of each trained run, without its replay memory, to
    ``CHECKPOINTS/ALGO-seedN/`` (default OUT/checkpoints; ``checkpoint.pt``,
    ``config.json``, ``metrics.csv``, or SB3's ``ppo.zip``): ``uavris eval --checkpoint``
@@ -54,7 +57,7 @@ __all__ = ["REFERENCES", "compare", "main", "slim_checkpoint", "summarise_existi
 
 REFERENCES = ("static", "weakest", "greedy", "random")
 PPO = "ppo"
-LEARNED = ("ddqn", "dqn", "qlearning", "ddqn-tuned", PPO)
+LEARNED = ("ddqn", "dqn", "qlearning", "ddqn-tuned", PPO, "ppo-batched")
 HEADLINE = ("mean_return", "mean_energy_j", "satisfied_fraction")
 # spaced so that no two runs share an environment stream at up to 1,000 rows
 DEFAULT_SEEDS = (0, 1000, 2000)
@@ -76,12 +79,15 @@ def slim_checkpoint(run_dir: Path, dest: Path) -> Path:
                              int(policy["replay"]["n_branches"]))
         policy["replay"] = empty.state_dict()
         policy["pending"] = []
+    if isinstance(policy, dict) and policy.get("kind") == "ppo":
+        # PPO's partly filled rollout (up to rollout_steps x B observations)
+        policy["rollout"], policy["last_next_obs"] = {}, None
     dest.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(dest / CHECKPOINT_NAME, lambda f: torch.save(raw, f))
     config = json.loads((Path(run_dir) / CONFIG_NAME).read_text())
     config["slim_copy_of"] = str(run_dir)
-    config["note"] = ("replay memory left out to keep the file small: evaluation is exact, "
-                      "--resume continues with an empty replay")
+    config["note"] = ("replay memory (PPO: the open rollout) left out to keep the file small: "
+                      "evaluation is exact, --resume continues with it empty")
     (dest / CONFIG_NAME).write_text(json.dumps(config, indent=2) + "\n")
     shutil.copyfile(Path(run_dir) / METRICS_NAME, dest / METRICS_NAME)
     return dest

@@ -1,7 +1,7 @@
 """Hyper-parameters of the learners, free of torch (the gateway imports them).
 
-``DQNConfig`` (``dqn.py``, D-DQN / DQN) and ``QLearningConfig`` (``qlearning.py``)
-are validated here, wherever the options come from: the REST gateway and ``uavris
+``DQNConfig`` (``dqn.py``, D-DQN / DQN), ``PPOConfig`` (``ppo.py``, batched PPO) and
+``QLearningConfig`` (``qlearning.py``) are validated here, wherever the options come from: the REST gateway and ``uavris
 run`` check them at the door through ``algorithms.check_options``, the agent node and
 the in-process trainer when they build the learner.
 
@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from .schedules import check_learning_rate_schedule
 
-__all__ = ["DQNConfig", "QLearningConfig", "DEFAULT_MAX_JOINT_ACTIONS", "MAX_HIDDEN",
+__all__ = ["DQNConfig", "QLearningConfig", "PPOConfig", "MAX_ROLLOUT_SAMPLES", "DEFAULT_MAX_JOINT_ACTIONS", "MAX_HIDDEN",
            "MAX_HIDDEN_LAYERS", "MAX_REPLAY_CAPACITY", "MAX_BATCH_SIZE",
            "MAX_UPDATES_PER_STEP", "MAX_JOINT_ACTIONS", "MAX_BINS_PER_DIM"]
 
@@ -38,6 +38,9 @@ MAX_UPDATES_PER_STEP = 64  # gradient steps per env step: beyond this a run neve
 # is 67 M weights (~270 MB); the joint Q-table holds one row of that length per state.
 MAX_JOINT_ACTIONS = 65_536
 MAX_BINS_PER_DIM = 1000
+# PPO's rollout holds rollout_steps x B observations: 2^22 samples of a 100-entry
+# observation are ~1.7 GB in float32 (with actions, log-probabilities, values, rewards).
+MAX_ROLLOUT_SAMPLES = 1 << 22
 
 
 class _Config(BaseModel):
@@ -52,6 +55,12 @@ class _Config(BaseModel):
 
 class DQNConfig(_Config):
     """Hyper-parameters. Defaults from Table II where the paper gives them."""
+
+    @model_validator(mode="after")
+    def _one_update_rate(self):
+        if self.updates_per_env_step is not None and self.updates_per_step != 1:
+            raise ValueError("give updates_per_step or updates_per_env_step, not both")
+        return self
 
     gamma: float = Field(0.7, ge=0.0, le=1.0, description="discount factor (Table II)")
     batch_size: int = Field(128, ge=1, le=MAX_BATCH_SIZE, description="minibatch size (Table II)")
@@ -72,7 +81,11 @@ class DQNConfig(_Config):
         100, ge=1, description="gradient steps between theta* <- theta (not in the paper)"
     )
     updates_per_step: int = Field(1, ge=1, le=MAX_UPDATES_PER_STEP,
-                                  description="update() calls per env step")
+                                  description="update() calls per vector step (B rows)")
+    updates_per_env_step: float | None = Field(
+        None, gt=0.0, le=MAX_UPDATES_PER_STEP,
+        description="gradient steps per transition, whatever B (None: updates_per_step "
+        "per vector step). 1/16 is the paper's 1 per vector step of 16 rows at any B")
     learning_starts: int = Field(
         1000, ge=1, description="stored transitions before the first gradient step"
     )
@@ -116,3 +129,40 @@ class QLearningConfig(_Config):
         if any(b > MAX_BINS_PER_DIM for b in (value if isinstance(value, list) else [value])):
             raise ValueError(f"bins must be <= {MAX_BINS_PER_DIM} per entry")
         return value
+
+
+class PPOConfig(_Config):
+    """Batched PPO (``ppo.py``): clipped surrogate, GAE(lambda), separate actor and
+    critic MLPs, one categorical head per action branch.
+
+    Defaults are the usual ones of Schulman et al. 2017 / CleanRL for vectorised
+    environments, sized for B = 1,024 worlds: a rollout of 16 slots is 16,384 samples,
+    4 epochs of 4 minibatches of 4,096 (16 gradient steps per rollout). 2 epochs run
+    ~1.5x faster and reach paper-default's thresholds sooner, but on `small` they settle
+    below the best constant action where 4 epochs beat it (docs/performance.md).
+    ``gamma`` and ``reward_scale`` are ``ddqn-tuned``'s (a 60-slot episode, per-slot
+    rewards -1 .. -41).
+    """
+
+    rollout_steps: int = Field(16, ge=1, le=4096, description="slots per world per rollout")
+    epochs: int = Field(4, ge=1, le=100, description="passes over each rollout")
+    minibatches: int = Field(4, ge=1, le=4096, description="minibatches per epoch")
+    gamma: float = Field(0.95, ge=0.0, le=1.0, description="discount factor")
+    gae_lambda: float = Field(0.95, ge=0.0, le=1.0, description="lambda of GAE")
+    clip_coef: float = Field(0.2, gt=0.0, le=10.0, description="PPO ratio clip epsilon")
+    clip_value: bool = Field(False, description="clip the value update like the ratio")
+    value_coef: float = Field(0.5, ge=0.0, description="weight of the value loss")
+    entropy_coef: float = Field(0.01, ge=0.0, description="weight of the entropy bonus")
+    normalize_advantages: bool = Field(True, description="per-minibatch advantage whitening")
+    max_grad_norm: float | None = Field(0.5, gt=0.0, description="global gradient-norm clip")
+    target_kl: float | None = Field(None, gt=0.0, description="stop a rollout's epochs early "
+                                    "once the approximate KL exceeds this")
+    lr0: float = Field(1e-3, gt=0.0, description="Adam learning rate (initial, if decaying)")
+    lr_decay_eta: float = Field(0.0, ge=0.0, description="eta of eq. (28), per round")
+    lr_floor: float | None = Field(None, ge=0.0)
+    lr_schedule: Literal["decaying", "fixed"] = "fixed"
+    hidden: int = Field(128, ge=1, le=MAX_HIDDEN, description="hidden width, actor and critic")
+    activation: Literal["tanh", "relu"] = Field("tanh", description="hidden-layer nonlinearity")
+    num_hidden_layers: int = Field(2, ge=1, le=MAX_HIDDEN_LAYERS)
+    reward_scale: float = Field(0.1, gt=0.0, description="rewards are multiplied before use")
+    seed: int = Field(0, ge=0)

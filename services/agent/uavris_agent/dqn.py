@@ -51,6 +51,7 @@ from .networks import (
     branches_to_joint,
     joint_to_branches,
 )
+from .devices import resolve_device, to_cpu
 from .replay import ReplayBuffer
 from .schedules import (
     EpsilonGreedy,
@@ -69,21 +70,22 @@ _STRUCTURAL = (
 )
 
 
-def _discount(gamma: float, dones, horizons, n: int) -> torch.Tensor:
+def _discount(gamma: float, dones, horizons, n: int, device=None) -> torch.Tensor:
     """gamma^horizon (1 - done) per transition; horizon 1 when ``horizons`` is None."""
-    d = torch.as_tensor(dones, dtype=torch.bool)
+    d = torch.as_tensor(dones, dtype=torch.bool, device=device)
     if horizons is None:
-        h = torch.ones(n, dtype=torch.float32)
+        h = torch.ones(n, dtype=torch.float32, device=device)
     else:
-        h = torch.as_tensor(np.asarray(horizons), dtype=torch.float32)
-    return torch.pow(torch.tensor(float(gamma)), h) * (~d).float()
+        h = torch.as_tensor(np.asarray(horizons), dtype=torch.float32, device=device)
+    return torch.pow(torch.tensor(float(gamma), device=device), h) * (~d).float()
 
 
 def _next_value(next_q: torch.Tensor, next_online_q) -> torch.Tensor:
     """max_a Q_target(s', a), or Q_target(s', argmax_a Q_online(s', a)) (Double DQN)."""
     if next_online_q is None:
         return next_q.max(dim=-1).values
-    pick = torch.as_tensor(next_online_q, dtype=torch.float32).argmax(dim=-1, keepdim=True)
+    pick = torch.as_tensor(next_online_q, dtype=torch.float32,
+                           device=next_q.device).argmax(dim=-1, keepdim=True)
     return next_q.gather(-1, pick).squeeze(-1)
 
 
@@ -98,9 +100,10 @@ def joint_td_target(rewards, dones, next_q, gamma: float, horizons=None,
         next_online_q: (n, A) online Q(s', .) for the Double-DQN argmax (None: plain max).
     Returns: (n,) float32 targets.
     """
-    r = torch.as_tensor(rewards, dtype=torch.float32)
     nq = torch.as_tensor(next_q, dtype=torch.float32)
-    return r + _discount(gamma, dones, horizons, r.shape[0]) * _next_value(nq, next_online_q)
+    r = torch.as_tensor(rewards, dtype=torch.float32, device=nq.device)
+    disc = _discount(gamma, dones, horizons, r.shape[0], nq.device)
+    return r + disc * _next_value(nq, next_online_q)
 
 
 def branching_td_target(rewards, dones, next_q, gamma: float, horizons=None,
@@ -112,10 +115,10 @@ def branching_td_target(rewards, dones, next_q, gamma: float, horizons=None,
         horizons, next_online_q: as for ``joint_td_target`` (per branch for the argmax).
     Returns: (n,) float32 targets (one per transition, shared by all branches).
     """
-    r = torch.as_tensor(rewards, dtype=torch.float32)
     nq = torch.as_tensor(next_q, dtype=torch.float32)
+    r = torch.as_tensor(rewards, dtype=torch.float32, device=nq.device)
     value = _next_value(nq, next_online_q).mean(dim=-1)
-    return r + _discount(gamma, dones, horizons, r.shape[0]) * value
+    return r + _discount(gamma, dones, horizons, r.shape[0], nq.device) * value
 
 
 class DQNAgent:
@@ -125,18 +128,22 @@ class DQNAgent:
         obs_dim: observation length D.
         nvec: branch sizes (nb,).
         config: DQNConfig (defaults: Table II, decaying rate, branching head, SGD).
+        device: 'auto' | 'cpu' | 'cuda[:N]' for the networks (the replay stays in host
+            memory; initial weights are drawn on the CPU, the same on every device).
 
     "DQN with a fixed learning rate" (Fig. 3 of the paper) is this class with
     ``lr_schedule="fixed"``.
     """
 
-    def __init__(self, obs_dim: int, nvec, config: DQNConfig | None = None):
+    def __init__(self, obs_dim: int, nvec, config: DQNConfig | None = None,
+                 device: str | torch.device | None = "cpu"):
         self.config = config if config is not None else DQNConfig()
         if int(obs_dim) != obs_dim or obs_dim < 1:
             raise ValueError(f"obs_dim must be an integer >= 1, got {obs_dim!r}")
         self.obs_dim = int(obs_dim)
         self.nvec = validate_nvec(nvec)
         self.n_branches = int(self.nvec.size)
+        self.device = resolve_device(device)
         cfg = self.config
 
         # Independent streams: exploration, minibatch sampling, torch (init).
@@ -170,15 +177,20 @@ class DQNAgent:
     def _build(self) -> nn.Module:
         cfg = self.config
         if cfg.head == "branching":
-            return BranchingQNetwork(
+            net: nn.Module = BranchingQNetwork(
                 self.obs_dim, self.nvec, cfg.hidden, cfg.num_hidden_layers,
                 dueling=cfg.dueling, generator=self._torch_gen,
             )
-        return JointQNetwork(
-            self.obs_dim, self.nvec, cfg.hidden, cfg.num_hidden_layers,
-            max_joint_actions=cfg.max_joint_actions, generator=self._torch_gen,
-            dueling=cfg.dueling,
-        )
+        else:
+            net = JointQNetwork(
+                self.obs_dim, self.nvec, cfg.hidden, cfg.num_hidden_layers,
+                max_joint_actions=cfg.max_joint_actions, generator=self._torch_gen,
+                dueling=cfg.dueling,
+            )
+        return net.to(self.device)
+
+    def _tensor(self, obs, name: str = "obs") -> torch.Tensor:
+        return torch.from_numpy(self._as_obs(obs, name)).to(self.device)
 
     # --- Policy protocol -------------------------------------------------------------
 
@@ -200,14 +212,14 @@ class DQNAgent:
 
     def q_values(self, obs) -> torch.Tensor:
         """Online Q-values: (B, nb, max_n) for the branching head, (B, prod(nvec)) joint."""
-        x = torch.from_numpy(self._as_obs(obs))
+        x = self._tensor(obs)
         with torch.no_grad():
             return self.online(x)
 
     def greedy(self, obs) -> np.ndarray:
         """argmax_a Q(s, a) as branch indices (B, nb) int64 (first maximum on ties)."""
         q = self.q_values(obs)
-        idx = q.argmax(dim=-1).numpy().astype(np.int64)
+        idx = q.argmax(dim=-1).cpu().numpy().astype(np.int64)
         if self.config.head == "joint":
             return joint_to_branches(idx, self.nvec)
         return idx
@@ -274,7 +286,7 @@ class DQNAgent:
 
     def td_target(self, rewards, next_obs, dones, horizons=None) -> torch.Tensor:
         """TD targets (n,) from the target network for a batch of (r, s', done[, h])."""
-        x = torch.from_numpy(self._as_obs(next_obs, "next_obs"))
+        x = self._tensor(next_obs, "next_obs")
         with torch.no_grad():
             nq = self.target(x)
             online = self.online(x) if self.config.double_q else None
@@ -287,13 +299,13 @@ class DQNAgent:
         horizons])."""
         y = self.td_target(batch["rewards"], batch["next_obs"], batch["dones"],
                            batch.get("horizons"))
-        q = self.online(torch.from_numpy(self._as_obs(batch["obs"])))
+        q = self.online(self._tensor(batch["obs"]))
         a = np.asarray(batch["actions"], dtype=np.int64)
         if self.config.head == "branching":
-            q_sa = q.gather(2, torch.from_numpy(a)[:, :, None]).squeeze(2)  # (n, nb)
+            q_sa = q.gather(2, torch.from_numpy(a).to(self.device)[:, :, None]).squeeze(2)
             target = y[:, None].expand_as(q_sa)
         else:
-            j = torch.from_numpy(branches_to_joint(a, self.nvec))
+            j = torch.from_numpy(branches_to_joint(a, self.nvec)).to(self.device)
             q_sa = q.gather(1, j[:, None]).squeeze(1)
             target = y
         # "mse": 1/2 mean (y - Q)^2 so that an SGD step is Algorithm 1's update exactly;
@@ -336,8 +348,8 @@ class DQNAgent:
 
     def state_dict(self) -> dict:
         """Everything needed for a bit-identical resume; tensors and Python values only
-        (loads with ``torch.load(weights_only=True)``)."""
-        return copy.deepcopy(
+        (loads with ``torch.load(weights_only=True)``), tensors on the CPU."""
+        return to_cpu(copy.deepcopy(
             {
                 "kind": "dqn",
                 "config": self.config.model_dump(),
@@ -359,7 +371,7 @@ class DQNAgent:
                 "episodes": self.episodes,
                 "lr": self._lr,
             }
-        )
+        ), copy=False)
 
     @classmethod
     def from_state_dict(cls, state: dict) -> "DQNAgent":

@@ -58,7 +58,8 @@ def algo_needs_aligned_ris(algo: str) -> bool:
     return algo_scenario_overrides(algo).get("ris.mode") == "aligned"
 
 
-def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None, seed: int):
+def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None, seed: int,
+                device: str = "cpu"):
     """A controller for ``spec`` (a SimRun / EnvSpec dict).
 
     ``algo`` names an entry of ``algorithms.ALGORITHMS``: 'ddqn' (DQNAgent, eq. (28)
@@ -68,7 +69,8 @@ def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None,
     powers), 'greedy' (GreedyPolicy) and 'weakest' (WeakestUserPolicy; both with
     ``ris.mode = aligned``, see algo_scenario_overrides). ``options``: fields of the
     algorithm's config model (``lr`` = ``lr0``), validated by ``algorithms.agent_config``;
-    the baselines take none.
+    the baselines take none. ``device`` ('auto' | 'cpu' | 'cuda[:N]'): where a torch
+    learner keeps its networks (the DQN agents and PPO; the others ignore it).
     """
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
@@ -77,7 +79,11 @@ def make_policy(algo: str, spec: dict[str, Any], options: dict[str, Any] | None,
     obs_dim = int(spec["observation_dim"])
     nvec = [int(n) for n in spec["action_nvec"]]
     if kind == "dqn":
-        return DQNAgent(obs_dim, nvec, config)
+        return DQNAgent(obs_dim, nvec, config, device=device)
+    if kind == "ppo":
+        from .ppo import PPOAgent
+
+        return PPOAgent(obs_dim, nvec, config, device=device)
     if kind == "qlearning":
         return QLearningAgent(obs_dim, nvec, config)
     if kind == "random":
@@ -100,6 +106,8 @@ class AgentRun:
         algo, options, seed: as for ``make_policy``.
         learn: store transitions, update, advance the lr schedule (False for evaluation).
         explore: eq. (27) exploration (False: greedy actions).
+        device: where a torch learner runs ('auto' | 'cpu' | 'cuda[:N]'); not part of the
+            options, so a run trained on a GPU evaluates on a CPU.
 
     ``on_record(record)`` returns (B, nb) int64 actions, or None for an episode's last
     record; ``metrics`` is the list of finished rows (``METRIC_COLUMNS``), ``last_metrics``
@@ -114,6 +122,7 @@ class AgentRun:
         seed: int = 0,
         learn: bool = True,
         explore: bool = True,
+        device: str = "cpu",
     ):
         self.spec = dict(spec)
         self.algo = algo  # checked by make_policy
@@ -121,9 +130,13 @@ class AgentRun:
         self.seed = int(seed)
         self.learn = bool(learn)
         self.explore = bool(explore)
-        self.policy = make_policy(algo, self.spec, self.options, self.seed)
+        self.policy = make_policy(algo, self.spec, self.options, self.seed, device)
+        self.device = str(getattr(self.policy, "device", "cpu"))
         cfg = getattr(self.policy, "config", None)
         self.updates_per_step = int(getattr(cfg, "updates_per_step", 1))
+        # gradient steps per transition, independent of B (None: updates_per_step per
+        # record); counted from env_steps, so a resumed run does the same updates
+        self.updates_per_env_step = getattr(cfg, "updates_per_env_step", None)
         self._needs_info = bool(getattr(self.policy, "needs_info", False))
         self.num_envs = int(self.spec["num_envs"])
         self.num_branches = len(self.spec["action_nvec"])
@@ -198,7 +211,7 @@ class AgentRun:
         if self.learn:
             # the reward at step k belongs to the action sent at step k-1
             self.policy.observe(self._prev_obs, self._prev_actions, rewards, obs, terminated)
-            for _ in range(self.updates_per_step):
+            for _ in range(self._updates_now()):
                 loss = self.policy.update()
                 if loss is not None:
                     self._losses.append(float(loss))
@@ -215,6 +228,14 @@ class AgentRun:
         actions = self._act(obs, info)
         self._prev_obs, self._prev_actions = obs, actions
         return actions
+
+    def _updates_now(self) -> int:
+        """Gradient steps after this record's B transitions."""
+        if self.updates_per_env_step is None:
+            return self.updates_per_step
+        r = self.updates_per_env_step
+        before, after = self.env_steps, self.env_steps + self.num_envs
+        return int(math.floor(r * after + 1e-9) - math.floor(r * before + 1e-9))
 
     def _accumulate(self, rewards: np.ndarray, info: dict) -> None:
         self._reward_sum += rewards

@@ -65,6 +65,7 @@ from uavris_common.messages import (
 from uavris_common.settings import run_dir, sim_checkpoint_file
 
 from . import run_files
+from .devices import resolve_device
 from .learner import ALGOS, AgentRun
 from .run_files import CHECKPOINT_NAME, CONFIG_NAME, METRICS_NAME
 
@@ -165,6 +166,7 @@ class AgentRunWorker(RunWorker):
             "overrides": req.overrides, "scenario_name": self.spec.scenario_name,
             "scenario_hash": self.spec.scenario_hash, "scenario": req.scenario,
             "agent_config": cfg.model_dump(mode="json") if cfg is not None else {},
+            "device": self.agent.device,
             "spec": self._spec_dict(), "versions": run_files.package_versions(_VERSION_PACKAGES),
             "created_utc": old.get("created_utc",
                                    datetime.now(timezone.utc).isoformat(timespec="seconds")),
@@ -234,9 +236,13 @@ class AgentRunWorker(RunWorker):
 
     def _build(self, spec: EnvSpec) -> None:
         self.spec = spec
+        # OpenMP's thread count is per OS thread: set it in the thread that runs the agent,
+        # or torch uses its default here and the numbers differ from an in-process run
+        torch.set_num_threads(THREADS)
         try:
             self.agent = AgentRun(self._spec_dict(), self.request.algorithm,
-                                  dict(self.request.options), self.request.seed)
+                                  dict(self.request.options), self.request.seed,
+                                  device=DEVICE)
             if self.ckpt is not None:
                 self.agent.load_state_dict(self.ckpt["agent"])
         except (ValueError, KeyError, RuntimeError) as exc:
@@ -404,11 +410,20 @@ class AgentNode(RunNode):
         return AgentRunWorker(self, run_id, assignment_id, request, payload["peer"])
 
 
+# where this node's learners run (``uavris agent --device``) and torch's CPU threads
+# (``--threads``); a node serves one machine
+DEVICE = "auto"
+THREADS = DEFAULT_THREADS
+
+
 def _threads_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uavris agent", add_help=False)
     p.add_argument("--threads", type=int, default=DEFAULT_THREADS,
                    help=f"torch CPU threads (default {DEFAULT_THREADS}: fastest for "
                         f"50-unit networks)")
+    p.add_argument("--device", default="auto",
+                   help="where torch learners run: auto (a CUDA GPU if torch sees one), "
+                        "cpu, cuda[:N]")
     return p
 
 
@@ -418,9 +433,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = _threads_parser()
     args, rest = parser.parse_known_args(argv)
     if "-h" in rest or "--help" in rest:  # the node's help follows
-        print(f"agent option:\n  --threads N   torch CPU threads (default {DEFAULT_THREADS})\n")
+        print(f"agent options:\n  --threads N   torch CPU threads (default {DEFAULT_THREADS})"
+              f"\n  --device D    auto | cpu | cuda[:N] (default auto)\n")
     elif args.threads < 1:
         parser.error(f"--threads must be >= 1, got {args.threads}")
     else:
+        try:
+            resolve_device(args.device)
+        except ValueError as exc:
+            parser.error(f"--device: {exc}")
+        global DEVICE, THREADS
+        DEVICE, THREADS = args.device, args.threads
         torch.set_num_threads(args.threads)
     return serve_node(AgentNode, rest)

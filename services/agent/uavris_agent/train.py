@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -101,12 +102,14 @@ def drive(
     agent: AgentRun,
     first_record,
     on_episode: Callable[[dict[str, float]], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> None:
     """Lockstep loop: every record to the agent, its actions back to the simulator.
 
     ``first_record``: ``sim.start()`` or ``sim.next_episode()``. ``on_episode(row)`` is
     called with the metrics row of each finished episode, at the episode boundary
-    (where both sides can be checkpointed).
+    (where both sides can be checkpointed); then ``stop()``, if given, may end the loop
+    there (a wall-clock budget), before the next episode starts.
     """
     rec = first_record
     while rec is not None:
@@ -114,6 +117,8 @@ def drive(
         if actions is None:
             if on_episode is not None:
                 on_episode(agent.last_metrics)
+            if stop is not None and stop():
+                return
             rec = sim.next_episode()
         else:
             rec = sim.advance(actions)
@@ -157,7 +162,7 @@ def _remove_episode_logs(folder: Path) -> None:
 
 
 class _Progress:
-    def __init__(self, enabled: bool, total: int, initial: int, desc: str):
+    def __init__(self, enabled: bool, total: int | None, initial: int, desc: str):
         self.bar = None
         if enabled:
             from tqdm.auto import tqdm
@@ -214,10 +219,14 @@ def _agent_config_dump(agent: AgentRun) -> dict[str, Any]:
     return cfg.model_dump(mode="json") if cfg is not None else {}
 
 
+# the episode cap of a run given only a wall-clock budget (a bound, never reached here)
+WALL_CLOCK_MAX_EPISODES = 1_000_000
+
+
 def train(
     scenario: ScenarioConfig | str | None = None,
     algo: str | None = None,
-    episodes: int = 100,
+    episodes: int | None = 100,
     seed: int | None = None,
     out_dir: str | Path = "runs/train",
     num_envs: int | None = None,
@@ -229,6 +238,8 @@ def train(
     checkpoint_every: int = 50,
     log_episodes: bool = False,
     run_id: str = "local",
+    wall_clock_s: float | None = None,
+    device: str = "auto",
 ) -> TrainResult:
     """Train ``algo`` on ``scenario`` for ``episodes`` episodes; write the run to ``out_dir``.
 
@@ -252,12 +263,28 @@ def train(
             Zenoh with the same ``run_id``); a resumed run rewrites the episodes after
             its checkpoint.
         run_id: the run id stored in the logged messages and metadata.
+        wall_clock_s: train until this many seconds of training wall time (summed over
+            the sittings of a resumed run) have passed, stopping at the first episode
+            boundary after it; ``episodes`` is then an upper bound (None: no bound). When
+            resuming, a new budget replaces the run's; None keeps it.
+        device: where a torch learner runs ('auto' | 'cpu' | 'cuda[:N]'); recorded in
+            config.json, not in the options (a GPU run resumes on a CPU).
 
     Returns: TrainResult (metrics rows of all episodes of the run, summary of the last 10).
     Raises: TrainError (a ValueError) for bad input, before anything is written.
     """
     out = Path(out_dir)
-    episodes = _check_int("episodes", episodes, 1)
+    if wall_clock_s is not None:
+        if isinstance(wall_clock_s, bool) or not (isinstance(wall_clock_s, int | float)
+                                                  and math.isfinite(wall_clock_s)
+                                                  and wall_clock_s > 0):
+            raise TrainError(f"wall_clock_s must be a number of seconds > 0, got "
+                             f"{wall_clock_s!r}")
+        wall_clock_s = float(wall_clock_s)
+    if episodes is None and wall_clock_s is None and not resume:
+        raise TrainError("give episodes, a wall-clock budget (wall_clock_s), or both")
+    if episodes is not None:
+        episodes = _check_int("episodes", episodes, 1)
     checkpoint_every = _check_int("checkpoint_every", checkpoint_every, 1)
     if resume and force:
         raise TrainError("resume and force exclude each other")
@@ -288,6 +315,11 @@ def train(
             if given_sc.stable_hash() != sc.stable_hash():
                 raise TrainError("resume: the given scenario differs from the run's scenario")
         done = int(ckpt["episodes_done"])
+        wall_before = float(ckpt.get("wall_s_trained", 0.0))
+        if wall_clock_s is None:
+            wall_clock_s = ckpt.get("wall_clock_s")
+        if episodes is None:
+            episodes = int(ckpt.get("episodes_target") or WALL_CLOCK_MAX_EPISODES)
         if episodes < done:
             raise TrainError(f"resume: episodes={episodes} is below the {done} already trained")
     else:
@@ -305,14 +337,16 @@ def train(
             algo, user_overrides, base=_resolve_scenario(scenario, user_overrides))
         sc = _resolve_scenario(scenario, {**user_overrides, **auto_overrides})
         done = 0
-
+        wall_before = 0.0
+        if episodes is None:
+            episodes = WALL_CLOCK_MAX_EPISODES
     # Build both sides before touching the folder: bad options fail here.
     sink = EpisodeLogger(out, run_id, sc, seed=seed, algorithm=algo, num_envs=num_envs,
                          episodes_total=episodes, overwrite=resume,
                          folder=out / EPISODES_DIR) if log_episodes else None
     sim = SimRun(sc, num_envs, seed, episodes, episode_sink=sink)
     try:
-        agent = AgentRun(sim.spec(), algo, options, seed)
+        agent = AgentRun(sim.spec(), algo, options, seed, device=device)
     except ValueError as exc:
         raise TrainError(str(exc)) from None
     if ckpt is not None:
@@ -332,7 +366,9 @@ def train(
         "algo": algo,
         "seed": seed,
         "num_envs": num_envs,
-        "episodes": episodes,
+        "episodes": None if episodes == WALL_CLOCK_MAX_EPISODES else episodes,
+        "wall_clock_s": wall_clock_s,
+        "device": agent.device,
         "checkpoint_every": checkpoint_every,
         "log_episodes": bool(log_episodes),
         "options": options,
@@ -359,14 +395,23 @@ def train(
     # The CSV restarts from the checkpoint's rows (rows written after it are redone).
     write_metrics(out / METRICS_NAME, agent.metrics)
 
+    t_start = time.perf_counter()
+
+    def trained_s() -> float:  # training wall time of all sittings
+        return wall_before + time.perf_counter() - t_start
+
     def checkpoint() -> None:
-        save_checkpoint(out / CHECKPOINT_NAME, checkpoint_payload(
+        payload = checkpoint_payload(
             agent=agent, algo=algo, seed=seed, num_envs=num_envs, options=options,
             overrides=user_overrides, auto_overrides=auto_overrides,
             scenario=sc.model_dump(mode="json"), scenario_hash=sc.stable_hash(),
-            episodes_target=episodes, sim=sim.state_dict()))
+            episodes_target=episodes, sim=sim.state_dict())
+        payload["wall_clock_s"] = wall_clock_s
+        payload["wall_s_trained"] = trained_s()
+        save_checkpoint(out / CHECKPOINT_NAME, payload)
 
-    bar = _Progress(progress, episodes, done, f"{algo}/{sc.name}")
+    bar = _Progress(progress, episodes if wall_clock_s is None else None, done,
+                    f"{algo}/{sc.name}")
 
     def on_episode(row: dict[str, float]) -> None:
         append_metrics(out / METRICS_NAME, row)
@@ -375,15 +420,22 @@ def train(
         if n % checkpoint_every == 0 and n < episodes:
             checkpoint()
 
+    def out_of_time() -> bool:
+        return wall_clock_s is not None and trained_s() >= wall_clock_s
+
     try:
-        if done < episodes:
+        if done < episodes and not (done > 0 and out_of_time()):
             first = sim.start() if ckpt is None else sim.next_episode()
-            drive(sim, agent, first, on_episode)
+            drive(sim, agent, first, on_episode, stop=out_of_time)
             checkpoint()
     finally:
         bar.close()
         if sink is not None:
             sink.abort()  # no-op after a finished episode; an interrupted one stays .part
+    if wall_clock_s is not None:  # what the budget bought, for the record
+        config["episodes_trained"] = len(agent.metrics)
+        config["wall_s_trained"] = round(trained_s(), 3)
+        atomic_write_text(out / CONFIG_NAME, json.dumps(config, indent=2) + "\n")
     write_learning_curve(out / CURVE_NAME, agent.metrics,
                          curve_title(algo, sc.name, seed, num_envs))
     return TrainResult(out, list(agent.metrics), metrics_summary(agent.metrics), config)

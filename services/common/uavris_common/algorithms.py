@@ -13,8 +13,9 @@ __all__ = ["ALGORITHMS", "LEARNERS", "algo_scenario_overrides", "check_algorithm
 # paper algorithms first, then the references, then the practitioner's agent
 ALGORITHMS: tuple[str, ...] = (
     "ddqn", "dqn", "qlearning", "random", "static", "greedy", "ddqn-tuned", "weakest",
+    "ppo-batched",
 )
-LEARNERS: tuple[str, ...] = ("ddqn", "dqn", "qlearning", "ddqn-tuned")
+LEARNERS: tuple[str, ...] = ("ddqn", "dqn", "qlearning", "ddqn-tuned", "ppo-batched")
 
 # Scenario settings an algorithm needs; a user's own override of the same key wins.
 _SCENARIO_OVERRIDES: dict[str, dict[str, Any]] = {
@@ -32,6 +33,10 @@ _SCENARIO_OVERRIDES: dict[str, dict[str, Any]] = {
     "ddqn-tuned": {"ris.mode": "aligned", "observation.feedback": True,
                    "access.power_action": "split", "uav.move_action": "toward_user"},
 }
+# the batched PPO learns in ddqn-tuned's environment, so the two are like for like; a
+# user's overrides (uav.move_action=compass, access.power_action=delta, ris.mode=
+# controlled) give it the paper's spaces instead
+_SCENARIO_OVERRIDES["ppo-batched"] = dict(_SCENARIO_OVERRIDES["ddqn-tuned"])
 
 
 def _applies(key: str, value: Any, base) -> bool:
