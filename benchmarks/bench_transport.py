@@ -30,7 +30,12 @@ For a change, ``bench_transport_ab.py`` compares two trees paired (both twins up
 runs alternated): between two runs of this script minutes apart the machine alone
 drifts by tens of percent.
 
-Usage: python benchmarks/bench_transport.py [--quick] [--repeats N]
+``--algo ppo-batched`` (issue #24) runs the lockstep loops with that learner instead of
+``random`` (learning on both sides, in ddqn-tuned's environment of ``small``), and
+``--sizes 1024`` keeps only the batch sizes given: the networked twin against
+in-process with the batched learner.
+
+Usage: python benchmarks/bench_transport.py [--quick] [--repeats N] [--algo A] [--sizes B,..]
 """
 
 from __future__ import annotations
@@ -163,12 +168,24 @@ def ping_pong(mode: str, via_router: bool, work_us: float = 0.0) -> dict[str, fl
 # --- lockstep loop ---------------------------------------------------------------------
 
 
-def _request(num_envs: int, episodes: int, run_id: str, telemetry: bool):
+ALGO = "random"  # --algo
+AGENT_THREADS = 1  # --threads: torch's threads in the agent node and in-process alike
+
+
+def _scenario():
+    """``small`` with the settings ``ALGO`` runs with (as the gateway adds them)."""
+    from uavris_common.algorithms import algo_scenario_overrides
     from uavris_common.config import load_scenario
+
+    base = load_scenario("small")
+    return load_scenario("small", algo_scenario_overrides(ALGO, base=base) or None)
+
+
+def _request(num_envs: int, episodes: int, run_id: str, telemetry: bool):
     from uavris_common.control import RunRequest
 
-    return RunRequest(run_id=run_id, scenario=load_scenario("small").model_dump(mode="json"),
-                      algorithm="random", episodes=episodes, seed=0, num_envs=num_envs,
+    return RunRequest(run_id=run_id, scenario=_scenario().model_dump(mode="json"),
+                      algorithm=ALGO, episodes=episodes, seed=0, num_envs=num_envs,
                       log_episodes=False, telemetry_every=1 if telemetry else 0,
                       checkpoint_every=10_000)
 
@@ -178,8 +195,8 @@ def in_process(b: int, episodes: int) -> float:
     from uavris_agent.train import drive
     from uavris_sim.runner import SimRun
 
-    sim = SimRun("small", b, 0, episodes)
-    agent = AgentRun(sim.spec(), "random", {}, 0)
+    sim = SimRun(_scenario(), b, 0, episodes)
+    agent = AgentRun(sim.spec(), ALGO, {}, 0)
     t0 = time.perf_counter()
     drive(sim, agent, sim.start())
     return b * episodes * sim.spec()["episode_length"] / (time.perf_counter() - t0)
@@ -213,7 +230,8 @@ class Twin:
                                self.tmp / "router.log")]
         wait_port(host, int(port), self.children[0], 15)
         for kind in ("sim", "agent"):
-            self.children.append(Child(kind, [*py, kind, "--node-id", f"{label}-{kind}"],
+            extra = ["--threads", str(AGENT_THREADS)] if kind == "agent" else []
+            self.children.append(Child(kind, [*py, kind, "--node-id", f"{label}-{kind}", *extra],
                                        peer_env(env) if peers else env,
                                        self.tmp / f"{kind}.log"))
         self.bus = ZenohBus(Settings(zenoh_mode="client", zenoh_connect=[ep]))
@@ -244,15 +262,28 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3,
                         help="interleaved repeats of every figure (default 3)")
     parser.add_argument("--pong", nargs=4, help=argparse.SUPPRESS)
+    parser.add_argument("--algo", default="random",
+                        help="the agent's algorithm in the lockstep loops (default random)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads of the agent, in the node and in-process "
+                             "(default 1, the node's default)")
+    parser.add_argument("--sizes", default="1,64,1024",
+                        help="batch sizes of the lockstep loops (default 1,64,1024)")
     args = parser.parse_args()
+    global ALGO, AGENT_THREADS
+    ALGO, AGENT_THREADS = args.algo, args.threads
+    import torch
+
+    torch.set_num_threads(args.threads)
     if args.pong:
         pong_main(*args.pong)
         return
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
     scale, repeats = (0.3, 1) if args.quick else (1.0, args.repeats)
-    configs = [(1, max(5, int(100 * scale))), (64, max(5, int(40 * scale))),
-               (1024, max(3, int(15 * scale)))]
+    configs = [(b, n) for b, n in [(1, max(5, int(100 * scale))), (64, max(5, int(40 * scale))),
+                                   (1024, max(3, int(15 * scale)))]
+               if str(b) in args.sizes.split(",")]
     t0 = time.perf_counter()
     rtt_router = ping_pong("client", via_router=True)
     rtt_peer = ping_pong("peer", via_router=False)
@@ -283,31 +314,41 @@ def main() -> None:
     # the raw RTT of that path is the peer-to-peer one.
     rtt_us = rtt_peer["median_us"]
     inproc, z, znt = best["in_process"], best["zenoh"], best["zenoh_no_telemetry"]
-    all_ratios = {
-        "b1_step_us_zenoh": 1e6 / z[1],
-        "b1_step_us_in_process": 1e6 / inproc[1],
-        "b1_transport_overhead_us": overhead_us(z[1], inproc[1]),
-        "b1_overhead_over_rtt": overhead_us(z[1], inproc[1]) / rtt_us,
-        "b1_overhead_over_rtt_target": 1.5,
-        "b1_no_telemetry_overhead_us": overhead_us(znt[1], inproc[1]),
-        "b1_no_telemetry_overhead_over_rtt": overhead_us(znt[1], inproc[1]) / rtt_us,
-        "b64_zenoh_over_in_process": z[64] / inproc[64],
-        "b1024_zenoh_over_in_process": z[1024] / inproc[1024],
-        "b1024_no_telemetry_over_in_process": znt[1024] / inproc[1024],
-        "b1024_target": 0.8,
-        "b1_overhead_over_rtt_paired_median":
-            paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1),
-        "b1_no_telemetry_overhead_over_rtt_paired_median":
-            paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1, "zenoh_no_telemetry"),
-        "b1024_zenoh_over_in_process_paired_median": paired(lambda a, b_: a / b_, 1024),
-        "b1024_no_telemetry_over_in_process_paired_median":
-            paired(lambda a, b_: a / b_, 1024, "zenoh_no_telemetry"),
-    }
+    all_ratios: dict[str, float] = {}
+    if 1 in inproc:
+        all_ratios.update({
+            "b1_step_us_zenoh": 1e6 / z[1],
+            "b1_step_us_in_process": 1e6 / inproc[1],
+            "b1_transport_overhead_us": overhead_us(z[1], inproc[1]),
+            "b1_overhead_over_rtt": overhead_us(z[1], inproc[1]) / rtt_us,
+            "b1_overhead_over_rtt_target": 1.5,
+            "b1_no_telemetry_overhead_us": overhead_us(znt[1], inproc[1]),
+            "b1_no_telemetry_overhead_over_rtt": overhead_us(znt[1], inproc[1]) / rtt_us,
+            "b1_overhead_over_rtt_paired_median":
+                paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1),
+            "b1_no_telemetry_overhead_over_rtt_paired_median":
+                paired(lambda a, b_: overhead_us(a, b_) / rtt_us, 1, "zenoh_no_telemetry"),
+        })
+    if 64 in inproc:
+        all_ratios["b64_zenoh_over_in_process"] = z[64] / inproc[64]
+    if 1024 in inproc:
+        all_ratios.update({
+            "b1024_zenoh_over_in_process": z[1024] / inproc[1024],
+            "b1024_no_telemetry_over_in_process": znt[1024] / inproc[1024],
+            "b1024_target": 0.8,
+            "b1024_zenoh_over_in_process_paired_median": paired(lambda a, b_: a / b_, 1024),
+            "b1024_no_telemetry_over_in_process_paired_median":
+                paired(lambda a, b_: a / b_, 1024, "zenoh_no_telemetry"),
+        })
+    from uavris_agent.freshness import stamp  # the physics the loops ran on
+
     result = {
-        "benchmark": "transport",
+        "benchmark": "transport", **stamp(),
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                     "platform": platform.platform()},
         "scenario": "small",
+        "algo": ALGO,
+        "agent_torch_threads": AGENT_THREADS,
         "raw_pubsub_rtt_via_router": rtt_router,
         "raw_pubsub_rtt_peer_to_peer": rtt_peer,
         "lockstep_env_steps_per_s": {name: {str(b): round(v, 1) for b, v in rates.items()}
