@@ -87,3 +87,37 @@ def test_uavris_eval_refuses_a_ppo_zip_without_its_environment(tmp_path, capsys)
                     tmp_path / "ppo.zip")
     assert eval_main(["--checkpoint", str(tmp_path), "--episodes", "1", "--seed", "1"]) == 2
     assert "no readable config.json" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # plays 3 x 64 episodes in the paper's 29-branch action space
+@pytest.mark.parametrize("label", ["ppo-batched-seed6000", "ppo-batched-seed8000",
+                                   "ppo-batched-seed10000"])
+def test_ppo_batched_beats_every_state_blind_policy_and_uses_the_state(label):
+    """The claim of results.md and README: on paper-default, in the paper's own action
+    space, each committed ``ppo-batched`` seed beats the best constant action and the
+    best heuristic by more than the paired 95 % interval on the held-out seed, and loses
+    return when it is fed another row's observation. Replayed here from the committed
+    checkpoint, not read from the table."""
+    from uavris_agent.actors import ConstantActor, load_learner
+    from uavris_agent.episodes import play, shuffle_rows
+    from uavris_agent.protocol import _heuristics, paired
+
+    result = json.loads((ROOT / "learning" / "paper-default" / "protocol.json").read_text())
+    s = result["settings"]
+    ev = (s["eval_seed"], s["eval_rounds"], s["num_envs"])
+    env, actor, algo = load_learner(ROOT / "checkpoints" / "paper-default" / label,
+                                    s["num_envs"])
+    assert algo == "ppo-batched"
+    entry = {e["environment_hash"]: e for e in result["environments"]}[env.stable_hash()]
+    assert entry["environment"].startswith("RIS controlled, moves compass, power delta")
+    got = play(env, actor, *ev)[0]
+    blind = play(env, ConstantActor(entry["best_constant"]["action"], s["num_envs"]), *ev)[0]
+    weakest = play(env, _heuristics(env, entry["best_constant"]["action"],
+                                    s["num_envs"])["weakest"], *ev)[0]
+    shuffled = play(env, actor, *ev, transform=shuffle_rows(s["shuffle_seed"]))[0]
+    for name, other in (("best constant", blind), ("weakest", weakest),
+                        ("its shuffled self", shuffled)):
+        mean, half = paired(got.returns, other.returns)
+        assert mean - half > 0, (label, name, mean, half)
+    row = entry["rows"][label]
+    assert abs(got.returns.mean() - row["mean_return"]) <= row["mean_return_ci95"]
