@@ -275,3 +275,13 @@ def test_compare_trains_and_tables_ppo_batched(tmp_path):
     a = evaluate(out / "runs" / "ppo-batched-seed0", 1, 12345)
     b = evaluate(out / "checkpoints" / "ppo-batched-seed0", 1, 12345)
     _same(_rows(a), _rows(b))
+
+
+def test_default_threads_every_core_for_ppo_batched_one_otherwise():
+    import os
+
+    from uavris_agent.devices import default_threads
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert default_threads("ppo-batched") == cores
+    assert default_threads("ddqn") == default_threads("ddqn-tuned") == default_threads(None) == 1

@@ -57,7 +57,7 @@ def test_zenoh_run_equals_in_process_run(twin, tmp_path, algo):
     twin.start_node("sim", "s1")
     # on the CPU as the in-process run below, also on a machine with a GPU
     twin.spawn("a1", "agent", "--node-id", "a1", "--max-runs", "1", "--device", "cpu",
-               env=peer_env(twin.env))
+               "--threads", "1", env=peer_env(twin.env))
     twin.wait_nodes("s1", "a1")
     base = load_scenario("small")
     # the settings the gateway adds for the algorithm (ppo-batched: ddqn-tuned's spaces)
@@ -69,7 +69,8 @@ def test_zenoh_run_equals_in_process_run(twin, tmp_path, algo):
     assert (a.sim_node, a.agent_node) == ("s1", "a1")
 
     # In-process, meanwhile: the trainer, logging its episodes (4 rows = the whole batch),
-    # with the agent node's torch threads (its default, 1): thread counts change rounding
+    # with the agent node's torch threads (1, as it was started): thread counts change
+    # rounding
     torch.set_num_threads(1)
     inproc_dir = tmp_path / "inproc"
     inproc = train(scenario, algo, episodes=EPISODES, seed=SEED, num_envs=NUM_ENVS,

@@ -8,8 +8,10 @@ naming the problem and returns exit code 2; nothing of an existing run is touche
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 __all__ = ["train_main", "eval_main"]
@@ -98,8 +100,9 @@ def _train_parser() -> _Parser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--checkpoint-every", type=int, default=50, metavar="N",
                    help="episodes between checkpoints (default 50; always at the end)")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (default 1: fastest for 50-unit networks)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default 1, fastest for 50-unit networks; "
+                   "ppo-batched: every core)")
     p.add_argument("--log-episodes", action="store_true",
                    help="log every episode to OUT/episodes/NNNNNN.mcap (as a sim node does)")
     return p
@@ -136,7 +139,15 @@ def train_main(argv: list[str] | None = None) -> int:
 
     from .train import TrainError, train
 
-    _set_threads(args.threads)
+    algo = args.algo
+    if algo is None and args.resume:
+        try:
+            algo = json.loads((Path(args.resume) / "config.json").read_text()).get("algo")
+        except (OSError, ValueError):
+            algo = None
+    from .devices import default_threads
+
+    _set_threads(args.threads if args.threads is not None else default_threads(algo))
     try:
         result = train(
             scenario=args.scenario,

@@ -5,9 +5,24 @@ without paying for it."""
 
 from __future__ import annotations
 
-__all__ = ["DEVICE_CHOICES", "resolve_device", "to_cpu"]
+__all__ = ["DEVICE_CHOICES", "default_threads", "resolve_device", "to_cpu"]
 
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
+
+# Algorithms whose networks gain from every CPU core: ppo-batched's minibatches of 4,096
+# (measured on 2 cores: 1.3x in-process, 0.68 -> 0.91 of in-process over Zenoh, see
+# docs/performance.md); the paper's 50-unit networks at B = 16 run fastest on one.
+_ALL_CORES = frozenset({"ppo-batched"})
+
+
+def default_threads(algo: str | None) -> int:
+    """torch's CPU threads for ``algo`` when the user gives none."""
+    import os
+
+    if algo in _ALL_CORES:
+        return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                   else (os.cpu_count() or 1))
+    return 1
 
 
 def resolve_device(device):

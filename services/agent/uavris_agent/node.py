@@ -65,7 +65,7 @@ from uavris_common.messages import (
 from uavris_common.settings import run_dir, sim_checkpoint_file
 
 from . import run_files
-from .devices import resolve_device
+from .devices import default_threads, resolve_device
 from .learner import ALGOS, AgentRun
 from .run_files import CHECKPOINT_NAME, CONFIG_NAME, METRICS_NAME
 
@@ -238,7 +238,8 @@ class AgentRunWorker(RunWorker):
         self.spec = spec
         # OpenMP's thread count is per OS thread: set it in the thread that runs the agent,
         # or torch uses its default here and the numbers differ from an in-process run
-        torch.set_num_threads(THREADS)
+        torch.set_num_threads(THREADS if THREADS is not None
+                              else default_threads(self.request.algorithm))
         try:
             self.agent = AgentRun(self._spec_dict(), self.request.algorithm,
                                   dict(self.request.options), self.request.seed,
@@ -413,14 +414,14 @@ class AgentNode(RunNode):
 # where this node's learners run (``uavris agent --device``) and torch's CPU threads
 # (``--threads``); a node serves one machine
 DEVICE = "auto"
-THREADS = DEFAULT_THREADS
+THREADS: int | None = None  # None: devices.default_threads of the run's algorithm
 
 
 def _threads_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uavris agent", add_help=False)
-    p.add_argument("--threads", type=int, default=DEFAULT_THREADS,
-                   help=f"torch CPU threads (default {DEFAULT_THREADS}: fastest for "
-                        f"50-unit networks)")
+    p.add_argument("--threads", type=int, default=None,
+                   help=f"torch CPU threads (default {DEFAULT_THREADS}, fastest for "
+                        f"50-unit networks; ppo-batched: every core)")
     p.add_argument("--device", default="auto",
                    help="where torch learners run: auto (a CUDA GPU if torch sees one), "
                         "cpu, cuda[:N]")
@@ -433,9 +434,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = _threads_parser()
     args, rest = parser.parse_known_args(argv)
     if "-h" in rest or "--help" in rest:  # the node's help follows
-        print(f"agent options:\n  --threads N   torch CPU threads (default {DEFAULT_THREADS})"
+        print(f"agent options:\n  --threads N   torch CPU threads (default {DEFAULT_THREADS}; "
+              f"ppo-batched: every core)"
               f"\n  --device D    auto | cpu | cuda[:N] (default auto)\n")
-    elif args.threads < 1:
+    elif args.threads is not None and args.threads < 1:
         parser.error(f"--threads must be >= 1, got {args.threads}")
     else:
         try:
@@ -444,5 +446,5 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--device: {exc}")
         global DEVICE, THREADS
         DEVICE, THREADS = args.device, args.threads
-        torch.set_num_threads(args.threads)
+        torch.set_num_threads(args.threads if args.threads is not None else DEFAULT_THREADS)
     return serve_node(AgentNode, rest)
