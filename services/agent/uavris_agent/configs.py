@@ -138,8 +138,8 @@ class PPOConfig(_Config):
     Defaults are the usual ones of Schulman et al. 2017 / CleanRL for vectorised
     environments, sized for B = 1,024 worlds: a rollout of 16 slots is 16,384 samples,
     4 epochs of 4 minibatches of 4,096 (16 gradient steps per rollout). 2 epochs run
-    ~1.5x faster and reach paper-default's thresholds sooner, but on `small` they settle
-    below the best constant action where 4 epochs beat it (docs/performance.md).
+    ~1.5x faster and reach paper-default's thresholds sooner, but on `small` they do not
+    beat the best constant action where 4 epochs do (docs/performance.md).
     ``gamma`` and ``reward_scale`` are ``ddqn-tuned``'s (a 60-slot episode, per-slot
     rewards -1 .. -41).
     """

@@ -10,8 +10,9 @@ __all__ = ["DEVICE_CHOICES", "default_threads", "resolve_device", "to_cpu"]
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
 
 # Algorithms whose networks gain from every CPU core: ppo-batched's minibatches of 4,096
-# (measured on 2 cores: 1.3x in-process, 0.68 -> 0.91 of in-process over Zenoh, see
-# docs/performance.md); the paper's 50-unit networks at B = 16 run fastest on one.
+# (measured on 2 cores: the twin at B = 1,024 went from 0.68 to 0.91 of in-process with a
+# 2-thread agent, docs/performance.md); the paper's 50-unit networks at B = 16 run
+# fastest on one.
 _ALL_CORES = frozenset({"ppo-batched"})
 
 

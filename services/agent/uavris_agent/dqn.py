@@ -55,9 +55,11 @@ from .devices import resolve_device, to_cpu
 from .replay import ReplayBuffer
 from .schedules import (
     EpsilonGreedy,
+    check_actions,
     epsilon_for_episode,
     learning_rate_for_episode,
     validate_nvec,
+    validate_obs_dim,
 )
 
 __all__ = ["DQNConfig", "DQNAgent", "joint_td_target", "branching_td_target"]
@@ -138,9 +140,7 @@ class DQNAgent:
     def __init__(self, obs_dim: int, nvec, config: DQNConfig | None = None,
                  device: str | torch.device | None = "cpu"):
         self.config = config if config is not None else DQNConfig()
-        if int(obs_dim) != obs_dim or obs_dim < 1:
-            raise ValueError(f"obs_dim must be an integer >= 1, got {obs_dim!r}")
-        self.obs_dim = int(obs_dim)
+        self.obs_dim = validate_obs_dim(obs_dim)
         self.nvec = validate_nvec(nvec)
         self.n_branches = int(self.nvec.size)
         self.device = resolve_device(device)
@@ -237,13 +237,7 @@ class DQNAgent:
         """Store B transitions. ``dones``: terminated flags only (not truncation)."""
         obs = self._as_obs(obs)
         next_obs = self._as_obs(next_obs, "next_obs")
-        actions = np.asarray(actions)
-        if actions.shape != (obs.shape[0], self.n_branches):
-            raise ValueError(
-                f"actions must have shape ({obs.shape[0]}, {self.n_branches}), got {actions.shape}"
-            )
-        if np.any(actions < 0) or np.any(actions >= self.nvec):
-            raise ValueError(f"actions must satisfy 0 <= a[:, d] < nvec[d] = {self.nvec.tolist()}")
+        actions = check_actions(actions, self.nvec, obs.shape[0])
         rewards = np.asarray(rewards, dtype=np.float64)
         if not np.all(np.isfinite(rewards)):
             raise ValueError("rewards must be finite")

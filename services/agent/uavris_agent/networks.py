@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from .configs import DEFAULT_MAX_JOINT_ACTIONS
-from .schedules import validate_nvec
+from .schedules import validate_nvec, validate_obs_dim
 
 __all__ = [
     "BranchingQNetwork",
@@ -33,8 +33,7 @@ __all__ = [
 
 
 def _mlp_trunk(obs_dim: int, hidden: int, num_hidden_layers: int) -> nn.Sequential:
-    if int(obs_dim) != obs_dim or obs_dim < 1:
-        raise ValueError(f"obs_dim must be an integer >= 1, got {obs_dim!r}")
+    validate_obs_dim(obs_dim)
     if int(hidden) != hidden or hidden < 1:
         raise ValueError(f"hidden must be an integer >= 1, got {hidden!r}")
     if int(num_hidden_layers) != num_hidden_layers or num_hidden_layers < 1:

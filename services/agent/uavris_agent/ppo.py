@@ -41,9 +41,10 @@ from torch import nn
 
 from .configs import MAX_ROLLOUT_SAMPLES, PPOConfig
 from .devices import resolve_device, to_cpu
-from .schedules import learning_rate_for_episode, validate_nvec
+from .schedules import (check_actions, learning_rate_for_episode, validate_nvec,
+                        validate_obs_dim)
 
-__all__ = ["PPOConfig", "PPOAgent", "ActorCritic", "gae", "resolve_device"]
+__all__ = ["PPOConfig", "PPOAgent", "ActorCritic", "gae"]
 
 _STRUCTURAL = ("hidden", "num_hidden_layers", "activation")
 
@@ -146,9 +147,7 @@ class PPOAgent:
     def __init__(self, obs_dim: int, nvec, config: PPOConfig | None = None,
                  device: str | torch.device | None = "cpu"):
         self.config = config if config is not None else PPOConfig()
-        if int(obs_dim) != obs_dim or obs_dim < 1:
-            raise ValueError(f"obs_dim must be an integer >= 1, got {obs_dim!r}")
-        self.obs_dim = int(obs_dim)
+        self.obs_dim = validate_obs_dim(obs_dim)
         self.nvec = validate_nvec(nvec)
         self.n_branches = int(self.nvec.size)
         self.device = resolve_device(device)
@@ -230,11 +229,7 @@ class PPOAgent:
         x = self._as_obs(obs)
         nx = self._as_obs(next_obs, "next_obs")
         b = x.shape[0]
-        a = np.asarray(actions)
-        if a.shape != (b, self.n_branches):
-            raise ValueError(f"actions must have shape ({b}, {self.n_branches}), got {a.shape}")
-        if np.any(a < 0) or np.any(a >= self.nvec):
-            raise ValueError(f"actions must satisfy 0 <= a[:, d] < nvec[d] = {self.nvec.tolist()}")
+        a = check_actions(actions, self.nvec, b)
         r = np.asarray(rewards, dtype=np.float32)
         if r.shape != (b,) or not np.isfinite(r).all():
             raise ValueError(f"rewards must be {b} finite numbers")

@@ -32,8 +32,10 @@ from .configs import QLearningConfig  # torch-free, so that the gateway can vali
 from .networks import branches_to_joint, joint_to_branches
 from .schedules import (
     EpsilonGreedy,
+    check_actions,
     learning_rate_for_episode,
     validate_nvec,
+    validate_obs_dim,
 )
 
 __all__ = ["StateDiscretiser", "QLearningConfig", "QLearningAgent"]
@@ -51,9 +53,7 @@ class StateDiscretiser:
     """
 
     def __init__(self, obs_dim: int, bins_per_dim: int | list[int] = 10):
-        if int(obs_dim) != obs_dim or obs_dim < 1:
-            raise ValueError(f"obs_dim must be an integer >= 1, got {obs_dim!r}")
-        self.obs_dim = int(obs_dim)
+        self.obs_dim = validate_obs_dim(obs_dim)
         bins = np.asarray(bins_per_dim)
         if bins.ndim == 0:
             bins = np.full(self.obs_dim, bins)
@@ -163,9 +163,7 @@ class QLearningAgent:
             raise ValueError(f"rewards and dones must have shape ({b},)")
         if not np.all(np.isfinite(rewards)):
             raise ValueError("rewards must be finite")
-        if np.any(actions < 0) or np.any(actions >= self.nvec):
-            raise ValueError(f"actions must satisfy 0 <= a[:, d] < nvec[d] = {self.nvec.tolist()}")
-        actions = actions.astype(np.int64)
+        actions = check_actions(actions, self.nvec).astype(np.int64)
         joint = self.config.table == "joint"
         if joint:
             cols = branches_to_joint(actions, self.nvec)

@@ -10,8 +10,8 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["decaying_learning_rate", "EpsilonGreedy", "validate_nvec", "epsilon_for_episode",
-           "linear_epsilon"]
+__all__ = ["decaying_learning_rate", "EpsilonGreedy", "validate_nvec", "validate_obs_dim",
+           "check_actions", "epsilon_for_episode", "linear_epsilon"]
 
 
 def validate_nvec(nvec) -> np.ndarray:
@@ -29,6 +29,24 @@ def validate_nvec(nvec) -> np.ndarray:
     if np.any(arr < 1):
         raise ValueError(f"nvec entries must be >= 1, got {nvec!r}")
     return arr
+
+
+def validate_obs_dim(obs_dim) -> int:
+    """An observation length: an integer >= 1."""
+    if int(obs_dim) != obs_dim or obs_dim < 1:
+        raise ValueError(f"obs_dim must be an integer >= 1, got {obs_dim!r}")
+    return int(obs_dim)
+
+
+def check_actions(actions, nvec: np.ndarray, batch: int | None = None) -> np.ndarray:
+    """Branch indices ``0 <= a[:, d] < nvec[d]``, of shape (batch, nb) when ``batch`` is
+    given; returned as an array (its dtype unchanged)."""
+    a = np.asarray(actions)
+    if batch is not None and a.shape != (batch, nvec.size):
+        raise ValueError(f"actions must have shape ({batch}, {nvec.size}), got {a.shape}")
+    if np.any(a < 0) or np.any(a >= nvec):
+        raise ValueError(f"actions must satisfy 0 <= a[:, d] < nvec[d] = {nvec.tolist()}")
+    return a
 
 
 def decaying_learning_rate(
