@@ -93,11 +93,25 @@ def train_on_fleet(url: str, points: list[Point], *, progress: bool = True,
     return out
 
 
+FILE_WAIT_S = 30.0  # a run's last files may land a moment after it reads "completed"
+
+
 def _download(gw: Gateway, path: str, dest: Path) -> None:
+    import urllib.error
     import urllib.request
 
     req = urllib.request.Request(gw.url + path)
     if gw.token:
         req.add_header("Authorization", f"Bearer {gw.token}")
-    with urllib.request.urlopen(req, timeout=gw.timeout_s) as resp:
-        dest.write_bytes(resp.read())
+    deadline = time.monotonic() + FILE_WAIT_S
+    while True:
+        try:
+            with urllib.request.urlopen(req, timeout=gw.timeout_s) as resp:
+                dest.write_bytes(resp.read())
+            return
+        except urllib.error.HTTPError as exc:
+            # the agent writes (or ships) its final checkpoint after the run's last
+            # acknowledgement: a 404 right after "completed" is that, for a while
+            if exc.code != 404 or time.monotonic() > deadline:
+                raise
+            time.sleep(POLL_S)
