@@ -32,6 +32,7 @@ RIS_CASES = (("designed (aligned)", "ris-compact"), ("random phases", "ris-compa
 POLICIES = ("static", "greedy")
 METRICS = ("satisfied_fraction", "sum_rate_mbps", "energy_j", "reward")
 SEED_STRIDE = 1000
+EVAL_OFFSET = 100_000
 
 
 def _stats(values) -> dict:
@@ -50,9 +51,12 @@ def run(seeds: int, envs: int, episodes: int) -> dict:
         for algo in POLICIES:
             per_case = {}
             for label, scenario in RIS_CASES:
+                # seed s evaluates on rows s * SEED_STRIDE + EVAL_OFFSET + i
                 evals = [run_point(Point("ris-compact-modes", label, None, algo, scenario,
                                          seed=s * SEED_STRIDE, eval_episodes=episodes,
-                                         num_envs=envs), work)["eval"] for s in range(seeds)]
+                                         num_envs=envs, eval_num_envs=envs), work,
+                                   eval_seed=s * SEED_STRIDE + EVAL_OFFSET)["eval"]
+                         for s in range(seeds)]
                 per_case[label] = {m: _stats([e[m] for e in evals]) for m in METRICS}
             d = (np.array(per_case[RIS_CASES[0][0]]["satisfied_fraction"]["per_seed"])
                  - np.array(per_case[RIS_CASES[1][0]]["satisfied_fraction"]["per_seed"]))

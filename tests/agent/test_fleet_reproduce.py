@@ -30,8 +30,10 @@ def gateway(tmp_path_factory):
     root = tmp_path_factory.mktemp("fleet-repro")
     router = f"tcp/127.0.0.1:{free_port()}"
     api_port = free_port()
+    # the worker's agents train on one torch thread, as the in-process reproduction does
+    # (ppo-batched would take every core, and float sums differ between thread counts)
     env = {**os.environ, "UAVRIS_ZENOH_MODE": "client", "UAVRIS_ZENOH_CONNECT": router,
-           "UAVRIS_ZENOH_LISTEN": "", "PYTHONUNBUFFERED": "1"}
+           "UAVRIS_ZENOH_LISTEN": "", "PYTHONUNBUFFERED": "1", "UAVRIS_AGENT_THREADS": "1"}
     cli = [sys.executable, "-m", "uavris_common.cli"]
     children = []
     try:

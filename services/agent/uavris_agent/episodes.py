@@ -120,10 +120,12 @@ def replace_columns(columns: np.ndarray, values: np.ndarray) -> Callable[[np.nda
 
 def play(scenario: ScenarioConfig, actor: Actor, seed: int, rounds: int, num_envs: int,
          copies: int = 1, transform: Callable[[np.ndarray], np.ndarray] | None = None,
-         on_round: Callable[[int], None] | None = None) -> list[EpisodeNumbers]:
+         on_round: Callable[[int], None] | None = None,
+         on_slot: Callable[[int, int, dict[str, Any]], None] | None = None
+         ) -> list[EpisodeNumbers]:
     """Play ``rounds`` episodes of ``num_envs`` rows (times ``copies`` blocks); one
     ``EpisodeNumbers`` per block. ``transform`` changes what the actor sees, never what
-    the simulator does."""
+    the simulator does; ``on_slot(round, slot, info)`` sees every slot's info."""
     from uavris_sim import BatchedSim
 
     if rounds < 1 or num_envs < 1 or copies < 1:
@@ -151,6 +153,8 @@ def play(scenario: ScenarioConfig, actor: Actor, seed: int, rounds: int, num_env
             actions = np.asarray(actor(seen, info, sim, t), dtype=np.int64)
             counts += np.bincount(block_offset + actions[:, 0], minlength=counts.size)
             obs, reward, _terminated, truncated, info = sim.step(actions)
+            if on_slot is not None:
+                on_slot(r, t, info)
             ret += reward
             en += np.asarray(info["energy_j"], dtype=np.float64)
             sat += np.asarray(info["satisfied"], dtype=bool).mean(axis=1)

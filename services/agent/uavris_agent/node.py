@@ -445,6 +445,11 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             parser.error(f"--device: {exc}")
         global DEVICE, THREADS
-        DEVICE, THREADS = args.device, args.threads
-        torch.set_num_threads(args.threads if args.threads is not None else DEFAULT_THREADS)
+        threads = args.threads
+        if threads is None:
+            from uavris_common.settings import Settings
+
+            threads = Settings().agent_threads  # UAVRIS_AGENT_THREADS
+        DEVICE, THREADS = args.device, threads
+        torch.set_num_threads(threads if threads is not None else DEFAULT_THREADS)
     return serve_node(AgentNode, rest)

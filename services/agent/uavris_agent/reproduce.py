@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import csv
+import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -29,86 +30,169 @@ from typing import Any
 
 import numpy as np
 
-from .figures import BUDGETS, FIGURE_TITLES, FIGURES, Point, points_for
+from .figures import (
+    BEST_CONSTANT,
+    BUDGET_SPECS,
+    BUDGETS,
+    EVAL_SEED,
+    FIGURE_TITLES,
+    FIGURES,
+    GRIDS,
+    MAX_SEEDS,
+    SELECTION_SEED,
+    Point,
+    points_for,
+)
 from .stats import ci95_half_width  # re-exported for scripts/headline.py
 
 RIS_GAIN = "ris-gain"  # the RIS-gain map (uavris_agent.ris_gain), not a paper figure
 ALL_FIGURES = FIGURES + (RIS_GAIN,)
-EVAL_SEED_OFFSET = 100_000  # evaluation episodes never reuse training seeds
+TRAIN_CHECKPOINT_EVERY = 100  # rounds between a point's training checkpoints
 
 # -- one point (runs in a worker) ---------------------------------------------------------
 
 
-def _rollout(sim, agent) -> tuple[list[dict], list[float]]:
-    """Drive a SimRun with an AgentRun; per-episode metrics and per-slot sum rates."""
-    slots: list[float] = []
-    rec = sim.start()
-    while rec is not None:
-        if rec.step > 0:
-            slots.append(float(np.mean(rec.info["sum_rate_bps"])) / 1e6)
-        actions = agent.on_record(rec)
-        rec = sim.next_episode() if actions is None else sim.advance(actions)
-    return agent.metrics, slots
-
-
 def point_scenario(point: Point):
-    """The point's scenario with what its algorithm needs (a 'controlled' RIS aligned for
-    the references; a control scenario's 'random' or 'none' RIS is kept)."""
+    """The environment a point plays: its scenario with what its algorithm needs (a
+    'controlled' RIS aligned for the references; a control scenario's 'random' or 'none'
+    RIS is kept). The best constant plays the paper's D-DQN's environment."""
     from uavris_common.config import load_scenario
 
     from .learner import algo_scenario_overrides
 
+    algo = "ddqn" if point.algo == BEST_CONSTANT else point.algo
     overrides = dict(point.overrides)
     base = load_scenario(point.scenario, overrides or None)
-    overrides.update(algo_scenario_overrides(point.algo, overrides, base=base))
+    overrides.update(algo_scenario_overrides(algo, overrides, base=base))
     return load_scenario(point.scenario, overrides)
 
 
-def run_point(point: Point, work_dir: str,
-              trained: tuple[list[dict], Any] | None = None) -> dict[str, Any]:
-    """Train (unless ``trained`` = (train curve, policy state) came from elsewhere: the
-    fleet, :mod:`.fleet_reproduce`) and evaluate one point."""
+def train_id(point: Point, env) -> str:
+    """Points of several figures that train the same algorithm in the same environment
+    (by its hash, whatever overrides spelled it) with the same seed and length share
+    one run."""
+    key = {"algo": point.algo, "environment_hash": env.stable_hash(),
+           "options": point.options, "seed": point.seed,
+           "train_episodes": point.train_episodes, "num_envs": point.num_envs}
+    blob = json.dumps(key, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def _train(point: Point, env, out_dir: Path) -> tuple[list[dict], Any]:
+    """(train curve, policy state) of the point's training run, trained once per
+    ``train_id`` into ``OUT/trained`` (a lock makes a second worker wait for the first);
+    an interrupted run continues from its last checkpoint."""
+    import fcntl
+
     import torch
-    from uavris_sim.runner import SimRun
 
-    from .learner import AgentRun
-    from .train import load_checkpoint, train
+    from .run_files import CHECKPOINT_NAME
+    from .train import _checkpoint_scenario, load_checkpoint, train
 
-    torch.set_num_threads(1)
-    scenario = point_scenario(point)
+    tid = train_id(point, env)
+    store = out_dir / "trained"
+    store.mkdir(parents=True, exist_ok=True)
+    done = store / f"{tid}.pt"
+    with open(store / f"{tid}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.is_file():
+            run_dir = out_dir / "work" / tid
+            every = max(1, min(point.train_episodes, TRAIN_CHECKPOINT_EVERY))
+            if (run_dir / CHECKPOINT_NAME).is_file():
+                res = train(None, episodes=point.train_episodes, out_dir=run_dir,
+                            resume=True, progress=False, checkpoint_every=every,
+                            device="cpu")
+            else:
+                # the trainer adds the algorithm's settings as point_scenario does
+                res = train(point.scenario, point.algo, point.train_episodes, point.seed,
+                            run_dir, num_envs=point.num_envs,
+                            options=point.options or None,
+                            overrides=dict(point.overrides) or None, force=True,
+                            progress=False, checkpoint_every=every, device="cpu")
+            curve = [{k: row[k] for k in CURVE_KEYS} for row in res.metrics]
+            ckpt = load_checkpoint(run_dir / CHECKPOINT_NAME)
+            trained_in = _checkpoint_scenario(ckpt).stable_hash()
+            if trained_in != env.stable_hash():
+                raise RuntimeError(f"{point.series}: trained in environment {trained_in}, "
+                                   f"evaluated in {env.stable_hash()}")
+            state = ckpt["agent"]["policy"]
+            tmp = done.with_suffix(".pt.tmp")
+            torch.save({"curve": curve, "policy": state, "train_id": tid,
+                        "environment_hash": env.stable_hash()}, tmp)
+            os.replace(tmp, done)
+            shutil.rmtree(run_dir, ignore_errors=True)
+        saved = torch.load(done, map_location="cpu", weights_only=False)
+    return saved["curve"], saved["policy"]
+
+
+def _actor(point: Point, env, policy_state: Any, result: dict[str, Any]):
+    """Who plays the point's evaluation: the best constant (searched here, on the
+    selection seed), or the point's policy (with its trained weights)."""
+    from .actors import ConstantActor, PolicyActor, spec_of
+    from .learner import make_policy
+
+    n = point.eval_num_envs
+    if point.algo == BEST_CONSTANT:
+        from .protocol import ProtocolSettings, search_constant
+
+        settings = ProtocolSettings(eval_seed=EVAL_SEED, selection_seed=SELECTION_SEED,
+                                    num_envs=n)
+        best = search_constant(env, settings)
+        result["best_constant"] = {k: best[k] for k in ("action", "action_names",
+                                                          "described", "searched")}
+        return ConstantActor(best["action"], n)
+    policy = make_policy(point.algo, spec_of(env, n), point.options or None, point.seed)
+    if policy_state is not None:
+        policy.load_state_dict(policy_state)
+    return PolicyActor(policy)
+
+
+def run_point(point: Point, work_dir: str,
+              trained: tuple[list[dict], Any] | None = None,
+              eval_seed: int = EVAL_SEED) -> dict[str, Any]:
+    """Train (unless ``trained`` = (train curve, policy state) came from elsewhere: the
+    fleet, :mod:`.fleet_reproduce`) and evaluate one point greedily on the evaluation
+    episodes every point shares (rows ``eval_seed + r``)."""
+    import torch
     from uavris_sim.physics_version import PHYSICS_VERSION
 
+    from .episodes import play
+
+    torch.set_num_threads(1)
+    env = point_scenario(point)
     result: dict[str, Any] = {"point": point.key() | {"seed": point.seed},
                               "point_id": point.point_id, "config_id": point.config_id,
-                              "scenario_hash": scenario.stable_hash(),
+                              "scenario_hash": env.stable_hash(),
                               "physics_version": PHYSICS_VERSION}
-    run_dir = Path(work_dir) / point.point_id
     policy_state = None
     if trained is not None:
         result["train_curve"], policy_state = trained
-    elif point.train_episodes > 0:
-        res = train(scenario, point.algo, point.train_episodes, point.seed, run_dir,
-                    num_envs=point.num_envs, options=point.options or None, force=True,
-                    progress=False, checkpoint_every=max(point.train_episodes, 1))
-        result["train_curve"] = [{k: row[k] for k in CURVE_KEYS} for row in res.metrics]
-        policy_state = load_checkpoint(run_dir / "checkpoint.pt")["agent"]["policy"]
+    elif point.trains:
+        result["train_curve"], policy_state = _train(point, env, Path(work_dir).parent)
     if point.kind == "curve":
-        shutil.rmtree(run_dir, ignore_errors=True)
         return result
-    sim = SimRun(scenario, point.num_envs, point.seed + EVAL_SEED_OFFSET, point.eval_episodes)
-    agent = AgentRun(sim.spec(), point.algo, point.options or None, point.seed,
-                     learn=False, explore=False)
-    if policy_state is not None:
-        agent.policy.load_state_dict(policy_state)
-    metrics, slots = _rollout(sim, agent)
-    result["eval"] = {
-        key: float(np.mean([m[key] for m in metrics]))
-        for key in ("energy_j", "satisfied_fraction", "sum_rate_mbps", "reward", "mean_power_w")
-    }
+    actor = _actor(point, env, policy_state, result)
+    length = int(env.episode.length_slots)
+    n = point.eval_num_envs
+    rate_sum = np.zeros((point.eval_episodes, n))  # per episode: sum over slots, Mbit/s
+    slot_rates = np.zeros((point.eval_episodes, length))  # per slot: mean over rows
+
+    def on_slot(r: int, t: int, info: dict[str, Any]) -> None:
+        rate = np.asarray(info["sum_rate_bps"], dtype=np.float64) / 1e6
+        rate_sum[r] += rate
+        slot_rates[r, t] = rate.mean()
+
+    res = play(env, actor, eval_seed, point.eval_episodes, n, on_slot=on_slot)[0]
+    per_episode = {"returns": res.returns, "energy_j": res.energy_j,
+                   "satisfied": res.satisfied, "sum_rate_mbps": (rate_sum / length).ravel()}
+    result["eval_seed"] = eval_seed
+    result["episodes"] = {k: [float(v) for v in arr] for k, arr in per_episode.items()}
+    result["eval"] = {"energy_j": float(res.energy_j.mean()),
+                      "satisfied_fraction": float(res.satisfied.mean()),
+                      "sum_rate_mbps": float(per_episode["sum_rate_mbps"].mean()),
+                      "reward": float(res.returns.mean())}
     if point.kind == "slots":
-        length = scenario.episode.length_slots
-        result["slots"] = slots[:length]
-    shutil.rmtree(run_dir, ignore_errors=True)
+        result["slots"] = [float(v) for v in slot_rates.mean(axis=0)]
     return result
 
 
@@ -205,18 +289,23 @@ def _record(out, point, res, err, results, failures) -> None:
 
 # -- tables, aggregates and plots ----------------------------------------------------------
 
-CSV_COLUMNS = ("figure", "series", "x", "seed", "algo", "scenario", "config_id",
-               "scenario_hash", "index", "energy_j", "satisfied_fraction", "sum_rate_mbps",
-               "reward", "physics_version")
+CSV_COLUMNS = ("figure", "series", "group", "policy", "x", "seed", "algo", "scenario",
+               "config_id", "scenario_hash", "index", "energy_j", "satisfied_fraction",
+               "sum_rate_mbps", "reward", "physics_version")
+# one row per evaluation episode of every energy point: the paired differences are
+# recomputable from it
+EPISODE_COLUMNS = ("figure", "series", "x", "seed", "scenario_hash", "eval_seed", "episode",
+                   "return", "energy_j", "satisfied", "sum_rate_mbps", "physics_version")
+METRICS = ("energy_j", "satisfied_fraction", "sum_rate_mbps", "reward")
 
 
 def rows_for(figure: str, points: list[Point], results: dict[str, dict]) -> list[dict]:
     rows = []
     for p in points:
         r = results[p.point_id]
-        base = {"figure": figure, "series": p.series, "x": p.x, "seed": p.seed, "algo": p.algo,
-                "scenario": p.scenario, "config_id": p.config_id,
-                "scenario_hash": r["scenario_hash"],
+        base = {"figure": figure, "series": p.series, "group": p.group, "policy": p.policy,
+                "x": p.x, "seed": p.seed, "algo": p.algo, "scenario": p.scenario,
+                "config_id": p.config_id, "scenario_hash": r["scenario_hash"],
                 # a point cached by an older sitting keeps the version it was made with
                 "physics_version": r.get("physics_version")}
         if p.kind == "curve":
@@ -236,23 +325,49 @@ def rows_for(figure: str, points: list[Point], results: dict[str, dict]) -> list
     return rows
 
 
-def write_csv(path: Path, rows: list[dict]) -> None:
+def episode_rows(figure: str, points: list[Point], results: dict[str, dict]) -> list[dict]:
+    rows = []
+    for p in points:
+        r = results[p.point_id]
+        ep = r.get("episodes")
+        if ep is None:
+            continue
+        for i, ret in enumerate(ep["returns"]):
+            rows.append({"figure": figure, "series": p.series, "x": p.x, "seed": p.seed,
+                         "scenario_hash": r["scenario_hash"], "eval_seed": r["eval_seed"],
+                         "episode": i, "return": ret, "energy_j": ep["energy_j"][i],
+                         "satisfied": ep["satisfied"][i],
+                         "sum_rate_mbps": ep["sum_rate_mbps"][i],
+                         "physics_version": r.get("physics_version")})
+    return rows
+
+
+def _write_table(path: Path, rows: list[dict], columns: tuple[str, ...]) -> None:
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        w = csv.DictWriter(f, fieldnames=columns)
         w.writeheader()
         for row in rows:
-            w.writerow({k: ("" if row.get(k) is None else row[k]) for k in CSV_COLUMNS})
+            w.writerow({k: ("" if row.get(k) is None else row[k]) for k in columns})
     os.replace(tmp, path)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    _write_table(path, rows, CSV_COLUMNS)
+
+
+_INTS = ("seed", "index", "physics_version", "episode", "eval_seed")
+_FLOATS = ("x", "energy_j", "satisfied_fraction", "sum_rate_mbps", "reward", "return",
+           "satisfied")
 
 
 def read_csv(path: Path) -> list[dict]:
     def conv(k, v):
         if v == "":
             return None
-        if k in ("seed", "index", "physics_version"):
+        if k in _INTS:
             return int(v)
-        if k in ("x", "energy_j", "satisfied_fraction", "sum_rate_mbps", "reward"):
+        if k in _FLOATS:
             return float(v)
         return v
 
@@ -269,7 +384,10 @@ def aggregate(rows: list[dict]) -> list[dict]:
     for (series, x, index), members in groups.items():
         agg: dict[str, Any] = {"series": series, "x": x, "index": index,
                                "seeds": sorted(m["seed"] for m in members)}
-        for metric in ("energy_j", "satisfied_fraction", "sum_rate_mbps", "reward"):
+        for key in ("group", "policy"):
+            if key in members[0]:
+                agg[key] = members[0][key]
+        for metric in METRICS:
             vals = [m[metric] for m in members if m[metric] is not None]
             if vals:
                 agg[metric] = {"mean": float(np.mean(vals)), "ci95": ci95_half_width(vals),
@@ -278,57 +396,218 @@ def aggregate(rows: list[dict]) -> list[dict]:
     return out
 
 
+CURVE_WINDOWS = 100  # a long training curve's JSON and plot: means over this many windows
+
+
+def window_curves(rows: list[dict], windows: int = CURVE_WINDOWS) -> list[dict]:
+    """Curve rows (one per training round) as means over consecutive blocks of rounds,
+    per series and seed, at most ``windows`` blocks; a block's index is its last round."""
+    by: dict[tuple, list[dict]] = {}
+    for r in rows:
+        by.setdefault((r["series"], r["x"], r["seed"]), []).append(r)
+    out = []
+    for members in by.values():
+        members.sort(key=lambda r: r["index"])
+        w = max(1, -(-len(members) // windows))
+        for i in range(0, len(members), w):
+            block = members[i:i + w]
+            row = dict(block[-1])
+            for metric in METRICS:
+                vals = [b[metric] for b in block if b[metric] is not None]
+                row[metric] = float(np.mean(vals)) if vals else None
+            out.append(row)
+    return out
+
+
+def paired_vs_best_constant(episodes: list[dict], rows: list[dict]) -> list[dict]:
+    """Per point (series, x, seed) of an environment that has a best constant: the mean
+    paired difference (point - best constant) over the shared evaluation episodes, with
+    its 95 % interval, of the return, the energy (J) and the satisfied fraction."""
+    from .stats import mean_ci
+
+    policy_of = {(r["series"], r["x"]): r.get("policy") for r in rows}
+    by_point: dict[tuple, list[dict]] = {}
+    for e in episodes:
+        by_point.setdefault((e["series"], e["x"], e["seed"]), []).append(e)
+    blind = {(k[1], eps[0]["scenario_hash"], eps[0]["eval_seed"]): (k, eps)
+             for k, eps in by_point.items() if policy_of.get(k[:2]) == "best constant"}
+    out = []
+    for (series, x, seed), eps in by_point.items():
+        ref = blind.get((x, eps[0]["scenario_hash"], eps[0]["eval_seed"]))
+        if ref is None or ref[0][0] == series:
+            continue
+        ref_eps = {e["episode"]: e for e in ref[1]}
+        if set(ref_eps) != {e["episode"] for e in eps}:
+            raise ValueError(f"{series} x={x} seed={seed}: not the best constant's episodes")
+        row: dict[str, Any] = {"series": series, "x": x, "seed": seed,
+                               "best_constant": ref[0][0]}
+        for key in ("return", "energy_j", "satisfied"):
+            m, h = mean_ci(np.array([e[key] - ref_eps[e["episode"]][key] for e in eps]))
+            row[key] = {"mean": m, "ci95": h,
+                        "excludes_zero": bool(h is not None and abs(m) > h)}
+        out.append(row)
+    return out
+
+
+def training_flatness(points: list[Point], results: dict[str, dict]) -> list[dict]:
+    """Per trained point: the training return (with exploration) over the last fifth
+    of its rounds against the fifth before; ``flat`` where the 95 % interval of that
+    change holds 0 (a curve still moving says so)."""
+    from .stats import welch_ci
+
+    out = []
+    for p in points:
+        curve = results[p.point_id].get("train_curve")
+        if not curve or len(curve) < 10:
+            continue
+        rewards = np.array([c["reward"] for c in curve], dtype=np.float64)
+        fifth = len(rewards) // 5
+        last, prev = rewards[-fifth:], rewards[-2 * fifth:-fifth]
+        m, h = welch_ci(last, prev)
+        out.append({"series": p.series, "x": p.x, "seed": p.seed, "rounds": len(rewards),
+                    "first_fifth_return": float(rewards[:fifth].mean()),
+                    "previous_fifth_return": float(prev.mean()),
+                    "last_fifth_return": float(last.mean()),
+                    "last_minus_previous": {"mean": m, "ci95": h},
+                    "flat": bool(h is not None and abs(m) <= h)})
+    return out
+
+
+_POLICY_STYLE = {"D-DQN": "-", "PPO-batched": "--", "best constant": ":"}
+_POLICY_MARKER = {"D-DQN": "o", "PPO-batched": "s", "best constant": "^", "static": "x",
+                  "greedy": "d"}
+_REF_COLOR = {"static": "0.45", "greedy": "black"}
+
+
 def plot(figure: str, aggregates: list[dict], path: Path, budget: str) -> None:
+    """Energy (top) next to the satisfied fraction (bottom); lines per series (colour:
+    configuration, style: policy), or grouped bars for the figures without an x axis."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     title, xlabel, ylabel = FIGURE_TITLES[figure]
-    metric = "sum_rate_mbps" if figure == "rate-over-time" else "energy_j"
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    series = list(dict.fromkeys(a["series"] for a in aggregates))
-    if figure in ("ablation", "energy-models"):
-        means = [next(a for a in aggregates if a["series"] == s)[metric] for s in series]
-        ax.bar(range(len(series)), [m["mean"] for m in means],
-               yerr=[m["ci95"] or 0.0 for m in means], capsize=4)
-        ax.set_xticks(range(len(series)), series, rotation=20, ha="right", fontsize=8)
+    if figure in ("convergence", "rate-over-time"):
+        metrics = [("sum_rate_mbps", ylabel)] if figure == "rate-over-time" else [
+            ("energy_j", ylabel), ("satisfied_fraction", "user-slots at R_min")]
     else:
-        xkey = "index" if figure in ("convergence", "rate-over-time") else "x"
-        for s in series:
-            pts = sorted((a for a in aggregates if a["series"] == s and metric in a),
-                         key=lambda a: a[xkey])
-            xs = [a[xkey] for a in pts]
-            ys = np.array([a[metric]["mean"] for a in pts])
-            ci = np.array([np.nan if a[metric]["ci95"] is None else a[metric]["ci95"]
-                           for a in pts])
-            ax.plot(xs, ys, marker="o" if len(xs) < 20 else None, label=s)
-            if np.isfinite(ci).any():
-                ax.fill_between(xs, ys - np.nan_to_num(ci), ys + np.nan_to_num(ci), alpha=0.2)
-        ax.legend(fontsize=8)
-    ax.set_title(f"{title} (budget: {budget})")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
+        metrics = [("energy_j", ylabel), ("satisfied_fraction", "user-slots at R_min")]
+    fig, axes = plt.subplots(len(metrics), 1, figsize=(8, 4.2 * len(metrics)), squeeze=False)
+    series = list(dict.fromkeys(a["series"] for a in aggregates))
+    groups = list(dict.fromkeys(a.get("group") or "" for a in aggregates))
+    colors = {g: f"C{i}" for i, g in enumerate(g for g in groups if g)}
+    for ax, (metric, label) in zip(axes[:, 0], metrics):
+        if figure in ("ablation", "energy-models", "claims"):
+            _bars(ax, aggregates, metric)
+        else:
+            xkey = "index" if figure in ("convergence", "rate-over-time") else "x"
+            for s in series:
+                pts = sorted((a for a in aggregates if a["series"] == s and metric in a),
+                             key=lambda a: a[xkey])
+                if not pts:
+                    continue
+                xs = np.array([a[xkey] for a in pts], dtype=np.float64)
+                ys = np.array([a[metric]["mean"] for a in pts])
+                if figure == "convergence" and len(ys) > 200:  # a moving average of rounds
+                    w = max(1, len(ys) // 100)
+                    ys = np.convolve(ys, np.ones(w) / w, mode="valid")
+                    xs = xs[w - 1:]
+                ci = np.array([np.nan if a[metric]["ci95"] is None else a[metric]["ci95"]
+                               for a in pts])
+                policy, group = pts[0].get("policy") or s, pts[0].get("group") or ""
+                style = {"linestyle": _POLICY_STYLE.get(policy, "-"),
+                         "color": colors.get(group, _REF_COLOR.get(policy))}
+                ax.plot(xs, ys, marker=_POLICY_MARKER.get(policy, "o") if len(xs) < 20
+                        else None, label=s, **style)
+                if len(ci) == len(ys) and np.isfinite(ci).any():
+                    ax.fill_between(xs, ys - np.nan_to_num(ci), ys + np.nan_to_num(ci),
+                                    alpha=0.15, color=style["color"])
+            ax.set_xlabel(xlabel)
+            ax.legend(fontsize=7, ncol=2)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title(f"{title} (budget: {budget})")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _bars(ax, aggregates: list[dict], metric: str) -> None:
+    """Configurations along the axis, one bar per policy, 95 % intervals over seeds (over
+    episodes where one seed: see the JSON's paired differences)."""
+    groups = list(dict.fromkeys(a.get("group") or a["series"] for a in aggregates))
+    policies = list(dict.fromkeys(a.get("policy") or a["series"] for a in aggregates))
+    width = 0.8 / max(len(policies), 1)
+    for j, pol in enumerate(policies):
+        xs, ys, es = [], [], []
+        for i, g in enumerate(groups):
+            a = next((a for a in aggregates if (a.get("group") or a["series"]) == g
+                      and (a.get("policy") or a["series"]) == pol and metric in a), None)
+            if a is not None:
+                xs.append(i + (j - (len(policies) - 1) / 2) * width)
+                ys.append(a[metric]["mean"])
+                es.append(a[metric]["ci95"] or 0.0)
+        ax.bar(xs, ys, width, yerr=es, capsize=2, label=pol)
+    ax.set_xticks(range(len(groups)), groups, rotation=25, ha="right", fontsize=7)
+    ax.legend(fontsize=7)
+
+
+def plot_training(figure: str, points: list[Point], results: dict[str, dict],
+                  path: Path) -> None:
+    """Every trained point's training return per round (with exploration): where the
+    curves are flat is where the evaluated policies were taken."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for p in points:
+        curve = results[p.point_id].get("train_curve")
+        if not curve:
+            continue
+        ax = axes[0 if p.algo != "ppo-batched" else 1]
+        r = np.array([c["reward"] for c in curve])
+        w = max(1, len(r) // 20)
+        ax.plot(np.arange(w - 1, len(r)), np.convolve(r, np.ones(w) / w, mode="valid"),
+                lw=0.8, label=f"{p.series} x={p.x}" if p.x is not None else p.series)
+    for ax, name in zip(axes, ("D-DQN", "PPO-batched")):
+        ax.set_title(f"{FIGURE_TITLES[figure][0]}: {name} training")
+        ax.set_xlabel("training round")
+        ax.set_ylabel("return per episode (exploring)")
+        ax.grid(alpha=0.3)
+        if len(ax.lines) <= 12:
+            ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
 def reproduce(figure: str, budget: str, seeds: int, out_dir: str | Path, workers: int | None = None,
               progress: bool = True, grid_limit: int | None = None,
-              train_episodes: int | None = None, gateway: str | None = None) -> dict[str, Any]:
-    """Run (or resume) one figure and write its CSV, JSON, PNG and configs.
+              train_episodes: int | None = None, gateway: str | None = None,
+              grid: str | None = None) -> dict[str, Any]:
+    """Run (or resume) one figure and write FIGURE.csv (a row per point and seed),
+    FIGURE-episodes.csv (a row per evaluation episode), FIGURE.json (means with 95 %
+    intervals over seeds, the paired differences to the best constant, the training
+    curves' flatness), FIGURE.png, FIGURE-training.png and the configs.
 
     ``grid_limit`` keeps only the first N points per seed and ``train_episodes``
     overrides the budget's training length: both exist for the test suite's
-    reduced grids, and both are recorded in the JSON.
+    reduced grids, and both are recorded in the JSON. ``grid``: the short or long x
+    grid instead of the budget's.
     """
     out = Path(out_dir)
-    points = points_for(figure, budget, seeds)
+    points = points_for(figure, budget, seeds, grid=grid)
     if grid_limit is not None:
-        per_seed = len(points) // seeds
-        points = [p for i, p in enumerate(points) if i % per_seed < grid_limit]
+        kept: dict[int, int] = {}
+        selected = []
+        for p in points:
+            if kept.get(p.seed, 0) < grid_limit:
+                kept[p.seed] = kept.get(p.seed, 0) + 1
+                selected.append(p)
+        points = selected
     if train_episodes is not None:
         from dataclasses import replace
 
@@ -340,15 +619,34 @@ def reproduce(figure: str, budget: str, seeds: int, out_dir: str | Path, workers
         _atomic_json(out / "configs" / figure / f"{p.config_id}.json", p.key())
     rows = rows_for(figure, points, results)
     write_csv(out / f"{figure}.csv", rows)
-    aggregates = aggregate(read_csv(out / f"{figure}.csv"))
+    rows = read_csv(out / f"{figure}.csv")
+    aggregates = aggregate(window_curves(rows) if figure == "convergence" else rows)
+    ep_rows = episode_rows(figure, points, results)
+    paired_rows: list[dict] = []
+    if ep_rows:
+        _write_table(out / f"{figure}-episodes.csv", ep_rows, EPISODE_COLUMNS)
+        paired_rows = paired_vs_best_constant(read_csv(out / f"{figure}-episodes.csv"), rows)
     versions = {r["physics_version"] for r in rows}
-    summary = {"figure": figure, "budget": budget, "seeds": seeds, "grid_limit": grid_limit,
+    flatness = training_flatness(points, results)
+    from .freshness import stamp
+
+    summary = {"figure": figure, "budget": budget, "seeds": seeds,
+               "curve_windows": CURVE_WINDOWS if figure == "convergence" else None,
+               "grid": grid or BUDGET_SPECS[budget].grid, "grid_limit": grid_limit,
                "train_episodes_override": train_episodes, "points": len(points),
-               # one version for the whole figure, or none where cached points mix them
-               "physics_version": versions.pop() if len(versions) == 1 else None,
-               "aggregates": aggregates}
+               "eval_seed": EVAL_SEED, "selection_seed": SELECTION_SEED,
+               "aggregates": aggregates, "vs_best_constant": paired_rows,
+               "training_flatness": flatness,
+               "best_constants": {p.series + ("" if p.x is None else f" x={p.x}"):
+                                  results[p.point_id]["best_constant"] for p in points
+                                  if "best_constant" in results[p.point_id]},
+               **stamp()}
+    # one version for the whole figure, or none where cached points mix them
+    summary["physics_version"] = versions.pop() if len(versions) == 1 else None
     _atomic_json(out / f"{figure}.json", summary)
     plot(figure, aggregates, out / f"{figure}.png", budget)
+    if flatness:
+        plot_training(figure, points, results, out / f"{figure}-training.png")
     return summary
 
 
@@ -358,7 +656,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("figure", help=f"one of {', '.join(ALL_FIGURES)}, all")
     ap.add_argument("--budget", default="quick",
                     help="quick | full (for ris-gain: the coarse or the fine grid)")
-    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--seeds", type=int, default=2,
+                    help="training seeds (0, 10000, 20000, ...: no shared environment "
+                         "stream)")
+    ap.add_argument("--grid", default=None, choices=GRIDS,
+                    help="the short (3 values) or long (5) x grid instead of the budget's")
     ap.add_argument("--out", required=True)
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
     ap.add_argument("--no-progress", action="store_true")
@@ -379,8 +681,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uavris reproduce: unknown budget {args.budget!r}; allowed: {', '.join(BUDGETS)}",
               file=sys.stderr)
         return 2
-    if args.seeds < 1:
-        print("uavris reproduce: --seeds must be >= 1", file=sys.stderr)
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        print(f"uavris reproduce: --seeds must be 1 to {MAX_SEEDS}", file=sys.stderr)
         return 2
     for name in figures:
         if name == RIS_GAIN:  # a channel sweep, not train-and-evaluate points
@@ -393,7 +695,8 @@ def main(argv: list[str] | None = None) -> int:
             continue
         try:
             summary = reproduce(name, args.budget, args.seeds, args.out, args.workers,
-                                progress=not args.no_progress, gateway=args.gateway)
+                                progress=not args.no_progress, gateway=args.gateway,
+                                grid=args.grid)
         except RuntimeError as exc:
             print(f"uavris reproduce: {name}: {exc}", file=sys.stderr)
             return 1

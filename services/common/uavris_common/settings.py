@@ -73,6 +73,11 @@ class Settings(BaseSettings):
     # (then `uavris run --resume`). A fleet sets it (docs/fleet.md).
     requeue_lost: int = Field(0, ge=0, le=100)
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"] = "INFO"
+    # An agent node's torch CPU threads where `uavris agent --threads` is not given (a
+    # worker's agents take it from here): None = the run's algorithm decides
+    # (devices.default_threads). Float sums differ between thread counts, so a run equals
+    # an in-process one bit for bit only at the same count (reproduce trains on 1).
+    agent_threads: int | None = Field(None, ge=1, le=1024)
     # Zenoh shared memory between processes of one host (transport/shared_memory: payloads
     # over 3 KiB go through a 16 MiB shared pool instead of the socket). zenoh-python 1.x
     # has it on by default; UAVRIS_ZENOH_SHM=0 turns it off (docs/performance.md,

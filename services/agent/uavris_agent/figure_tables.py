@@ -1,0 +1,106 @@
+"""A reproduced figure's JSON as Markdown tables (what docs/results.md quotes).
+
+``python -m uavris_agent.figure_tables DIR [FIGURE ...]``: per figure, one row per
+configuration (and x) with, for each policy, the energy per episode, the satisfied
+fraction and the paired return difference to the best constant in the same action
+space (where the policy has one); then the training curves' flatness.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from .figures import FIGURES
+
+_ORDER = ("D-DQN", "PPO-batched", "best constant", "static", "greedy")
+
+
+def _cell(agg: dict[str, Any], paired: dict[str, Any] | None) -> str:
+    e, s = agg.get("energy_j"), agg.get("satisfied_fraction")
+    if e is None:
+        return ""
+    text = f"{e['mean']:,.0f} J, {100 * s['mean']:.1f} %"
+    if paired is not None:
+        r = paired["return"]
+        ci = "" if r["ci95"] is None else f" ± {r['ci95']:.1f}"
+        text += f", {r['mean']:+.1f}{ci}"
+    return text
+
+
+def figure_markdown(summary: dict[str, Any]) -> str:
+    aggs = [a for a in summary["aggregates"] if a.get("index") is None]
+    if not aggs:
+        return training_markdown(summary)
+    # a best constant's paired differences per (series, x); first seed's where several
+    paired: dict[tuple, dict] = {}
+    for row in summary.get("vs_best_constant", []):
+        paired.setdefault((row["series"], row["x"]), row)
+    cells: dict[tuple, dict[str, dict]] = {}
+    shared_refs: dict[Any, dict[str, dict]] = {}
+    for a in aggs:
+        group, policy = a.get("group") or "", a.get("policy") or a["series"]
+        if not group:  # static/greedy for the first configuration of an x axis
+            shared_refs.setdefault(a["x"], {})[policy] = a
+        else:
+            cells.setdefault((group, a["x"]), {})[policy] = a
+    policies = [p for p in _ORDER if any(p in c for c in cells.values())
+                or any(p in r for r in shared_refs.values())]
+    head = "| configuration | x | " + " | ".join(policies) + " |"
+    lines = [head, "|" + "---|" * (len(policies) + 2)]
+    first_group = {}
+    for (group, x) in cells:
+        first_group.setdefault(x, group)
+    for (group, x), by_policy in cells.items():
+        row = dict(by_policy)
+        if first_group[x] == group:
+            row.update(shared_refs.get(x, {}))
+        vals = [_cell(row[p], paired.get((row[p]["series"], x))) if p in row else ""
+                for p in policies]
+        lines.append(f"| {group} | {'' if x is None else f'{x:g}'} | " + " | ".join(vals)
+                     + " |")
+    out = "\n".join(lines)
+    out += ("\n\n(energy per episode, satisfied user-slots, and the paired return "
+            "difference to the best constant with its 95 % interval over the shared "
+            "evaluation episodes.)")
+    flat = training_markdown(summary)
+    return out + ("\n\n" + flat if flat else "")
+
+
+def training_markdown(summary: dict[str, Any]) -> str:
+    rows = summary.get("training_flatness") or []
+    if not rows:
+        return ""
+    n_flat = sum(r["flat"] for r in rows)
+    moving = [r for r in rows if not r["flat"]]
+    text = (f"Training curves: {n_flat} of {len(rows)} flat (last fifth of the rounds "
+            f"against the fifth before: the 95 % interval of the change holds 0).")
+    for r in moving:
+        d = r["last_minus_previous"]
+        x = "" if r["x"] is None else f" x={r['x']:g}"
+        ci = "" if d["ci95"] is None else f" ± {d['ci95']:.1f}"
+        text += (f"\n- still moving: {r['series']}{x} seed {r['seed']}: "
+                 f"{d['mean']:+.1f}{ci} return over {r['rounds']} rounds")
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv:
+        print(__doc__, file=sys.stderr)
+        return 2
+    d = Path(argv[0])
+    figures = argv[1:] or [f for f in FIGURES if (d / f"{f}.json").is_file()]
+    for f in figures:
+        path = d / f"{f}.json"
+        if not path.is_file():
+            print(f"figure_tables: {path} not found", file=sys.stderr)
+            return 2
+        print(f"### {f}\n\n{figure_markdown(json.loads(path.read_text()))}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

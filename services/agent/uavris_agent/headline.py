@@ -1,0 +1,181 @@
+"""The paper's headline claims answered from a reproduction's ``claims`` figure.
+
+``python -m uavris_agent.headline DIR [--out FILE.json] [--markdown FILE.md]`` reads
+``DIR/claims.csv`` and ``DIR/claims-episodes.csv`` (``uavris reproduce claims``) and,
+for each geometry (paper-default, where the RIS cannot matter; ris-compact, where it
+does), compares two configurations each played by its **best controller** (the policy
+with the highest mean return on the evaluation episodes, among the paper's D-DQN,
+PPO-batched, the best constant, ``static`` and ``greedy``):
+
+- energy saved by the RIS: (E(no RIS) - E(RIS-NOMA)) / E(no RIS), paper ~ +23.3 %;
+- RIS-NOMA against RIS-OMA: E(NOMA) / E(OMA) - 1, paper -11.7 %;
+- 3 against 2 clusters: E(3 clusters) / E(2 clusters) - 1, paper +10.3 %;
+- designed against random phases (Fig. 10): E(random) / E(designed) - 1, the paper says
+  designed phases save energy.
+
+Each relative difference comes with a 95 % Welch interval over the evaluation episodes
+(the two configurations are different environments: unpaired), divided by the reference
+configuration's mean energy, and the satisfied fractions (user-slots at R_min) of both:
+an energy saving bought by serving fewer users is said to be one. The verdict is one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .stats import welch_ci
+
+# claim: (label, configuration, reference configuration, sign, paper's value in %)
+# sign +1: the claim is that ``configuration`` uses less energy than the reference by
+# the paper's percentage of the reference ("saves"); the relative difference reported
+# is (E_ref - E) / E_ref. sign -1: reported as E / E_ref - 1 (the paper's NOMA/OMA and
+# cluster numbers are quoted that way).
+CLAIMS = (
+    ("energy saved by the RIS (RIS-NOMA vs no RIS)", "RIS-NOMA", "no RIS", +1, 23.3),
+    ("RIS-NOMA vs RIS-OMA energy", "RIS-NOMA", "RIS-OMA", -1, -11.7),
+    ("3 clusters vs 2 clusters energy", "3 clusters", "RIS-NOMA", -1, 10.3),
+    ("designed phases save energy against random ones (Fig. 10)", "RIS-NOMA",
+     "random phases", +1, None),
+)
+GEOMETRIES = ("paper-default", "ris-compact")
+
+
+def _episodes(d: Path) -> dict[tuple[str, int], dict[str, np.ndarray]]:
+    from .reproduce import read_csv
+
+    out: dict[tuple[str, int], dict[str, list]] = {}
+    for e in read_csv(d / "claims-episodes.csv"):
+        cell = out.setdefault((e["series"], e["seed"]), {"energy_j": [], "satisfied": [],
+                                                         "return": []})
+        for k in cell:
+            cell[k].append(e[k])
+    return {k: {m: np.asarray(v, dtype=np.float64) for m, v in c.items()}
+            for k, c in out.items()}
+
+
+def best_controller(episodes, group: str) -> tuple[str, int, dict[str, np.ndarray]]:
+    """(policy, seed, episodes) of the highest mean return among the group's series."""
+    cands = [(series, seed, ep) for (series, seed), ep in episodes.items()
+             if series.split(" | ")[0] == group]
+    if not cands:
+        raise KeyError(f"no series of {group!r} in claims-episodes.csv")
+    series, seed, ep = max(cands, key=lambda c: c[2]["return"].mean())
+    return series.split(" | ", 1)[1], seed, ep
+
+
+def _relative(a: np.ndarray, ref: np.ndarray, sign: int) -> dict[str, float | None]:
+    m, h = welch_ci(a, ref)  # E - E_ref
+    base = float(ref.mean())
+    rel = (-m if sign > 0 else m) / base
+    return {"mean_percent": 100 * rel, "ci95_percent": None if h is None else 100 * h / base}
+
+
+def claimed_direction(sign: int, paper: float | None) -> int:
+    """+1 where the claim is that the reported relative difference is positive."""
+    return 1 if sign > 0 or paper is None else int(np.sign(paper))
+
+
+def verdict(rel: dict, sat_diff: dict, sign: int, paper: float | None) -> str:
+    """One line: holds / refuted / holds only by serving fewer users, and how it
+    compares with the paper's number."""
+    m, h = rel["mean_percent"], rel["ci95_percent"] or 0.0
+    s, hs = sat_diff["mean"], sat_diff["ci95"] or 0.0
+    direction = claimed_direction(sign, paper)
+    # the claim has the case use less energy than the reference (RIS, NOMA, designed
+    # phases): a saving that comes with fewer satisfied users is not the claimed one
+    case_saves = sign > 0 or direction < 0
+    if abs(m) <= h:
+        text = "refuted: no measurable difference in energy"
+    elif np.sign(m) != direction:
+        text = "refuted: the opposite"
+    elif case_saves and s < -hs:
+        text = "holds only by serving fewer users"
+    else:
+        text = "holds"
+        if paper is not None and abs(m) + h < abs(paper):
+            text += f", but smaller than the paper's {paper:+.1f} %"
+    if abs(s) > hs:
+        text += f"; satisfied user-slots {100 * s:+.1f} points"
+    return text
+
+
+def answer(d: str | Path) -> dict[str, Any]:
+    from .freshness import stamp
+
+    d = Path(d)
+    episodes = _episodes(d)
+    summary = json.loads((d / "claims.json").read_text())
+    rows = []
+    for geometry in GEOMETRIES:
+        for label, case, ref_case, sign, paper in CLAIMS:
+            pol, seed, ep = best_controller(episodes, f"{geometry}: {case}")
+            rpol, rseed, rep = best_controller(episodes, f"{geometry}: {ref_case}")
+            rel = _relative(ep["energy_j"], rep["energy_j"], sign)
+            ds, hs = welch_ci(ep["satisfied"], rep["satisfied"])
+            sat = {"mean": ds, "ci95": hs}
+            rows.append({
+                "geometry": geometry, "claim": label, "paper_percent": paper,
+                "case": {"configuration": case, "controller": pol, "seed": seed,
+                         "energy_j": float(ep["energy_j"].mean()),
+                         "satisfied_fraction": float(ep["satisfied"].mean())},
+                "reference": {"configuration": ref_case, "controller": rpol, "seed": rseed,
+                              "energy_j": float(rep["energy_j"].mean()),
+                              "satisfied_fraction": float(rep["satisfied"].mean())},
+                "relative_energy": rel, "satisfied_difference": sat,
+                "verdict": verdict(rel, sat, sign, paper)})
+    return {"claims": rows, "source": str(d / "claims.json"),
+            "budget": summary.get("budget"), "seeds": summary.get("seeds"),
+            "episodes_per_policy": int(next(iter(episodes.values()))["energy_j"].size),
+            **stamp(), "physics_version": summary.get("physics_version")}
+
+
+def markdown(result: dict[str, Any]) -> str:
+    lines = ["| geometry | claim | paper | ours: relative energy (95 % CI) | satisfied "
+             "(case / reference) | best controllers | verdict |",
+             "|---|---|---|---|---|---|---|"]
+    for r in result["claims"]:
+        rel = r["relative_energy"]
+        ci = "" if rel["ci95_percent"] is None else f" ± {rel['ci95_percent']:.1f}"
+        paper = "designed < random" if r["paper_percent"] is None else \
+            f"{r['paper_percent']:+.1f} %"
+        lines.append(
+            f"| {r['geometry']} | {r['claim']} | {paper} | {rel['mean_percent']:+.1f}{ci} % "
+            f"| {100 * r['case']['satisfied_fraction']:.1f} % / "
+            f"{100 * r['reference']['satisfied_fraction']:.1f} % "
+            f"| {r['case']['controller']} / {r['reference']['controller']} "
+            f"| {r['verdict']} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m uavris_agent.headline",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("dir", help="a reproduction's output folder holding claims.csv")
+    ap.add_argument("--out", default=None, help="write the JSON here (default: print it)")
+    ap.add_argument("--markdown", default=None, help="also write the table here")
+    args = ap.parse_args(argv)
+    d = Path(args.dir)
+    for name in ("claims.json", "claims-episodes.csv"):
+        if not (d / name).is_file():
+            print(f"headline: {d / name} not found: run `uavris reproduce claims --out {d}`",
+                  file=sys.stderr)
+            return 2
+    result = answer(d)
+    text = json.dumps(result, indent=1, default=float)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    else:
+        print(text)
+    if args.markdown:
+        Path(args.markdown).write_text(markdown(result) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
