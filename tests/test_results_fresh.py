@@ -67,3 +67,31 @@ def test_the_checker_names_what_is_stale(tmp_path):
     assert f"this code is {PHYSICS_VERSION}" in got["later.json"]
     assert "physics_version 0 in some rows" in got["table.csv"]
     assert "no physics_version column" in got["plain.csv"]
+
+
+def test_a_figures_rows_are_checked_against_the_hash_of_their_point(tmp_path):
+    """FIGURE.csv rows name their point (series, x); the checker rebuilds the figure's
+    points from FIGURE.json's budget and seeds and compares the scenario hashes."""
+    from uavris_agent.figures import points_for
+    from uavris_agent.reproduce import CSV_COLUMNS, point_scenario
+
+    p = next(p for p in points_for("altitude", "full", 1) if p.x == 200.0)
+    good = point_scenario(p).stable_hash()
+    (tmp_path / "altitude.json").write_text(json.dumps(
+        {"figure": "altitude", "budget": "full", "seeds": 1, "grid": "short",
+         "grid_limit": None, "physics_version": PHYSICS_VERSION}))
+
+    def write(hash_, series=p.series, x="200.0"):
+        row = {k: "" for k in CSV_COLUMNS} | {"series": series, "x": x,
+                                               "scenario_hash": hash_,
+                                               "physics_version": PHYSICS_VERSION}
+        (tmp_path / "altitude.csv").write_text(",".join(CSV_COLUMNS) + "\n"
+                                               + ",".join(str(row[k]) for k in CSV_COLUMNS)
+                                               + "\n")
+
+    write(good)
+    assert check(tmp_path) == []
+    write("0" * 16)
+    assert "this code gives " + good in check(tmp_path)[0].reason
+    write(good, x="123.0")
+    assert "no such point" in check(tmp_path)[0].reason

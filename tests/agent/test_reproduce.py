@@ -241,3 +241,14 @@ def test_long_curves_are_summarised_as_block_means():
     assert out[0]["index"] == 2 and out[0]["energy_j"] == pytest.approx(1.0)
     assert out[-1]["index"] == 249 and out[-1]["energy_j"] == pytest.approx(249.0)
     assert out[0]["sum_rate_mbps"] is None
+
+
+def test_the_paper_budget_reuses_the_full_budgets_references():
+    """In one output folder the paper budget adds only its longer trainings: the best
+    constants, static and greedy are the full budget's points."""
+    full = {p.point_id for p in points_for("claims", "full", 1) if not p.trains}
+    paper = [p for p in points_for("claims", "paper", 1)]
+    assert {p.point_id for p in paper if not p.trains} == full
+    assert {p.train_episodes for p in paper if p.algo == "ddqn"} == {2000}
+    assert {p.train_episodes for p in paper if p.algo == "ppo-batched"} == {200}
+    assert len({p.x for p in points_for("altitude", "paper", 1)}) == 5  # the long grid

@@ -24,7 +24,7 @@ FIGURES = (
     "energy-models",
     "claims",
 )
-BUDGETS = ("quick", "full")
+BUDGETS = ("quick", "full", "paper")
 GRIDS = ("short", "long")
 LEARNERS = ("ddqn", "dqn", "qlearning")
 # every algorithm a point trains; the others are evaluated as they are
@@ -71,13 +71,22 @@ BUDGET_SPECS = {
     "quick": Budget(train_episodes=30, convergence_episodes=60, eval_episodes=3, num_envs=8,
                     grid="short", ppo_rounds=10, ppo_num_envs=64, eval_num_envs=8),
     # Fig. 6: 3,000 rounds x 16 envs = 48,000 environment episodes, the paper's ~50,000.
-    # Figs. 7-11: D-DQN 200 rounds x 16 (3,200 episodes) and ppo-batched 60 rounds x 256
-    # (15,360): where their training curves are flat (each figure's *-training.png shows
-    # every learner point's curve; the JSON's "flat" field tests the last fifth against
-    # the fifth before it)
+    # Figs. 7-11: D-DQN 200 rounds x 16 (3,200 episodes: its first plateau, see "paper")
+    # and ppo-batched 60 rounds x 256 (15,360: flat); each figure's *-training.png shows
+    # every learner point's curve, the JSON's "training_flatness" tests the last fifth
+    # against the fifth before it
     "full": Budget(train_episodes=200, convergence_episodes=3000, eval_episodes=4,
                    num_envs=16, grid="short", ppo_rounds=60, ppo_num_envs=256,
                    eval_num_envs=16),
+    # Both learners at the paper's scale. The D-DQN where Fig. 6 shows its curve flat
+    # again: after a plateau at about -290 for 600 rounds it rises to about -260 by round
+    # 2,000 (32,000 episodes) and stays there to 3,000. ppo-batched 200 rounds x 256
+    # (51,200 episodes): at 60 rounds half of its curves still rise by 2-10 return
+    # points over the last fifth. The long x grids. The references are the full
+    # budget's points (shared with it in one output folder).
+    "paper": Budget(train_episodes=2000, convergence_episodes=3000, eval_episodes=4,
+                    num_envs=16, grid="long", ppo_rounds=200, ppo_num_envs=256,
+                    eval_num_envs=16),
 }
 
 
@@ -321,7 +330,8 @@ def _points_one_seed(figure: str, b: Budget, seed: int, first: bool = True) -> l
 
 
 FIGURE_TITLES = {
-    "convergence": ("Fig. 6: convergence", "training episode (rounds of B envs)",
+    "convergence": ("Fig. 6: convergence",
+                    "training round (B parallel episodes; B = 16 at the full budget)",
                     "energy per episode (J)"),
     "rate-over-time": ("Fig. 7: sum rate over time", "time slot", "sum rate (Mbit/s)"),
     "energy-vs-power": ("Fig. 8: energy vs transmit power", "P_max (dBm)",

@@ -13,7 +13,9 @@ folder and returns what is not:
   ``config.json`` (learners) or of its scenario with the algorithm's settings
   (references, ceilings);
 * a ``protocol.json`` the hash of every environment it judged, recomputed from the
-  runs it names.
+  runs it names;
+* a reproduced figure's ``FIGURE.csv`` and ``FIGURE-episodes.csv`` the hash of every
+  row's point, rebuilt from the budget, seeds and grid in ``FIGURE.json``.
 
 Plots (``*.png``), markdown tables and a run's ``metrics.csv`` are drawn from, or
 belong to, a file that is checked. ``python -m uavris_agent.freshness [ROOT]`` prints
@@ -144,6 +146,50 @@ def _check_csv(path: Path, rel: str, current: int) -> list[Finding]:
                          f"{current}")] if bad else []
 
 
+def _figure_hashes(figure: str, summary: dict) -> dict[tuple, str]:
+    """{(series, x): the scenario hash this code gives that point} for a reproduced
+    figure, from the budget, seeds and grid its JSON records."""
+    from .figures import points_for
+    from .reproduce import point_scenario
+
+    points = points_for(figure, summary["budget"], int(summary["seeds"]),
+                        grid=summary.get("grid"))
+    out: dict[tuple, str] = {}
+    for p in points:
+        key = (p.series, "" if p.x is None else repr(float(p.x)))
+        if key not in out:
+            out[key] = point_scenario(p).stable_hash()
+    return out
+
+
+def _check_figure_csv(path: Path, rel: str) -> list[Finding]:
+    """A reproduced figure's rows (FIGURE.csv, FIGURE-episodes.csv) against the scenario
+    hashes this code gives their points."""
+    from .figures import FIGURES
+
+    figure = path.stem.removesuffix("-episodes")
+    summary_path = path.with_name(f"{figure}.json")
+    if figure not in FIGURES or not summary_path.is_file():
+        return []
+    summary = json.loads(summary_path.read_text())
+    if summary.get("grid_limit") is not None or "budget" not in summary:
+        return [Finding(rel, "a reduced grid (grid_limit), not a figure")]
+    try:
+        now = _figure_hashes(figure, summary)
+    except Exception as exc:  # noqa: BLE001 - a figure this code cannot rebuild is stale
+        return [Finding(rel, f"its points no longer load ({type(exc).__name__}: {exc})")]
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f):
+            key = (row["series"], "" if row["x"] == "" else repr(float(row["x"])))
+            if key not in now:
+                return [Finding(rel, f"{row['series']} x={row['x']}: no such point in this "
+                                     f"code's {figure}")]
+            if row["scenario_hash"] != now[key]:
+                return [Finding(rel, f"{row['series']} x={row['x']}: scenario_hash "
+                                     f"{row['scenario_hash']}, this code gives {now[key]}")]
+    return []
+
+
 def check(root: str | Path = DEFAULT_ROOT) -> list[Finding]:
     """Every result under ``root`` that this code would not give again, with why."""
     from uavris_sim.physics_version import PHYSICS_VERSION
@@ -159,7 +205,8 @@ def check(root: str | Path = DEFAULT_ROOT) -> list[Finding]:
         if path.suffix == ".json":
             findings += _check_json(path, rel, root, PHYSICS_VERSION)
         elif path.suffix == ".csv":
-            findings += _check_csv(path, rel, PHYSICS_VERSION)
+            found = _check_csv(path, rel, PHYSICS_VERSION)
+            findings += found or _check_figure_csv(path, rel)
     return findings
 
 

@@ -13,10 +13,14 @@ PPO-batched, the best constant, ``static`` and ``greedy``):
 - designed against random phases (Fig. 10): E(random) / E(designed) - 1, the paper says
   designed phases save energy.
 
-Each relative difference comes with a 95 % Welch interval over the evaluation episodes
-(the two configurations are different environments: unpaired), divided by the reference
-configuration's mean energy, and the satisfied fractions (user-slots at R_min) of both:
-an energy saving bought by serving fewer users is said to be one. The verdict is one line.
+Each relative difference comes with a 95 % Welch interval (the two configurations are
+different environments: unpaired) divided by the reference configuration's mean energy.
+A learner's sample is its per-seed means: two trainings of one algorithm in two
+environments differ by what each training found, which one seed's evaluation episodes
+cannot show, so a learner with one seed gets no verdict. A fixed policy's sample is its
+evaluation episodes. The satisfied fractions (user-slots at R_min) of both sides come
+with it: an energy saving bought by serving fewer users is said to be one. The verdict
+is one line.
 """
 
 from __future__ import annotations
@@ -46,27 +50,43 @@ CLAIMS = (
 GEOMETRIES = ("paper-default", "ris-compact")
 
 
-def _episodes(d: Path) -> dict[tuple[str, int], dict[str, np.ndarray]]:
+def _samples(d: Path) -> dict[str, dict[str, Any]]:
+    """Per series of the claims figure: its policy and its sample of each metric (a
+    learner: one mean per training seed, so the interval carries the spread between
+    trainings; a fixed policy: one value per evaluation episode)."""
+    from .figures import TRAINED
     from .reproduce import read_csv
 
-    out: dict[tuple[str, int], dict[str, list]] = {}
+    algo = {r["series"]: r["algo"] for r in read_csv(d / "claims.csv")}
+    per: dict[str, dict[int, dict[str, list]]] = {}
     for e in read_csv(d / "claims-episodes.csv"):
-        cell = out.setdefault((e["series"], e["seed"]), {"energy_j": [], "satisfied": [],
-                                                         "return": []})
+        cell = per.setdefault(e["series"], {}).setdefault(
+            e["seed"], {"energy_j": [], "satisfied": [], "return": []})
         for k in cell:
             cell[k].append(e[k])
-    return {k: {m: np.asarray(v, dtype=np.float64) for m, v in c.items()}
-            for k, c in out.items()}
+    out = {}
+    for series, seeds in per.items():
+        learner = algo.get(series) in TRAINED
+        sample = {}
+        for k in ("energy_j", "satisfied", "return"):
+            if learner:
+                sample[k] = np.array([np.mean(v[k]) for _, v in sorted(seeds.items())])
+            else:
+                sample[k] = np.concatenate([np.asarray(v[k], dtype=np.float64)
+                                            for _, v in sorted(seeds.items())])
+        out[series] = {"learner": learner, "seeds": sorted(seeds), "sample": sample,
+                       "episodes": int(sum(len(v["energy_j"]) for v in seeds.values()))}
+    return out
 
 
-def best_controller(episodes, group: str) -> tuple[str, int, dict[str, np.ndarray]]:
-    """(policy, seed, episodes) of the highest mean return among the group's series."""
-    cands = [(series, seed, ep) for (series, seed), ep in episodes.items()
+def best_controller(samples: dict[str, dict[str, Any]], group: str) -> tuple[str, dict]:
+    """(policy, its entry) with the highest mean return among the group's series."""
+    cands = [(series, entry) for series, entry in samples.items()
              if series.split(" | ")[0] == group]
     if not cands:
         raise KeyError(f"no series of {group!r} in claims-episodes.csv")
-    series, seed, ep = max(cands, key=lambda c: c[2]["return"].mean())
-    return series.split(" | ", 1)[1], seed, ep
+    series, entry = max(cands, key=lambda c: c[1]["sample"]["return"].mean())
+    return series.split(" | ", 1)[1], entry
 
 
 def _relative(a: np.ndarray, ref: np.ndarray, sign: int) -> dict[str, float | None]:
@@ -84,7 +104,10 @@ def claimed_direction(sign: int, paper: float | None) -> int:
 def verdict(rel: dict, sat_diff: dict, sign: int, paper: float | None) -> str:
     """One line: holds / refuted / holds only by serving fewer users, and how it
     compares with the paper's number."""
-    m, h = rel["mean_percent"], rel["ci95_percent"] or 0.0
+    if rel["ci95_percent"] is None:
+        return ("undecided: one training seed of a learner (the interval over trainings "
+                "needs at least 2)")
+    m, h = rel["mean_percent"], rel["ci95_percent"]
     s, hs = sat_diff["mean"], sat_diff["ci95"] or 0.0
     direction = claimed_direction(sign, paper)
     # the claim has the case use less energy than the reference (RIS, NOMA, designed
@@ -105,33 +128,37 @@ def verdict(rel: dict, sat_diff: dict, sign: int, paper: float | None) -> str:
     return text
 
 
+def _side(configuration: str, policy: str, entry: dict[str, Any]) -> dict[str, Any]:
+    smp = entry["sample"]
+    return {"configuration": configuration, "controller": policy,
+            "learner": entry["learner"], "seeds": entry["seeds"],
+            "energy_j": float(smp["energy_j"].mean()),
+            "satisfied_fraction": float(smp["satisfied"].mean())}
+
+
 def answer(d: str | Path) -> dict[str, Any]:
     from .freshness import stamp
 
     d = Path(d)
-    episodes = _episodes(d)
+    samples = _samples(d)
     summary = json.loads((d / "claims.json").read_text())
     rows = []
     for geometry in GEOMETRIES:
         for label, case, ref_case, sign, paper in CLAIMS:
-            pol, seed, ep = best_controller(episodes, f"{geometry}: {case}")
-            rpol, rseed, rep = best_controller(episodes, f"{geometry}: {ref_case}")
-            rel = _relative(ep["energy_j"], rep["energy_j"], sign)
-            ds, hs = welch_ci(ep["satisfied"], rep["satisfied"])
+            pol, ent = best_controller(samples, f"{geometry}: {case}")
+            rpol, rent = best_controller(samples, f"{geometry}: {ref_case}")
+            rel = _relative(ent["sample"]["energy_j"], rent["sample"]["energy_j"], sign)
+            ds, hs = welch_ci(ent["sample"]["satisfied"], rent["sample"]["satisfied"])
             sat = {"mean": ds, "ci95": hs}
             rows.append({
                 "geometry": geometry, "claim": label, "paper_percent": paper,
-                "case": {"configuration": case, "controller": pol, "seed": seed,
-                         "energy_j": float(ep["energy_j"].mean()),
-                         "satisfied_fraction": float(ep["satisfied"].mean())},
-                "reference": {"configuration": ref_case, "controller": rpol, "seed": rseed,
-                              "energy_j": float(rep["energy_j"].mean()),
-                              "satisfied_fraction": float(rep["satisfied"].mean())},
+                "case": _side(case, pol, ent), "reference": _side(ref_case, rpol, rent),
                 "relative_energy": rel, "satisfied_difference": sat,
                 "verdict": verdict(rel, sat, sign, paper)})
     return {"claims": rows, "source": str(d / "claims.json"),
             "budget": summary.get("budget"), "seeds": summary.get("seeds"),
-            "episodes_per_policy": int(next(iter(episodes.values()))["energy_j"].size),
+            "interval": "Welch 95 % over the learner's per-seed means, or a fixed "
+                        "policy's evaluation episodes",
             **stamp(), "physics_version": summary.get("physics_version")}
 
 

@@ -1,4 +1,4 @@
-"""``uavris reproduce FIGURE --budget quick|full --seeds N --out DIR``.
+"""``uavris reproduce FIGURE --budget quick|full|paper --seeds N --out DIR``.
 
 (``ris-gain``, the map of where the RIS adds >= 3 dB, is a channel sweep of its own:
 :mod:`.ris_gain`.)
@@ -488,9 +488,11 @@ def plot(figure: str, aggregates: list[dict], path: Path, budget: str) -> None:
     import matplotlib.pyplot as plt
 
     title, xlabel, ylabel = FIGURE_TITLES[figure]
-    if figure in ("convergence", "rate-over-time"):
-        metrics = [("sum_rate_mbps", ylabel)] if figure == "rate-over-time" else [
-            ("energy_j", ylabel), ("satisfied_fraction", "user-slots at R_min")]
+    if figure == "rate-over-time":
+        metrics = [("sum_rate_mbps", ylabel)]
+    elif figure == "convergence":  # the objective too: energy alone hides unserved users
+        metrics = [("reward", "return per episode (exploring)"), ("energy_j", ylabel),
+                   ("satisfied_fraction", "user-slots at R_min")]
     else:
         metrics = [("energy_j", ylabel), ("satisfied_fraction", "user-slots at R_min")]
     fig, axes = plt.subplots(len(metrics), 1, figsize=(8, 4.2 * len(metrics)), squeeze=False)
@@ -539,6 +541,7 @@ def _bars(ax, aggregates: list[dict], metric: str) -> None:
     groups = list(dict.fromkeys(a.get("group") or a["series"] for a in aggregates))
     policies = list(dict.fromkeys(a.get("policy") or a["series"] for a in aggregates))
     width = 0.8 / max(len(policies), 1)
+    tops: list[float] = []
     for j, pol in enumerate(policies):
         xs, ys, es = [], [], []
         for i, g in enumerate(groups):
@@ -549,6 +552,9 @@ def _bars(ax, aggregates: list[dict], metric: str) -> None:
                 ys.append(a[metric]["mean"])
                 es.append(a[metric]["ci95"] or 0.0)
         ax.bar(xs, ys, width, yerr=es, capsize=2, label=pol)
+        tops += ys
+    if metric == "energy_j" and tops:  # energies differ by a few %: not from zero
+        ax.set_ylim(0.95 * min(tops), 1.02 * max(tops))
     ax.set_xticks(range(len(groups)), groups, rotation=25, ha="right", fontsize=7)
     ax.legend(fontsize=7)
 
@@ -577,7 +583,7 @@ def plot_training(figure: str, points: list[Point], results: dict[str, dict],
         ax.set_xlabel("training round")
         ax.set_ylabel("return per episode (exploring)")
         ax.grid(alpha=0.3)
-        if len(ax.lines) <= 12:
+        if 0 < len(ax.lines) <= 12:
             ax.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -655,7 +661,9 @@ def main(argv: list[str] | None = None) -> int:
                                  "and the RIS-gain map.")
     ap.add_argument("figure", help=f"one of {', '.join(ALL_FIGURES)}, all")
     ap.add_argument("--budget", default="quick",
-                    help="quick | full (for ris-gain: the coarse or the fine grid)")
+                    help="quick (minutes) | full (hours; the D-DQN at its first plateau) | "
+                         "paper (days; the D-DQN at the paper's scale, long x grids). "
+                         "For ris-gain: quick is the coarse grid, full and paper the fine")
     ap.add_argument("--seeds", type=int, default=2,
                     help="training seeds (0, 10000, 20000, ...: no shared environment "
                          "stream)")
@@ -688,7 +696,8 @@ def main(argv: list[str] | None = None) -> int:
         if name == RIS_GAIN:  # a channel sweep, not train-and-evaluate points
             from . import ris_gain
 
-            summary = ris_gain.reproduce(args.budget, args.seeds, args.out,
+            summary = ris_gain.reproduce("quick" if args.budget == "quick" else "full",
+                                         args.seeds, args.out,
                                          progress=not args.no_progress)
             print(f"{name}: {summary['points']} grid points -> "
                   f"{Path(args.out) / name}.{{csv,json,png}}")
