@@ -4,7 +4,8 @@ For ``--placements`` random resets of paper-default (static UAV, channels of
 that slot known exactly), every allocation of the P_max / 16 power steps to
 the K = 4 users (sum <= 16 steps, 4,845 allocations) is evaluated with the
 simulator's own NOMA rate function, and the best satisfied fraction is
-compared with that of the initial 80/20 split.
+compared with that of the starting split (round(0.8 x 8) = 6 of a cluster's 8 steps to
+its weak user: 75/25).
 
     python scripts/oracle_power.py [--placements 20]
 """

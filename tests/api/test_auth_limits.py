@@ -90,7 +90,8 @@ def test_openapi_declares_every_error(client):
             codes = set(op["responses"])
             if method in ("post", "put", "delete"):
                 assert {"401", "413", "422"} <= codes, (method, path, codes)
-                assert op["security"] == [{"HTTPBearer": []}], (method, path)
+                # no token configured: the token is optional, as the gateway enforces it
+                assert op["security"] == [{"HTTPBearer": []}, {}], (method, path)
             if ("{run_id}" in path or "{name}" in path) and method != "put":  # PUT creates
                 assert {"404", "422"} <= codes, (method, path, codes)
     dl = spec["paths"]["/runs/{run_id}/episodes/{index}"]["get"]["responses"]
@@ -99,3 +100,17 @@ def test_openapi_declares_every_error(client):
     assert {"application/json", "text/csv"} <= set(metrics)
     assert "text/event-stream" in \
         spec["paths"]["/runs/{run_id}/events"]["get"]["responses"]["200"]["content"]
+
+
+def test_openapi_requires_the_token_only_where_the_gateway_does(secured, client):
+    """With UAVRIS_API_TOKEN every mutation requires the bearer token in the document;
+    without it the token is an alternative to nothing (and requests without it pass)."""
+    for c, expected in ((secured, [{"HTTPBearer": []}]),
+                        (client, [{"HTTPBearer": []}, {}])):
+        spec = c.get("/openapi.json").json()
+        mutations = [op for ops in spec["paths"].values() for m, op in ops.items()
+                     if m in ("post", "put", "delete")]
+        assert mutations and all(op["security"] == expected for op in mutations)
+        reads = [op for ops in spec["paths"].values() for m, op in ops.items() if m == "get"]
+        assert all("security" not in op for op in reads)
+    assert client.post("/scenarios", json={"name": "y", "base": "small"}).status_code == 201

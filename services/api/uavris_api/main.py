@@ -102,4 +102,24 @@ def create_app(settings: Settings | None = None, *, options: ApiOptions | None =
         app.include_router(module.router)
     mount_dashboard(app)
     app.add_middleware(BodySizeLimit, max_body_bytes=options.max_body_bytes)
+    app.openapi = _security_as_enforced(app, token_set=settings.api_token is not None)
     return app
+
+
+def _security_as_enforced(app: FastAPI, *, token_set: bool):
+    """``app.openapi`` declaring the bearer token as the gateway enforces it: required
+    with ``UAVRIS_API_TOKEN``, optional (an empty alternative ``{}``) without, so that
+    generated clients and fuzzers are not told an unauthenticated request must fail."""
+    default = app.openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = default()
+            if not token_set:
+                for ops in schema.get("paths", {}).values():
+                    for op in ops.values():
+                        if isinstance(op, dict) and op.get("security") == [{"HTTPBearer": []}]:
+                            op["security"] = [{"HTTPBearer": []}, {}]
+        return app.openapi_schema
+
+    return openapi
