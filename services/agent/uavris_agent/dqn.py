@@ -19,7 +19,7 @@ Decisions (see also docs/model.md):
 * Target network: theta* <- theta every ``target_update_every`` gradient steps
   (Algorithm 1 prints it reversed as theta <- theta*).
 * Practitioner options, all off by default (the paper has none of them; ``ddqn-tuned``
-  in ``learner.py`` turns them on): Double-DQN targets (``double_q``, van Hasselt, Guez,
+  turns them on: ``algorithms.TUNED_OPTIONS``): Double-DQN targets (``double_q``, van Hasselt, Guez,
   Silver, AAAI 2016: the online network picks argmax_a' Q(s', a'), the target network
   values it), n-step returns (``n_step``, Sutton & Barto 2018 Sec. 7.1; y = sum_{i<n}
   gamma^i r_{t+i} + gamma^n max Q(s_{t+n}), cut at a terminal step, and shorter at an
