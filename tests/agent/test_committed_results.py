@@ -78,6 +78,22 @@ def test_uavris_eval_reads_a_committed_sb3_run(tmp_path):
     assert abs(got["mean_return"] - committed["mean_return"]) <= committed["mean_return_ci95"]
 
 
+def test_uavris_eval_reads_the_ppo_zip_file_itself(tmp_path):
+    """Naming the committed ppo.zip instead of its folder evaluates the same run (it was
+    read as a torch checkpoint and refused)."""
+    from uavris_agent.cli import eval_main
+
+    run = ROOT / "checkpoints" / "paper-default" / "ppo-seed0"
+    for name, path in (("dir", run), ("zip", run / "ppo.zip")):
+        assert eval_main(["--checkpoint", str(path), "--episodes", "1", "--seed", "7",
+                          "--num-envs", "2", "--no-progress", "--out",
+                          str(tmp_path / name)]) == 0
+    by_dir, by_zip = (json.loads((tmp_path / n / "eval.json").read_text())
+                      for n in ("dir", "zip"))
+    assert by_zip["mean_return"] == by_dir["mean_return"]
+    assert by_zip["checkpoint"] == by_dir["checkpoint"] == str(run)
+
+
 def test_uavris_eval_refuses_a_ppo_zip_without_its_environment(tmp_path, capsys):
     import shutil
 

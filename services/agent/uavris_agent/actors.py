@@ -166,8 +166,11 @@ def load_learner(run_dir: str | Path, num_envs: int):
 
     from .run_files import CHECKPOINT_NAME, CONFIG_NAME, CheckpointError, load_checkpoint
 
+    from .run_files import sb3_run_dir
+
     d = Path(run_dir)
-    if (d / "ppo.zip").is_file():
+    if sb3_run_dir(d) is not None:
+        d = sb3_run_dir(d)
         cfg_path = d / CONFIG_NAME
         if not cfg_path.is_file():
             raise CheckpointError(f"{str(d)!r} holds ppo.zip but no {CONFIG_NAME} naming its "

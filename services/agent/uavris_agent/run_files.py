@@ -38,6 +38,8 @@ __all__ = [
     "CONFIG_NAME",
     "METRICS_NAME",
     "CHECKPOINT_NAME",
+    "SB3_MODEL_NAME",
+    "sb3_run_dir",
     "CURVE_NAME",
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
@@ -58,6 +60,7 @@ __all__ = [
 CONFIG_NAME = CONFIG_FILE
 METRICS_NAME = METRICS_FILE
 CHECKPOINT_NAME = CHECKPOINT_FILE
+SB3_MODEL_NAME = "ppo.zip"  # an SB3 PPO run (uavris compare) next to its config.json
 CURVE_NAME = CURVE_FILE
 CHECKPOINT_FORMAT = "uavris-train-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -167,6 +170,17 @@ def checkpoint_payload(*, agent: AgentRun, algo: str, seed: int, num_envs: int,
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     atomic_write_bytes(path, lambda f: torch.save(_pack(payload), f))
+
+
+def sb3_run_dir(path: str | Path) -> Path | None:
+    """The SB3 run directory ``path`` names (the folder holding ``ppo.zip``, or that
+    file itself), else None."""
+    p = Path(path)
+    if p.is_dir() and (p / SB3_MODEL_NAME).is_file():
+        return p
+    if p.is_file() and p.name == SB3_MODEL_NAME:
+        return p.parent
+    return None
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -495,8 +495,12 @@ def evaluate(
     """
     episodes = _check_int("episodes", episodes, 1)
     seed = _check_int("seed", seed, 0)
-    if Path(checkpoint_path).is_dir() and (Path(checkpoint_path) / "ppo.zip").is_file():
-        ckpt, sc, b, sim, agent = _sb3_run(Path(checkpoint_path), episodes, seed, num_envs)
+    from .run_files import sb3_run_dir
+
+    sb3_dir = sb3_run_dir(checkpoint_path)
+    if sb3_dir is not None:  # the folder or its ppo.zip
+        ckpt, sc, b, sim, agent = _sb3_run(sb3_dir, episodes, seed, num_envs)
+        checkpoint_path = sb3_dir
     else:
         ckpt = load_checkpoint(checkpoint_path)
         sc = _checkpoint_scenario(ckpt)
