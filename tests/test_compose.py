@@ -147,6 +147,18 @@ def test_dockerfiles_install_the_right_extra_dependencies_first(name):
     assert re.search(r"^USER (?!root)\w+", text, re.M), "runs as root"
 
 
+@pytest.mark.parametrize("name", sorted(BUILT))
+def test_images_keep_their_data_in_the_volume_their_user_owns(name):
+    """Without UAVRIS_DATA_DIR the entry points wrote ./data under /app, which the image's
+    user cannot: `podman run` of the api image ended in a PermissionError (issue #29)."""
+    text = (ROOT / f"Dockerfile.{name}").read_text()
+    volume = re.search(r"^VOLUME (\S+)", text, re.M).group(1)
+    assert re.search(rf"^ENV UAVRIS_DATA_DIR={re.escape(volume)}$", text, re.M)
+    user = re.search(r"^USER (\w+)", text, re.M).group(1)
+    assert re.search(rf"mkdir -p {re.escape(volume)} && chown {user} {re.escape(volume)}",
+                     text)
+
+
 def test_sim_image_does_not_carry_torch():
     code = [line for line in (ROOT / "Dockerfile.sim").read_text().splitlines()
             if not line.lstrip().startswith("#")]

@@ -122,6 +122,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uavris api: error: {exc.errors()[0]['loc']}: {exc.errors()[0]['msg']}",
               file=sys.stderr)
         return 2
+    from uavris_common.settings import DataDirError, writable_data_dir
+
+    try:
+        writable_data_dir(settings)
+    except DataDirError as exc:
+        print(f"uavris api: error: {exc}", file=sys.stderr)
+        return 2
     ok, message = exposure(settings, args.insecure or settings.api_insecure)
     if not ok:
         print(f"uavris api: error: {message}", file=sys.stderr)

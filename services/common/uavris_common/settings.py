@@ -105,6 +105,29 @@ class Settings(BaseSettings):
         return value.strip().upper() if isinstance(value, str) else value
 
 
+class DataDirError(ValueError):
+    """The data dir cannot be created or written; the message is one line naming it."""
+
+
+def writable_data_dir(settings: Settings) -> Path:
+    """``settings.data_dir``, created if missing, after checking this user can write
+    there (a file is created and removed). DataDirError names the folder and the
+    variable instead of the traceback a first write would end in later."""
+    import tempfile
+
+    path = Path(settings.data_dir)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".write-check-"):
+            pass
+    except OSError as exc:
+        raise DataDirError(
+            f"data dir {str(path.resolve())!r} cannot be written "
+            f"({exc.strerror or type(exc).__name__}): set UAVRIS_DATA_DIR to a folder this "
+            f"user can write") from None
+    return path
+
+
 def zenoh_config(settings: Settings) -> zenoh.Config:
     """Build a ``zenoh.Config``: mode and endpoints from ``settings``, multicast scouting off.
 

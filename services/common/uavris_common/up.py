@@ -110,6 +110,12 @@ def main(argv: list[str]) -> int:
         settings = Settings()
     except ValueError as exc:  # pydantic's ValidationError names the UAVRIS_ setting
         parser.error(f"bad UAVRIS_* setting: {exc}")
+    from .settings import DataDirError, writable_data_dir
+
+    try:
+        writable_data_dir(settings)
+    except DataDirError as exc:
+        parser.error(str(exc))
     logging.basicConfig(level=logging.getLevelName(settings.log_level),
                         format="%(asctime)s up %(levelname)s: %(message)s")
     try:

@@ -102,6 +102,12 @@ def main(argv: list[str]) -> int:
         settings = Settings()
     except ValueError as exc:
         parser.error(f"bad UAVRIS_* setting: {exc}")
+    from .settings import DataDirError, writable_data_dir
+
+    try:
+        writable_data_dir(settings)
+    except DataDirError as exc:
+        parser.error(str(exc))
     try:
         connect = _check_endpoints(args.connect, "--connect") if args.connect \
             else list(settings.zenoh_connect)

@@ -74,6 +74,12 @@ def node_options(kind: str, argv: list[str] | None = None):
         settings = Settings()
     except ValueError as exc:  # pydantic's ValidationError names the UAVRIS_ setting
         parser.error(f"bad UAVRIS_* setting: {exc}")
+    from ..settings import DataDirError, writable_data_dir
+
+    try:
+        writable_data_dir(settings)
+    except DataDirError as exc:
+        parser.error(str(exc))
     max_runs = settings.max_runs if args.max_runs is None else args.max_runs
     try:
         node_id = validate_id(node_id_for(kind, args.node_id or settings.node_id), "node_id")
