@@ -15,7 +15,10 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/uavris up
 
+# the set-up of the browser and compose tests first (installs what it can, lists what
+# will be skipped and how to enable it); a failed set-up does not stop the tests
 test: $(STAMP)
+	scripts/test_setup.sh
 	$(BIN)/python -m pytest -q
 
 test-quick: $(STAMP)
