@@ -137,3 +137,18 @@ def test_ppo_batched_beats_every_state_blind_policy_and_uses_the_state(label):
         assert mean - half > 0, (label, name, mean, half)
     row = entry["rows"][label]
     assert abs(got.returns.mean() - row["mean_return"]) <= row["mean_return_ci95"]
+
+
+def test_the_committed_headline_claims_are_computed_from_the_committed_claims_figure():
+    """docs/results/headline.json and headline.md (the claims table of results.md) are
+    what uavris_agent.headline gives for the committed claims.csv and claims-episodes.csv,
+    and results.md quotes that table."""
+    from uavris_agent.headline import answer, markdown
+
+    got = answer(ROOT)
+    committed = json.loads((ROOT / "headline.json").read_text())
+    assert [r["verdict"] for r in got["claims"]] == [r["verdict"] for r in committed["claims"]]
+    assert json.loads(json.dumps(got["claims"], default=float)) == committed["claims"]
+    table = markdown(got)
+    assert (ROOT / "headline.md").read_text().strip() == table
+    assert table in (ROOT.parent / "results.md").read_text()

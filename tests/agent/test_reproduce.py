@@ -252,3 +252,20 @@ def test_the_paper_budget_reuses_the_full_budgets_references():
     assert {p.train_episodes for p in paper if p.algo == "ddqn"} == {2000}
     assert {p.train_episodes for p in paper if p.algo == "ppo-batched"} == {200}
     assert len({p.x for p in points_for("altitude", "paper", 1)}) == 5  # the long grid
+
+
+def test_a_learners_seeds_are_summarised_over_the_seeds_in_the_tables():
+    from uavris_agent.figure_tables import figure_markdown
+
+    agg = lambda series, policy: {"series": series, "x": None, "index": None,  # noqa: E731
+                                  "group": "g", "policy": policy,
+                                  "energy_j": {"mean": 9000.0, "ci95": None},
+                                  "satisfied_fraction": {"mean": 0.5, "ci95": None}}
+    paired = [{"series": "g | PPO-batched", "x": None, "seed": s,
+               "return": {"mean": m, "ci95": 1.0}} for s, m in ((0, 10.0), (10_000, 14.0))]
+    summary = {"aggregates": [agg("g | PPO-batched", "PPO-batched"),
+                              agg("g | best constant", "best constant")],
+               "vs_best_constant": paired}
+    table = figure_markdown(summary)
+    # mean 12, t_{0.975,1} = 12.706 x s (2.83) / sqrt(2) = 25.4
+    assert "+12.0 ± 25.4" in table and "over the seeds" in table

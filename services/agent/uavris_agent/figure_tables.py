@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .figures import FIGURES
+from .stats import ci95_half_width
 
 _ORDER = ("D-DQN", "PPO-batched", "best constant", "static", "greedy")
 
@@ -34,10 +35,20 @@ def figure_markdown(summary: dict[str, Any]) -> str:
     aggs = [a for a in summary["aggregates"] if a.get("index") is None]
     if not aggs:
         return training_markdown(summary)
-    # a best constant's paired differences per (series, x); first seed's where several
-    paired: dict[tuple, dict] = {}
+    # the paired return difference to the best constant per (series, x): over the
+    # evaluation episodes for one seed; over the seeds' paired means for several
+    by_seed: dict[tuple, list[dict]] = {}
     for row in summary.get("vs_best_constant", []):
-        paired.setdefault((row["series"], row["x"]), row)
+        by_seed.setdefault((row["series"], row["x"]), []).append(row)
+    paired: dict[tuple, dict] = {}
+    for key, rows in by_seed.items():
+        if len(rows) == 1:
+            paired[key] = rows[0]
+        else:
+            means = [r["return"]["mean"] for r in rows]
+            paired[key] = {"return": {"mean": float(sum(means) / len(means)),
+                                      "ci95": ci95_half_width(means)}}
+    several = any(len(rows) > 1 for rows in by_seed.values())
     cells: dict[tuple, dict[str, dict]] = {}
     shared_refs: dict[Any, dict[str, dict]] = {}
     for a in aggs:
@@ -64,7 +75,9 @@ def figure_markdown(summary: dict[str, Any]) -> str:
     out = "\n".join(lines)
     out += ("\n\n(energy per episode, satisfied user-slots, and the paired return "
             "difference to the best constant with its 95 % interval over the shared "
-            "evaluation episodes.)")
+            "evaluation episodes" + (
+                "; for a learner with several training seeds the means over the seeds and "
+                "the interval over the seeds' paired differences" if several else "") + ".)")
     flat = training_markdown(summary)
     return out + ("\n\n" + flat if flat else "")
 
