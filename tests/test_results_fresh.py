@@ -19,11 +19,9 @@ from uavris_sim.physics_version import PHYSICS_VERSION, fingerprint
 
 ROOT = Path(__file__).resolve().parents[1] / "docs" / "results"
 
-# Figs. 6-11, the energy models and the headline claims: made at 237051b / 67720da on the
-# physics before version 1; issue #23 regenerates them.
-_FIGURES = ("ablation", "altitude", "convergence", "energy-models", "energy-vs-elements",
-            "energy-vs-power", "rate-over-time")
-KNOWN_STALE = {f"{f}.{ext}" for f in _FIGURES for ext in ("csv", "json")} | {"headline.json"}
+# Empty since issue #23 regenerated Figs. 6-11, the energy models and the headline claims
+# on physics version 1. A file may only join it with a reason in docs/results.md.
+KNOWN_STALE: set[str] = set()
 
 
 def test_the_physics_fingerprint_is_the_one_of_this_version():

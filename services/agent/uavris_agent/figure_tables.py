@@ -83,20 +83,26 @@ def figure_markdown(summary: dict[str, Any]) -> str:
 
 
 def training_markdown(summary: dict[str, Any]) -> str:
+    """Per learner: how many of its training curves are flat, and by how much the others
+    still move (the JSON's training_flatness has every curve)."""
     rows = summary.get("training_flatness") or []
     if not rows:
         return ""
-    n_flat = sum(r["flat"] for r in rows)
-    moving = [r for r in rows if not r["flat"]]
-    text = (f"Training curves: {n_flat} of {len(rows)} flat (last fifth of the rounds "
-            f"against the fifth before: the 95 % interval of the change holds 0).")
-    for r in moving:
-        d = r["last_minus_previous"]
-        x = "" if r["x"] is None else f" x={r['x']:g}"
-        ci = "" if d["ci95"] is None else f" ± {d['ci95']:.1f}"
-        text += (f"\n- still moving: {r['series']}{x} seed {r['seed']}: "
-                 f"{d['mean']:+.1f}{ci} return over {r['rounds']} rounds")
-    return text
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(r["series"].split(" | ")[-1], []).append(r)
+    parts = []
+    for policy, rs in by.items():
+        moving = [r["last_minus_previous"]["mean"] for r in rs if not r["flat"]]
+        text = f"{policy}: {len(rs) - len(moving)} of {len(rs)} flat"
+        if moving:
+            span = (f"{moving[0]:+.1f}" if len(moving) == 1
+                    else f"{min(moving):+.1f} to {max(moving):+.1f}")
+            text += (f", {'it' if len(rs) == 1 else 'the others'} still moving by {span} "
+                     f"return over {rs[0]['rounds']} rounds")
+        parts.append(text)
+    return ("Training curves (the last fifth of the rounds against the fifth before; flat "
+            "where the 95 % interval of the change holds 0): " + "; ".join(parts) + ".")
 
 
 def main(argv: list[str] | None = None) -> int:
