@@ -78,6 +78,27 @@ def test_fleet_reproduction_equals_in_process(gateway, figure, tmp_path):
     assert sum(r["status"] == "completed" for r in runs) >= 1
 
 
+def test_a_later_sitting_reattaches_to_the_runs_it_submitted(gateway, tmp_path):
+    """The runs a reproduction submitted are in OUT/fleet-runs.json: a sitting that lost
+    its points and trainings (but kept that ledger) fetches the same runs again instead
+    of training anew, and writes the same figure."""
+    import shutil
+
+    args = dict(workers=1, progress=False, grid_limit=3, train_episodes=2, gateway=gateway)
+    out = tmp_path / "fleet"
+    reproduce("ablation", "quick", 1, out, **args)
+    ledger = json.loads((out / "fleet-runs.json").read_text())
+    assert len(ledger) == 2  # D-DQN and PPO-batched; the best constant trains nothing
+    before = len(httpx.get(f"{gateway}/runs", timeout=5).json()["runs"])
+    first = (out / "ablation.csv").read_text()
+    shutil.rmtree(out / "points")
+    shutil.rmtree(out / "trained")
+    reproduce("ablation", "quick", 1, out, **args)
+    assert len(httpx.get(f"{gateway}/runs", timeout=5).json()["runs"]) == before
+    assert json.loads((out / "fleet-runs.json").read_text()) == ledger
+    assert (out / "ablation.csv").read_text() == first
+
+
 def test_sweep_cli_submits_follows_and_writes_the_csv(gateway, tmp_path, capsys):
     from uavris_common.sweep_cli import main
 

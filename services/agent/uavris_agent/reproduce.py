@@ -115,14 +115,23 @@ def _train(point: Point, env, out_dir: Path) -> tuple[list[dict], Any]:
             if trained_in != env.stable_hash():
                 raise RuntimeError(f"{point.series}: trained in environment {trained_in}, "
                                    f"evaluated in {env.stable_hash()}")
-            state = ckpt["agent"]["policy"]
-            tmp = done.with_suffix(".pt.tmp")
-            torch.save({"curve": curve, "policy": state, "train_id": tid,
-                        "environment_hash": env.stable_hash()}, tmp)
-            os.replace(tmp, done)
+            save_trained(out_dir, tid, curve, ckpt["agent"]["policy"], env)
             shutil.rmtree(run_dir, ignore_errors=True)
         saved = torch.load(done, map_location="cpu", weights_only=False)
     return saved["curve"], saved["policy"]
+
+
+def save_trained(out_dir: Path, tid: str, curve: list[dict], policy_state: Any, env) -> Path:
+    """Store one finished training (``OUT/trained/<train_id>.pt``, atomically)."""
+    import torch
+
+    done = Path(out_dir) / "trained" / f"{tid}.pt"
+    done.parent.mkdir(parents=True, exist_ok=True)
+    tmp = done.with_suffix(".pt.tmp")
+    torch.save({"curve": curve, "policy": policy_state, "train_id": tid,
+                "environment_hash": env.stable_hash()}, tmp)
+    os.replace(tmp, done)
+    return done
 
 
 def _actor(point: Point, env, policy_state: Any, result: dict[str, Any]):
@@ -246,17 +255,15 @@ def run_points(points: list[Point], out: Path, workers: int, progress: bool,
     work.mkdir(parents=True, exist_ok=True)
     bar = _progress(len(points), len(points) - len(todo), points[0].figure if points else "", progress)
     failures = []
-    trained: dict[str, tuple[list[dict], Any]] = {}
     if gateway is not None and todo:
         from .fleet_reproduce import train_on_fleet
 
-        trained = train_on_fleet(gateway, [p for p in todo if p.train_episodes > 0],
-                                 progress=progress)
+        # the trainings land in OUT/trained, where run_point finds them
+        train_on_fleet(gateway, [p for p in todo if p.trains], out, progress=progress)
     try:
         if gateway is not None:
             for p in todo:
-                _record(out, *_run_point_safe(p, str(work), trained.get(p.point_id)),
-                        results, failures)
+                _record(out, *_run_point_safe(p, str(work)), results, failures)
                 bar.update(1)
         elif workers <= 1 or len(todo) <= 1:
             outcomes = (_run_point_safe(p, str(work)) for p in todo)
