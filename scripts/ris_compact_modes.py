@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 from uavris_agent.figures import Point
-from uavris_agent.reproduce import ci95_half_width, run_point
+from uavris_agent.figure_point import run_point
 from uavris_agent.ris_gain import point_metrics, user_gains
+from uavris_agent.stats import ci95_half_width
 from uavris_common.config import load_scenario
 
 RIS_CASES = (("designed (aligned)", "ris-compact"), ("random phases", "ris-compact-random"),

@@ -71,7 +71,8 @@ def test_a_figures_rows_are_checked_against_the_hash_of_their_point(tmp_path):
     """FIGURE.csv rows name their point (series, x); the checker rebuilds the figure's
     points from FIGURE.json's budget and seeds and compares the scenario hashes."""
     from uavris_agent.figures import points_for
-    from uavris_agent.reproduce import CSV_COLUMNS, point_scenario
+    from uavris_agent.figure_data import CSV_COLUMNS
+    from uavris_agent.figure_point import point_scenario
 
     p = next(p for p in points_for("altitude", "full", 1) if p.x == 200.0)
     good = point_scenario(p).stable_hash()

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 from uavris_agent.headline import answer, main, markdown
-from uavris_agent.reproduce import EPISODE_COLUMNS
+from uavris_agent.figure_data import EPISODE_COLUMNS
 
 N = 32
 

@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 from uavris_agent.figures import FIGURES, points_for
-from uavris_agent.reproduce import ci95_half_width, main, reproduce
+from uavris_agent.reproduce import main, reproduce
+from uavris_agent.stats import ci95_half_width
 
 ENERGY_FIGURES = ("energy-vs-power", "energy-vs-elements", "ablation", "altitude",
                   "energy-models", "claims")
@@ -114,7 +115,7 @@ def test_interrupted_reproduction_resumes_without_redoing(tmp_path):
 def test_the_policies_of_a_configuration_share_its_environment(figure):
     """D-DQN, PPO-batched and the best constant act in one environment and action
     space (the comparison is like for like, and their evaluations are paired)."""
-    from uavris_agent.reproduce import point_scenario
+    from uavris_agent.figure_point import point_scenario
 
     points = points_for(figure, "full", 2)
     by_cell = {}
@@ -146,7 +147,7 @@ def test_no_two_runs_share_an_environment_stream(figure):
 def test_one_training_serves_every_figure_with_the_same_environment():
     """Fig. 7's D-DQN with the RIS and Fig. 8's at 20 dBm (paper-default's own power,
     spelled as an override there) are one run."""
-    from uavris_agent.reproduce import point_scenario, train_id
+    from uavris_agent.figure_point import point_scenario, train_id
 
     fig7 = next(p for p in points_for("rate-over-time", "full", 1)
                 if p.series == "RIS | D-DQN")
@@ -196,7 +197,7 @@ def test_paired_differences_are_recomputed_from_the_episodes(tmp_path):
 def test_an_interrupted_training_continues_from_its_checkpoint(tmp_path):
     """A point whose training was cut off resumes from the run's last checkpoint: its
     curve's first rounds are the ones the cut-off sitting trained."""
-    import uavris_agent.reproduce as rep
+    import uavris_agent.figure_point as rep
     from uavris_agent.train import train
 
     point = next(p for p in points_for("convergence", "quick", 1) if p.algo == "ddqn")
@@ -217,7 +218,7 @@ def test_an_interrupted_training_continues_from_its_checkpoint(tmp_path):
 
 def test_training_flatness_tells_a_flat_curve_from_a_moving_one():
     from uavris_agent.figures import Point
-    from uavris_agent.reproduce import training_flatness
+    from uavris_agent.figure_data import training_flatness
 
     rng = np.random.default_rng(0)
     flat = [{"reward": float(v)} for v in -200 + rng.normal(0, 1, 100)]
@@ -231,7 +232,7 @@ def test_training_flatness_tells_a_flat_curve_from_a_moving_one():
 
 
 def test_long_curves_are_summarised_as_block_means():
-    from uavris_agent.reproduce import window_curves
+    from uavris_agent.figure_data import window_curves
 
     rows = [{"series": "D-DQN", "x": None, "seed": 0, "index": i, "energy_j": float(i),
              "satisfied_fraction": 0.5, "sum_rate_mbps": None, "reward": -float(i)}

@@ -78,7 +78,7 @@ def train_on_fleet(url: str, points: list[Point], out_dir: str | Path, *,
     trainings it stored; RuntimeError naming the point when a run fails."""
     import os
 
-    from .reproduce import CURVE_KEYS, point_scenario, save_trained, train_id
+    from .figure_point import CURVE_KEYS, point_scenario, save_trained, train_id
     from .run_files import load_checkpoint
     from .train import _checkpoint_scenario
 

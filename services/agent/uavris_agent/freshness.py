@@ -150,7 +150,7 @@ def _figure_hashes(figure: str, summary: dict) -> dict[tuple, str]:
     """{(series, x): the scenario hash this code gives that point} for a reproduced
     figure, from the budget, seeds and grid its JSON records."""
     from .figures import points_for
-    from .reproduce import point_scenario
+    from .figure_point import point_scenario
 
     points = points_for(figure, summary["budget"], int(summary["seeds"]),
                         grid=summary.get("grid"))

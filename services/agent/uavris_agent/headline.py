@@ -55,7 +55,7 @@ def _samples(d: Path) -> dict[str, dict[str, Any]]:
     learner: one mean per training seed, so the interval carries the spread between
     trainings; a fixed policy: one value per evaluation episode)."""
     from .figures import TRAINED
-    from .reproduce import read_csv
+    from .figure_data import read_csv
 
     algo = {r["series"]: r["algo"] for r in read_csv(d / "claims.csv")}
     per: dict[str, dict[int, dict[str, list]]] = {}

@@ -195,7 +195,7 @@ def sweep(grid: Grid, seeds: int, base_seed: int = 0, progress: bool = False) ->
 
 def aggregate(rows: list[dict]) -> list[dict]:
     """Mean and 95 % t-interval over seeds per grid point."""
-    from .reproduce import ci95_half_width
+    from .stats import ci95_half_width
 
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
