@@ -126,18 +126,6 @@ class Point:
     def trains(self) -> bool:
         return self.train_episodes > 0
 
-    def train_key(self) -> dict[str, Any]:
-        """What the training depends on (points of several figures with the same key
-        share one run)."""
-        return {"algo": self.algo, "scenario": self.scenario, "overrides": self.overrides,
-                "options": self.options, "seed": self.seed,
-                "train_episodes": self.train_episodes, "num_envs": self.num_envs}
-
-    @property
-    def train_id(self) -> str:
-        blob = json.dumps(self.train_key(), sort_keys=True, default=str).encode()
-        return hashlib.sha256(blob).hexdigest()[:12]
-
 
 def _grid(budget: Budget, short: list, long: list) -> list:
     return short if budget.grid == "short" else long
