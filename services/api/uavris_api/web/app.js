@@ -1,7 +1,8 @@
 // The dashboard: a hash router over views. Every view is {name, tab?, match(path) -> params,
 // mount(root, params) -> unmount()}; it reads the gateway's public REST API and a run's
-// server-sent events and nothing else. A new view (e.g. the sweeps of issue #15, once
-// the gateway has them) is one more entry in VIEWS, with a tab if it is a top-level one.
+// server-sent events and nothing else. A new view (the sweeps and nodes of issue #29, whose
+// REST endpoints exist: GET /sweeps, GET /nodes) is one more entry in VIEWS, with a tab if
+// it is a top-level one.
 
 import { ApiError, get, getToken, post, setToken } from "./api.js";
 import { Curves } from "./curves.js";
