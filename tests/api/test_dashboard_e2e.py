@@ -212,6 +212,46 @@ def test_dashboard_start_watch_stop_replay(twin, browser, tmp_path):
     _stop_and_release(twin, rid)
 
 
+def test_dashboard_shows_sweeps_their_cells_and_the_nodes(twin, browser, tmp_path):
+    """Sweeps (progress, per-cell mean +- interval as the gateway computes it, the runs,
+    results.csv) and the fleet's nodes, read from GET /sweeps and GET /nodes (#29)."""
+    page, _problems = browser
+    body = {"scenario": "dash-city", "algorithms": ["random", "static"], "seeds": [0],
+            "episodes": 1, "num_envs": 2, "log_episodes": False,
+            "grid": {"access.max_tx_power_dbm": [10.0, 20.0]}}
+    r = httpx.post(f"{twin.url}/sweeps", json=body, timeout=10)
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    page.goto(f"{twin.url}/#/sweeps")
+    page.wait_for_selector(f"#sweeps-table tr[data-sweep='{sid}']")
+    page.click(f"#sweeps-table tr[data-sweep='{sid}'] a")
+    page.wait_for_function("document.querySelector('#view').dataset.status === 'completed'",
+                           timeout=180_000)
+    detail = httpx.get(f"{twin.url}/sweeps/{sid}", timeout=10).json()
+    assert page.locator("#cells-table tbody tr").count() == len(detail["cells"]) == 4
+    page.select_option("#sweep-metric", "energy_j")
+    for cell in detail["cells"]:
+        m = cell["metrics"]["energy_j"]
+        text = page.text_content(f"#cells-table tr[data-cell='{cell['label']}']"
+                                 f"[data-algorithm='{cell['algorithm']}'] td:nth-child(4)")
+        assert text == f"{m['mean']:.0f} (n = 1)", (text, m)  # J >= 1000: no decimals
+    assert page.locator("#sweep-runs tbody tr").count() == 4
+    csv_text = httpx.get(twin.url + page.get_attribute("#sweep-csv", "href"), timeout=10).text
+    assert len(csv_text.strip().splitlines()) == 1 + 4
+    page.screenshot(path=str(tmp_path / "sweep.png"), full_page=True)
+    rid = detail["runs"][0]["run_id"]
+    page.click(f"#sweep-runs tr[data-run='{rid}'] a")
+    page.wait_for_function(f"location.hash === '#/runs/{rid}'")
+    page.wait_for_selector("#run-title")
+
+    page.click("#tabs a[data-path=nodes]")
+    page.wait_for_selector("#nodes-table tr[data-kind=sim]")
+    page.wait_for_selector("#nodes-table tr[data-kind=agent]")
+    nodes = httpx.get(f"{twin.url}/nodes", timeout=10).json()["nodes"]
+    assert page.locator("#nodes-table tbody tr").count() == len(nodes)
+    page.screenshot(path=str(tmp_path / "nodes.png"), full_page=True)
+
+
 def test_with_a_token_mutations_fail_visibly_until_it_is_given(tmp_path, browser):
     """A gateway with UAVRIS_API_TOKEN (no Zenoh: runs stay queued)."""
     page, problems = browser

@@ -1,8 +1,7 @@
 // The dashboard: a hash router over views. Every view is {name, tab?, match(path) -> params,
 // mount(root, params) -> unmount()}; it reads the gateway's public REST API and a run's
-// server-sent events and nothing else. A new view (the sweeps and nodes of issue #29, whose
-// REST endpoints exist: GET /sweeps, GET /nodes) is one more entry in VIEWS, with a tab if
-// it is a top-level one.
+// server-sent events and nothing else. A new view is one more entry in VIEWS, with a tab if
+// it is a top-level one (runs, sweeps, nodes).
 
 import { ApiError, get, getToken, post, setToken } from "./api.js";
 import { Curves } from "./curves.js";
@@ -369,10 +368,129 @@ const replayView = {
   },
 };
 
+// --- sweeps and the fleet's nodes -----------------------------------------------------------
+
+const cellText = (cell) => (Object.keys(cell).length
+  ? Object.entries(cell).map(([k, v]) => `${k}=${JSON.stringify(v)}`).join(", ") : "(base)");
+
+const sweepsView = {
+  name: "sweeps",
+  tab: "Sweeps",
+  match: (path) => (path === "sweeps" ? {} : null),
+  mount(root) {
+    root.append($("#tpl-sweeps").content.cloneNode(true));
+    const body = $("#sweeps-table tbody", root);
+    return every(3000, async () => {
+      try {
+        const { sweeps } = await get("/sweeps");
+        body.replaceChildren(...sweeps.map((sw) => {
+          const p = sw.progress;
+          const done = p.completed + p.failed + p.stopped;
+          return el("tr", { dataset: { sweep: sw.id, status: sw.status } },
+            el("td", {}, el("a", { href: `#/sweeps/${sw.id}` }, sw.id)),
+            el("td", {}, el("span", { className: `badge ${sw.status}` }, sw.status)),
+            el("td", {}, el("progress", { max: 1, value: p.episodes_total
+              ? p.episodes_done / p.episodes_total : 0 }),
+            ` ${p.episodes_done}/${p.episodes_total} episodes`),
+            el("td", {}, `${done}/${p.runs} ended (${p.completed} completed)`),
+            el("td", {}, new Date(sw.created_at).toLocaleString()),
+            el("td", {}, el("a", { href: `/sweeps/${sw.id}/results.csv` }, "results.csv")));
+        }));
+        $("#sweeps-empty", root).hidden = sweeps.length > 0;
+      } catch (err) {
+        showError(err);
+      }
+    });
+  },
+};
+
+const sweepView = {
+  name: "sweep",
+  match: (path) => {
+    const m = /^sweeps\/([^/]+)$/.exec(path);
+    return m ? { id: decodeURIComponent(m[1]) } : null;
+  },
+  mount(root, { id }) {
+    root.append($("#tpl-sweep").content.cloneNode(true));
+    $("#sweep-title", root).textContent = id;
+    $("#sweep-csv", root).href = `/sweeps/${encodeURIComponent(id)}/results.csv`;
+    const select = $("#sweep-metric", root);
+    let last = null;
+    const renderCells = () => {
+      if (!last) return;
+      const metric = select.value;
+      $("#cells-table tbody", root).replaceChildren(...last.cells.map((c) => {
+        const m = c.metrics[metric];
+        const value = m ? `${fmt(m.mean)}${m.ci95 == null ? "" : ` ± ${fmt(m.ci95)}`} (n = ${m.n})`
+          : "–";
+        return el("tr", { dataset: { cell: c.label, algorithm: c.algorithm } },
+          el("td", {}, cellText(c.cell)), el("td", {}, c.algorithm),
+          el("td", {}, `${c.completed}/${c.runs}`), el("td", {}, value));
+      }));
+    };
+    select.addEventListener("change", renderCells);
+    return every(2000, async () => {
+      try {
+        const sw = await get(`/sweeps/${encodeURIComponent(id)}`);
+        last = sw;
+        const status = $("#sweep-status", root);
+        status.textContent = sw.status;
+        status.className = `badge ${sw.status}`;
+        root.dataset.status = sw.status;
+        const p = sw.progress;
+        $("#sweep-bar", root).value = p.episodes_total ? p.episodes_done / p.episodes_total : 0;
+        $("#sweep-progress", root).textContent = `${p.completed}/${p.runs} runs completed, `
+          + `${p.episodes_done}/${p.episodes_total} episodes`;
+        const metrics = [...new Set(sw.cells.flatMap((c) => Object.keys(c.metrics)))].sort();
+        if (metrics.join() !== [...select.options].map((o) => o.value).join()) {
+          const keep = select.value;
+          select.replaceChildren(...metrics.map((k) => el("option", { value: k }, k)));
+          select.value = metrics.includes(keep) ? keep
+            : (metrics.includes("reward") ? "reward" : metrics[0] || "");
+        }
+        renderCells();
+        $("#sweep-runs tbody", root).replaceChildren(...sw.runs.map((r) => el("tr",
+          { dataset: { run: r.run_id, status: r.status } },
+          el("td", {}, el("a", { href: `#/runs/${r.run_id}` }, r.run_id)),
+          el("td", {}, cellText(r.cell)), el("td", {}, r.algorithm), el("td", {}, r.seed),
+          el("td", {}, el("span", { className: `badge ${r.status}` }, r.status)),
+          el("td", {}, r.sim_node || "–"))));
+        showError(null);
+      } catch (err) {
+        showError(err);
+      }
+    });
+  },
+};
+
+const nodesView = {
+  name: "nodes",
+  tab: "Nodes",
+  match: (path) => (path === "nodes" ? {} : null),
+  mount(root) {
+    root.append($("#tpl-nodes").content.cloneNode(true));
+    const body = $("#nodes-table tbody", root);
+    return every(3000, async () => {
+      try {
+        const { nodes } = await get("/nodes");
+        body.replaceChildren(...nodes.map((n) => el("tr", { dataset: { node: n.id, kind: n.kind } },
+          el("td", {}, n.id), el("td", {}, n.kind), el("td", {}, n.host || "–"),
+          el("td", {}, ...(n.runs.length ? n.runs.flatMap((r, i) => [i ? ", " : "",
+            el("a", { href: `#/runs/${r}` }, r)]) : ["–"])),
+          el("td", {}, n.capacity ?? "–"),
+          el("td", {}, n.last_seen ? new Date(n.last_seen).toLocaleTimeString() : "–"))));
+        $("#nodes-empty", root).hidden = nodes.length > 0;
+      } catch (err) {
+        showError(err);
+      }
+    });
+  },
+};
+
 // --- router ------------------------------------------------------------------------------
 
 // Order matters: the first view whose match() accepts the path is shown.
-const VIEWS = [runsView, runView, replayView];
+const VIEWS = [runsView, runView, replayView, sweepsView, sweepView, nodesView];
 let unmount = null;
 
 function route() {
