@@ -212,9 +212,10 @@ def test_dashboard_start_watch_stop_replay(twin, browser, tmp_path):
     _stop_and_release(twin, rid)
 
 
-def test_dashboard_shows_sweeps_their_cells_and_the_nodes(twin, browser, tmp_path):
+def test_dashboard_shows_sweeps_their_cells_compared_runs_and_the_nodes(twin, browser, tmp_path):
     """Sweeps (progress, per-cell mean +- interval as the gateway computes it, the runs,
-    results.csv) and the fleet's nodes, read from GET /sweeps and GET /nodes (#29)."""
+    results.csv), several runs' curves overlaid, and the fleet's nodes, read from
+    GET /sweeps, GET /runs/{id}/metrics and GET /nodes (#29)."""
     page, _problems = browser
     body = {"scenario": "dash-city", "algorithms": ["random", "static"], "seeds": [0],
             "episodes": 1, "num_envs": 2, "log_episodes": False,
@@ -243,6 +244,21 @@ def test_dashboard_shows_sweeps_their_cells_and_the_nodes(twin, browser, tmp_pat
     page.click(f"#sweep-runs tr[data-run='{rid}'] a")
     page.wait_for_function(f"location.hash === '#/runs/{rid}'")
     page.wait_for_selector("#run-title")
+
+    # two of the sweep's runs, ticked in the runs table, compared: one line each
+    page.click("#tabs a[data-path=runs]")
+    a, b = detail["runs"][0]["run_id"], detail["runs"][1]["run_id"]
+    assert page.is_disabled("#compare-button")
+    page.check(f"#runs-table input[data-compare='{a}']")
+    assert page.is_disabled("#compare-button")  # one run is no comparison
+    page.check(f"#runs-table input[data-compare='{b}']")
+    page.click("#compare-button")
+    page.wait_for_function("document.querySelector('#view').dataset.compared === '2'")
+    assert page.evaluate("location.hash") == f"#/compare/{a},{b}"
+    assert page.get_attribute("#compare-reward", "data-series") == "2"
+    assert page.get_attribute("#compare-reward", "data-points") == "1,1"  # one episode each
+    assert a in page.text_content("#compare-legend") and b in page.text_content("#compare-legend")
+    page.screenshot(path=str(tmp_path / "compare.png"), full_page=True)
 
     page.click("#tabs a[data-path=nodes]")
     page.wait_for_selector("#nodes-table tr[data-kind=sim]")

@@ -4,7 +4,7 @@
 // it is a top-level one (runs, sweeps, nodes).
 
 import { ApiError, get, getToken, post, setToken } from "./api.js";
-import { Curves } from "./curves.js";
+import { CompareCurves, Curves, compareColor } from "./curves.js";
 import { SceneView, frameFromTelemetry, layoutFromScene } from "./scene.js";
 
 const $ = (sel, root = document) => root.querySelector(sel);
@@ -149,11 +149,23 @@ const runsView = {
       }
     });
 
+    // runs ticked for comparison, kept across the table's refreshes
+    const chosen = new Set();
+    const compare = $("#compare-button", root);
+    compare.addEventListener("click", () => {
+      location.hash = `#/compare/${[...chosen].map(encodeURIComponent).join(",")}`;
+    });
     const render = (runs) => {
       body.replaceChildren(...runs.map((r) => {
         const stop = el("button", { type: "button", disabled: TERMINAL.has(r.status) }, "Stop");
         stop.addEventListener("click", () => stopRun(r.id));
         const bar = el("progress", { max: 1, value: r.progress.fraction });
+        const tick = el("input", { type: "checkbox", checked: chosen.has(r.id),
+          title: "compare", dataset: { compare: r.id } });
+        tick.addEventListener("change", () => {
+          if (tick.checked) chosen.add(r.id); else chosen.delete(r.id);
+          compare.disabled = chosen.size < 2;
+        });
         return el("tr", { dataset: { run: r.id, status: r.status } },
           el("td", {}, el("a", { href: `#/runs/${r.id}` }, r.id)),
           el("td", {}, el("span", { className: `badge ${r.status}` }, r.status)),
@@ -161,8 +173,9 @@ const runsView = {
           el("td", {}, bar, ` ${r.progress.episode}/${r.progress.episodes}`),
           el("td", {}, fmt(stepsPerS(r))),
           el("td", {}, new Date(r.created_at).toLocaleString()),
-          el("td", {}, stop));
+          el("td", {}, stop), el("td", {}, tick));
       }));
+      compare.disabled = chosen.size < 2;
       $("#runs-empty", root).hidden = runs.length > 0;
     };
     return every(2000, async () => {
@@ -368,6 +381,46 @@ const replayView = {
   },
 };
 
+// --- several runs' learning curves overlaid ------------------------------------------------
+
+const compareView = {
+  name: "compare",
+  match: (path) => {
+    const m = /^compare\/(.+)$/.exec(path);
+    return m ? { ids: m[1].split(",").map(decodeURIComponent).filter(Boolean) } : null;
+  },
+  mount(root, { ids }) {
+    root.append($("#tpl-compare").content.cloneNode(true));
+    const curves = new CompareCurves($("#compare-curves", root));
+    const legend = $("#compare-legend", root);
+    let shown = "";
+    const stop = every(5000, async () => {
+      try {
+        const runs = await Promise.all(ids.map(async (id) => ({
+          id, run: await get(`/runs/${encodeURIComponent(id)}`),
+          rows: (await get(`/runs/${encodeURIComponent(id)}/metrics`)).rows })));
+        const key = runs.map((r) => `${r.id}:${r.rows.length}`).join();
+        if (key === shown) return; // redraw only when an episode has finished
+        shown = key;
+        legend.replaceChildren(...runs.map((r, i) => el("span", { className: "compare-item" },
+          el("span", { className: "swatch", style: `background:${compareColor(i)}` }), " ",
+          el("a", { href: `#/runs/${r.id}` }, r.id),
+          ` ${r.run.algorithm} · ${r.run.scenario} · seed ${r.run.seed} · `
+          + `${r.rows.length} episodes`)));
+        curves.draw(runs);
+        root.dataset.compared = String(runs.length);
+        showError(null);
+      } catch (err) {
+        showError(err);
+      }
+    });
+    return () => {
+      stop();
+      curves.destroy();
+    };
+  },
+};
+
 // --- sweeps and the fleet's nodes -----------------------------------------------------------
 
 const cellText = (cell) => (Object.keys(cell).length
@@ -490,7 +543,7 @@ const nodesView = {
 // --- router ------------------------------------------------------------------------------
 
 // Order matters: the first view whose match() accepts the path is shown.
-const VIEWS = [runsView, runView, replayView, sweepsView, sweepView, nodesView];
+const VIEWS = [runsView, runView, replayView, compareView, sweepsView, sweepView, nodesView];
 let unmount = null;
 
 function route() {
