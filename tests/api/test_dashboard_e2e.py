@@ -146,8 +146,16 @@ def test_dashboard_start_watch_stop_replay(twin, browser, tmp_path):
     page.wait_for_selector("select[name=scenario] option[value=dash-city]", state="attached")
     page.screenshot(path=str(tmp_path / "runs.png"), full_page=True)
 
-    # Start a run from the form; the page goes to the run's view.
+    # Choosing a scenario previews its map (GET /scenarios/{name}/scene) before any run.
     page.select_option("select[name=scenario]", "dash-city")
+    page.wait_for_function("document.querySelector('#preview-map').dataset.scenario "
+                           "=== 'dash-city'")
+    cubes = httpx.get(f"{twin.url}/scenarios/dash-city/scene").json()["entities"][0]["cubes"]
+    assert page.get_attribute("#preview-map", "data-buildings") == str(len(cubes)) != "0"
+    assert page.get_attribute("#preview-map", "data-ris") == "1"
+    assert "dash-city" in page.text_content("#preview-caption")
+
+    # Start a run from the form; the page goes to the run's view.
     page.select_option("select[name=algorithm]", "ddqn")
     page.fill("input[name=episodes]", "300")
     page.fill("input[name=seed]", "3")

@@ -64,6 +64,25 @@ def test_scene_is_the_runs_static_layout(client):
     assert client.get("/runs/run-nope/scene").status_code == 404
 
 
+def test_a_scenarios_scene_is_there_before_any_run(client):
+    """GET /scenarios/{name}/scene (the dashboard's preview): a stored scenario's own
+    layout, the same body a run of it gets; 404 for an unknown name."""
+    assert client.post("/scenarios", json={"name": "city-east", "base": "paper-default",
+                                           "overrides": {"ris.facing": "-x"}}).status_code == 201
+    r = client.get("/scenarios/city-east/scene")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/json"
+    _validate(r.json())
+    params = WorldParams.from_scenario(load_scenario("paper-default", {"ris.facing": "-x"}))
+    by_id = {e["id"]: e for e in r.json()["entities"]}
+    assert len(by_id["buildings"]["cubes"]) == params.buildings.num_buildings
+    np.testing.assert_allclose([by_id["ris"]["arrows"][0]["pose"]["position"][k] for k in "xyz"],
+                               params.ris_position_m)
+    rid = client.post("/runs", json={"scenario": "city-east", "episodes": 1}).json()["id"]
+    assert client.get(f"/runs/{rid}/scene").content == r.content
+    assert client.get("/scenarios/small/scene").json()["entities"][0]["cubes"] == []
+    assert client.get("/scenarios/no-such/scene").status_code == 404
+
+
 @pytest.fixture
 def run_id(client, settings):
     rid = client.post("/runs", json={"scenario": "small", "episodes": 2}).json()["id"]

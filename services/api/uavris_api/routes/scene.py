@@ -1,4 +1,6 @@
-"""GET /runs/{run_id}/scene: the static part of a run's scene as a Foxglove SceneUpdate.
+"""GET /runs/{run_id}/scene: the static part of a run's scene as a Foxglove SceneUpdate;
+GET /scenarios/{name}/scene: the same for a scenario, before any run (the dashboard's
+preview).
 
 Buildings (the radio map's boxes) and the RIS panel with an arrow along the way it
 faces, built from the run's own scenario copy by ``uavris_sim.scene_layout`` (numpy only)
@@ -18,8 +20,9 @@ from fastapi import APIRouter, Response
 from uavris_common.config import ScenarioConfig
 from uavris_common.scene import scene_update_schema
 
-from ..deps import RunDep
-from ..errors import INVALID, NOT_FOUND, responses
+from ..catalog import UnknownScenario
+from ..deps import GatewayDep, RunDep, ScenarioNamePath
+from ..errors import INVALID, NOT_FOUND, http_error, responses
 
 router = APIRouter(tags=["scene"])
 
@@ -57,4 +60,17 @@ _SCENE = {200: {"description": "A foxglove.SceneUpdate (Foxglove's official JSON
             responses=responses(_SCENE, NOT_FOUND, INVALID))
 async def run_scene(run: RunDep) -> Response:
     body = await anyio.to_thread.run_sync(static_scene_body, run.scenario_config)
+    return Response(body, media_type="application/json")
+
+
+@router.get("/scenarios/{name}/scene", response_class=Response,
+            summary="Static scene of a scenario (buildings, RIS) as a Foxglove SceneUpdate",
+            responses=responses(_SCENE, NOT_FOUND, INVALID))
+async def scenario_scene(name: ScenarioNamePath, gw: GatewayDep) -> Response:
+    try:
+        resolved = gw.catalog.resolve(name)
+    except UnknownScenario as exc:
+        raise http_error(404, str(exc)) from None
+    body = await anyio.to_thread.run_sync(static_scene_body,
+                                          resolved.config.model_dump(mode="json"))
     return Response(body, media_type="application/json")

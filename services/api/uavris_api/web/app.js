@@ -121,13 +121,40 @@ const runsView = {
     const form = $("#start-form", root);
     const body = $("#runs-table tbody", root);
 
+    // the chosen scenario's map (area, buildings, RIS) before a run starts
+    let previewed = null;
+    const preview = async (name) => {
+      if (!name || name === previewed) return;
+      previewed = name;
+      try {
+        const path = `/scenarios/${encodeURIComponent(name)}`;
+        const [detail, scene] = await Promise.all([get(path), get(`${path}/scene`)]);
+        if (previewed !== name) return; // another choice came first
+        const layout = layoutFromScene(scene);
+        const canvas = $("#preview-map", root);
+        const view = new SceneView(canvas, $("#preview-rates", root), detail.config.area);
+        const a = detail.config.area;
+        view.placeholder = `${(a.x_max_m - a.x_min_m).toFixed(0)} m × `
+          + `${(a.y_max_m - a.y_min_m).toFixed(0)} m`;
+        view.setLayout(layout);
+        Object.assign(canvas.dataset, { scenario: name,
+          buildings: String(layout.buildings.length), ris: layout.ris ? "1" : "0" });
+        $("#preview-caption", root).textContent = `${name}: ${layout.buildings.length} `
+          + `buildings, ${layout.ris ? "RIS" : "no RIS"}, UAV at `
+          + `${detail.config.uav.altitude_m} m`;
+      } catch (err) {
+        showError(err);
+      }
+    };
     get("/scenarios").then((list) => {
       const select = form.elements.scenario;
       for (const s of list) {
         select.append(el("option", { value: s.name, title: s.description },
           `${s.name}${s.builtin ? "" : " (stored)"}`));
       }
+      preview(select.value);
     }).catch(showError);
+    form.elements.scenario.addEventListener("change", (ev) => preview(ev.target.value));
 
     form.addEventListener("submit", async (ev) => {
       ev.preventDefault();
