@@ -208,11 +208,11 @@ def test_an_interrupted_training_continues_from_its_checkpoint(tmp_path):
     run_dir = tmp_path / "work" / rep.train_id(point, env)
     partial = train(point.scenario, point.algo, 2, point.seed, run_dir,
                     num_envs=point.num_envs, force=True, progress=False, checkpoint_every=1)
-    result = rep.run_point(point, str(tmp_path / "work"))
+    result = rep.run_point(point, str(tmp_path))
     assert [c["episode"] for c in result["train_curve"]] == [0, 1, 2, 3]
     assert [c["reward"] for c in result["train_curve"][:2]] == \
         [row["reward"] for row in partial.metrics]
-    fresh = rep.run_point(replace(point, seed=10_000), str(tmp_path / "work2"))
+    fresh = rep.run_point(replace(point, seed=10_000), str(tmp_path))
     assert len(fresh["train_curve"]) == 4
 
 

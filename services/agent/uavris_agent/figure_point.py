@@ -122,12 +122,12 @@ def _actor(point: Point, env, policy_state: Any, result: dict[str, Any]):
     return PolicyActor(policy)
 
 
-def run_point(point: Point, work_dir: str,
-              trained: tuple[list[dict], Any] | None = None,
+def run_point(point: Point, out_dir: str | Path,
               eval_seed: int = EVAL_SEED) -> dict[str, Any]:
-    """Train (unless ``trained`` = (train curve, policy state) came from elsewhere: the
-    fleet, :mod:`.fleet_reproduce`) and evaluate one point greedily on the evaluation
-    episodes every point shares (rows ``eval_seed + r``)."""
+    """Train (or take the training already in ``OUT/trained``: an earlier point's, or
+    the fleet's, :mod:`.fleet_reproduce`) and evaluate one point greedily on the
+    evaluation episodes every point shares (rows ``eval_seed + r``). ``out_dir``: the
+    reproduction's folder (its ``trained/`` and ``work/``)."""
     import torch
     from uavris_sim.physics_version import PHYSICS_VERSION
 
@@ -140,10 +140,8 @@ def run_point(point: Point, work_dir: str,
                               "scenario_hash": env.stable_hash(),
                               "physics_version": PHYSICS_VERSION}
     policy_state = None
-    if trained is not None:
-        result["train_curve"], policy_state = trained
-    elif point.trains:
-        result["train_curve"], policy_state = _train(point, env, Path(work_dir).parent)
+    if point.trains:
+        result["train_curve"], policy_state = _train(point, env, Path(out_dir))
     if point.kind == "curve":
         return result
     actor = _actor(point, env, policy_state, result)

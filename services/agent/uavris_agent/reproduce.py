@@ -57,11 +57,9 @@ RIS_GAIN = "ris-gain"  # the RIS-gain map (uavris_agent.ris_gain), not a paper f
 ALL_FIGURES = FIGURES + (RIS_GAIN,)
 
 
-def _run_point_safe(point: Point, work_dir: str,
-                    trained: tuple[list[dict], Any] | None = None
-                    ) -> tuple[Point, dict | None, str | None]:
+def _run_point_safe(point: Point, out_dir: str) -> tuple[Point, dict | None, str | None]:
     try:
-        return point, run_point(point, work_dir, trained), None
+        return point, run_point(point, out_dir), None
     except Exception as exc:  # reported per point; the others go on
         return point, None, f"{type(exc).__name__}: {exc}"
 
@@ -100,8 +98,7 @@ def run_points(points: list[Point], out: Path, workers: int, progress: bool,
             except json.JSONDecodeError:
                 pass  # a torn file is redone
         todo.append(p)
-    work = out / "work"
-    work.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     bar = _progress(len(points), len(points) - len(todo), points[0].figure if points else "", progress)
     failures = []
     if gateway is not None and todo:
@@ -110,19 +107,16 @@ def run_points(points: list[Point], out: Path, workers: int, progress: bool,
         # the trainings land in OUT/trained, where run_point finds them
         train_on_fleet(gateway, [p for p in todo if p.trains], out, progress=progress)
     try:
-        if gateway is not None:
-            for p in todo:
-                _record(out, *_run_point_safe(p, str(work)), results, failures)
-                bar.update(1)
-        elif workers <= 1 or len(todo) <= 1:
-            outcomes = (_run_point_safe(p, str(work)) for p in todo)
+        # with a gateway only the evaluations are left, here and one after another
+        if gateway is not None or workers <= 1 or len(todo) <= 1:
+            outcomes = (_run_point_safe(p, str(out)) for p in todo)
             for point, res, err in outcomes:
                 _record(out, point, res, err, results, failures)
                 bar.update(1)
         else:
             ctx = mp.get_context("spawn")
             with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futures = [pool.submit(_run_point_safe, p, str(work)) for p in todo]
+                futures = [pool.submit(_run_point_safe, p, str(out)) for p in todo]
                 for fut in cf.as_completed(futures):
                     point, res, err = fut.result()
                     _record(out, point, res, err, results, failures)
