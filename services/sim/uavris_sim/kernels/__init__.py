@@ -4,14 +4,20 @@ One switch chooses the backend, read on first use: ``UAVRIS_KERNELS=numba|numpy`
 unset, numba when it imports, else numpy. The numpy code in :mod:`..physics` and
 :mod:`..world` is the reference and the fallback and is never changed by this switch;
 the numba kernels (:mod:`.compiled`) compute the same slot (links, LoS, combined
-channel, rates) and are tested against it (``tests/test_kernels_equivalence.py``).
+channel, rates) and are tested against it (``tests/sim/test_kernels_equivalence.py``).
 Within one backend the same seed gives bit-identical episodes.
 
-On numba a slot is three compiled calls where :func:`.slot.covers` the scenario (the
-fused draw, its polar form by numpy's loops, then :func:`.slot_nb.act_kernel`: action,
-walk, links, LoS, rates, energy, reward, observation), else one call per kernel
-(:mod:`.compiled`); both give the same numbers bit for bit. A large batch's rows are
-split over ``UAVRIS_KERNEL_THREADS`` threads (:mod:`.parallel`), also bit for bit.
+The seam: ``world`` imports nothing from here. This package installs a chooser in
+``world.seam`` when it is imported (``uavris_sim/__init__`` imports it), and each of the
+world's entry points (``reset_world``, ``prepare_step``, ``step_world``,
+``draw_channels``) asks it once: on numba it runs :mod:`.step`'s function of the same
+name and signature, the only caller of :mod:`.compiled`. There a slot is three compiled
+calls where :func:`.slot.covers` the scenario (the fused draw, its polar form by numpy's
+loops, then :func:`.slot_nb.act_kernel`: action, walk, links, LoS, rates, energy, reward,
+observation), else the reference's step on the compiled primitives (``world.ops``), one
+call per kernel; both give the same numbers bit for bit. Per-scenario constants are kept
+in :mod:`.plan`. A large batch's rows are split over ``UAVRIS_KERNEL_THREADS`` threads
+(:mod:`.parallel`), also bit for bit.
 
 :func:`use` switches in-process (tests, benchmarks); :func:`warm` compiles (or loads from
 numba's on-disk cache) every kernel, which the Dockerfiles run at build time.
@@ -108,6 +114,22 @@ def warm(scenarios=("paper-default",), backend: str = "numba") -> dict:
     return out
 
 
+_step_module = None
+
+
+def _implementation():
+    """:mod:`.step` while the numba backend is active, else None (``world.seam``'s chooser;
+    numba is imported on the first compiled step)."""
+    global _step_module
+    if active() != "numba":
+        return None
+    if _step_module is None:
+        from . import step
+
+        _step_module = step
+    return _step_module
+
+
 def __getattr__(name: str):
     # ``kernels.compiled`` imports numba on first use only (the numpy backend never does)
     if name == "compiled":
@@ -115,3 +137,8 @@ def __getattr__(name: str):
 
         return importlib.import_module(".compiled", __name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+from ..world import seam as _seam  # noqa: E402  (after the switch: world needs none of it)
+
+_seam.install(_implementation)

@@ -5,9 +5,9 @@
 (``physics.links``), :func:`combined_t` and :func:`rates_t` (``world.rates``),
 :func:`apply_action`, :func:`correlated_shadow`, :func:`apply_power_deltas`,
 :func:`slot_energy`, :func:`summary`, :func:`reward_of` and :func:`observe` (the
-bookkeeping of ``world.transition``). ``world`` calls them when
-``uavris_sim.kernels.is_compiled()``. Per-scenario tables are built once per
-:class:`LinkPlan` and kept in its template cache.
+bookkeeping of ``world.transition``). Only :mod:`.step` (and the one-call slot,
+:mod:`.slot`) calls them. Per-scenario tables are built once and kept in :mod:`.plan`
+(per ``LinkPlan`` and per ``WorldParams``).
 """
 
 from __future__ import annotations
@@ -16,8 +16,11 @@ import numpy as np
 
 from ..physics import links, radiomap
 from ..physics.links import LinkChannelsT, LinkPlan, RisUserLinks, _link_rows
+from ..physics.shadowing import correlated_shadow as _reference_shadow
+from ..world.observation import observe as _reference_observe
 from ..world.rates import RateOutcome, _rates
 from . import draws_nb, links_nb, post_nb, rates_nb
+from .plan import link_tables_for, plan_for
 
 _SQRT2 = np.sqrt(2.0)
 _EMPTY_B = np.zeros((0, 0), dtype=np.bool_)
@@ -72,10 +75,10 @@ class _Tables:
 
 
 def _tables(p: LinkPlan, which: str) -> _Tables:
-    key = ("numba", which)
-    t = p._templates.get(key)
+    groups = link_tables_for(p).groups
+    t = groups.get(which)
     if t is None:
-        t = p._templates[key] = _Tables(p, which)
+        t = groups[which] = _Tables(p, which)
     return t
 
 
@@ -86,7 +89,8 @@ def _geom(m) -> np.ndarray:
 
 def _map_tables(p: LinkPlan):
     """The radio-map accelerators' arrays for :func:`.links_nb.los_maps_kernel`."""
-    tabs = p._templates.get(("numba", "maps"))
+    cache = link_tables_for(p)
+    tabs = cache.maps
     if tabs is None:
         uu, ur, ru = p.los_maps()
         none_i = np.zeros(1, dtype=np.intp)
@@ -100,7 +104,7 @@ def _map_tables(p: LinkPlan):
                           np.ascontiguousarray(m.cand_building), _geom(m)]
         tabs = (np.ascontiguousarray(uu.table_kappa), np.ascontiguousarray(uu.table_building),
                 _geom(uu), float(uu.bins), (1.0 + 1e-9) / (uu.z_hi_m - uu.z_lo_m), *fixed)
-        p._templates[("numba", "maps")] = tabs
+        cache.maps = tabs
     return tabs
 
 
@@ -288,10 +292,11 @@ _ACCEL = {"none": 0, "speed": 1, "vector": 2}
 
 
 def energy_constants(params) -> tuple:
-    """The propulsion constants of :func:`.post_nb.energy_kernel` (cached on the frozen
-    params): blade power, tip speed^2, hover induced velocity^2, induced power, zeng,
-    parasite coefficient, slot s, mass / 2, mass, acceleration model."""
-    c = params.__dict__.get("_numba_energy_constants")
+    """The propulsion constants of :func:`.post_nb.energy_kernel` (kept in the params'
+    :class:`.plan.CompiledPlan`): blade power, tip speed^2, hover induced velocity^2,
+    induced power, zeng, parasite coefficient, slot s, mass / 2, mass, acceleration model."""
+    cp = plan_for(params)
+    c = cp.energy
     if c is None:
         p = params.propulsion
         c = (float(p.blade_profile_power_w), float(p.tip_speed_mps**2),
@@ -301,7 +306,7 @@ def energy_constants(params) -> tuple:
                    * p.rotor_disc_area_m2),
              float(params.slot_s), float(0.5 * p.mass_kg), float(p.mass_kg),
              _ACCEL[params.scenario.uav.propulsion.acceleration_energy])
-        object.__setattr__(params, "_numba_energy_constants", c)
+        cp.energy = c
     return c
 
 
@@ -315,20 +320,25 @@ def slot_energy(speed_mps, prev_speed_mps, params, velocity_mps, prev_velocity_m
 
 
 def summary(rate_bps, rate_min_bps, power_w):
-    """(satisfied, target user, sum rate, radiated power) of ``world.transition._evaluate``."""
+    """(satisfied, target user, sum rate, radiated power): ``world.ops.summary``."""
     return post_nb.summary_kernel(rate_bps, float(rate_min_bps),
                                   np.ascontiguousarray(power_w, dtype=np.float64))
 
 
-_REWARD = {"paper": post_nb.REWARD_PAPER, "shaped": post_nb.REWARD_SHAPED}
+_REWARD = {"paper": post_nb.REWARD_PAPER, "shaped": post_nb.REWARD_SHAPED,
+           "energy_efficiency": post_nb.REWARD_EE}
 _TERMS = {post_nb.REWARD_PAPER: ("increased", "deficit"),
           post_nb.REWARD_SHAPED: ("energy_term", "satisfaction_term"),
           post_nb.REWARD_EE: ("energy_efficiency_bits_per_j", "satisfaction_term")}
 
 
 def reward_variant(params) -> int:
-    """The scenario's reward as :func:`.post_nb.reward_kernel`'s variant code."""
-    return _REWARD.get(params.scenario.reward.variant, post_nb.REWARD_EE)
+    """The scenario's reward as :func:`.post_nb.reward_kernel`'s variant code; an unknown
+    variant raises (the kernel must not compute another reward in its place)."""
+    variant = params.scenario.reward.variant
+    if variant not in _REWARD:
+        raise ValueError(f"unknown reward variant {variant!r}")
+    return _REWARD[variant]
 
 
 def reward_term_names(params) -> tuple[str, str]:
@@ -355,9 +365,7 @@ def observe(state, params):
     """``world.observation.observe``, compiled when there is no feedback (else the
     reference)."""
     if params.observations.feedback:
-        from ..world.observation import observe as reference
-
-        return reference(state, params)
+        return _reference_observe(state, params)
     plan = params.plan
     phase = state.phase_index if params.observations.num_phases else _EMPTY_I
     return post_nb.observe_kernel(np.ascontiguousarray(phase, dtype=np.int64),
@@ -392,14 +400,9 @@ _EMPTY_I1 = np.zeros(0, dtype=np.int64)
 
 def correlated_shadow(prev_t, innovation, moved_t, decorrelation_m):
     """``physics.shadowing.correlated_shadow``, compiled for the correlated case."""
-    from ..physics.shadowing import correlated_shadow as reference
-
     if prev_t is None or float(decorrelation_m) <= 0.0 or moved_t is None:
-        return reference(prev_t, innovation, moved_t, decorrelation_m)
+        return _reference_shadow(prev_t, innovation, moved_t, decorrelation_m)
     return post_nb.shadow_kernel(np.ascontiguousarray(prev_t, dtype=np.float64),
                                  np.ascontiguousarray(innovation, dtype=np.float64),
                                  np.ascontiguousarray(moved_t, dtype=np.float64),
                                  float(decorrelation_m))
-
-
-from . import slot  # noqa: F401  (kernels.compiled.slot: the one-call slot uses the tables above)

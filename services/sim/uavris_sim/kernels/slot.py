@@ -1,4 +1,4 @@
-"""The compiled slot: ``world.transition.step_world`` after the slot's draw in one call of
+"""The compiled slot: ``world.transition.step_with`` after the slot's draw in one call of
 :func:`.slot_nb.act_kernel` (with the users' walk, unless ``prepare_step`` walked them
 ahead), for the scenarios whose every step the kernels cover (:func:`covers`). The
 numbers are those of the call-by-call compiled path, bit for bit
@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..physics.rng import uniform_from_words
-from ..world.state import SlotOutcome, WorldState
+from ..world.state import SlotOutcome, WorldState, slot_info, world_state
 from . import compiled, links_nb, parallel, slot_nb
+from .plan import plan_for
 
 _E_F, _E_F32, _E_B, _E_C3 = (compiled._EMPTY_F, compiled._EMPTY_F32, compiled._EMPTY_B,
                               compiled._EMPTY_C3)
@@ -46,7 +47,8 @@ def covers(params) -> bool:
     """Whether :func:`step` serves this scenario: everything but the aligned RIS's phase
     choice, NOMA with K != 4, the power transfers and the split, the feedback
     observation and user traces (those keep the call-by-call path)."""
-    c = params.__dict__.get("_numba_slot_covers")
+    cp = plan_for(params)
+    c = cp.covers
     if c is None:
         s, lay = params.scenario, params.actions
         c = (s.ris.mode != "aligned"
@@ -55,7 +57,7 @@ def covers(params) -> bool:
                       and lay.power_action in ("transfer", "split"))
              and not params.observations.feedback
              and params.trace is None)
-        object.__setattr__(params, "_numba_slot_covers", c)
+        cp.covers = c
     return c
 
 
@@ -146,11 +148,10 @@ class _Consts:
 
 
 def _consts(params) -> _Consts:
-    c = params.__dict__.get("_numba_slot_consts")
-    if c is None:
-        c = _Consts(params)
-        object.__setattr__(params, "_numba_slot_consts", c)
-    return c
+    cp = plan_for(params)
+    if cp.slot is None:
+        cp.slot = _Consts(params)
+    return cp.slot
 
 
 def step(state: WorldState, a: np.ndarray, params, prep, move_m=None, move_index=None):
@@ -216,43 +217,20 @@ def step(state: WorldState, a: np.ndarray, params, prep, move_m=None, move_index
         los_uu, los_ur, los_ru = flags[:, :k], flags[:, k], flags[:, k + 1:]
     else:
         los_uu, los_ur, los_ru = flags, np.zeros(b, dtype=bool), np.zeros((b, k), dtype=bool)
+    info = slot_info(
+        propulsion_power_w=prop_w, energy_j=energy_j, rates_bps=rate, sum_rate_bps=sum_rate,
+        rate_min_bps=rate_min, satisfied=satisfied, uav_position_m=uav3,
+        user_positions_m=user_xy, tx_power_w=tx_power, los_uav_user=los_uu,
+        los_uav_ris=los_ur, los_ris_user=los_ru,
+        decoding_order=strong if c.is_noma else None, sic_ok=sic_ok if c.is_noma else None)
     names = c.reward_terms
-    info = {
-        "propulsion_power_w": prop_w,
-        "energy_j": energy_j,
-        "rates_bps": rate,
-        "sum_rate_bps": sum_rate,
-        "rate_min_bps": rate_min,
-        "satisfied": satisfied,
-        "uav_position_m": uav3,
-        "user_positions_m": user_xy.copy(),
-        "tx_power_w": tx_power,
-        "los_uav_user": los_uu,
-        "los_uav_ris": los_ur,
-        "los_ris_user": los_ru,
-    }
-    if c.is_noma:
-        info["decoding_order"] = strong
-        info["sic_ok"] = sic_ok
     info["reward_terms"] = {names[0]: t1, names[1]: t2, "num_satisfied": n_sat}
     slot = state.slot + 1
-    new_state = WorldState(
-        uav_xy_m=new_uav,
-        uav_speed_mps=speed,
-        user_xy_m=user_xy,
-        user_heading_rad=heading,
-        user_speed_mps=state.user_speed_mps,
-        phase_index=phases,
-        power_w=power_w,
-        prev_energy_j=energy_j,
-        slot=slot,
-        clusters=state.clusters,
-        fixed_strong=state.fixed_strong,
-        target_user=target,
-        shadow_normal=np.ascontiguousarray(shadow_t.T) if shadow_t.shape[0] else np.zeros((b, 0)),
-        uav_velocity_mps=velocity,
-        last_rate_bps=rate.copy(),
-        last_strong_index=strong if c.is_noma else np.zeros((b, 0), dtype=np.int64),
-    )
+    new_state = world_state(
+        uav_xy_m=new_uav, uav_speed_mps=speed, uav_velocity_mps=velocity, user_xy_m=user_xy,
+        user_heading_rad=heading, user_speed_mps=state.user_speed_mps, phase_index=phases,
+        power_w=power_w, energy_j=energy_j, slot=slot, clusters=state.clusters,
+        fixed_strong=state.fixed_strong, target_user=target, shadow_t=shadow_t,
+        rate_bps=rate, strong_index=strong if c.is_noma else None)
     truncated = slot >= params.scenario.episode.length_slots
     return new_state, SlotOutcome(obs, reward, truncated, info)

@@ -22,12 +22,20 @@ Modules, one concept each: :mod:`.params` (WorldParams from a scenario),
 SlotOutcome), :mod:`.observation`, :mod:`.channels` (the slot's channels from the
 fused draw), :mod:`.rates` (combined channels, aligned RIS, rates), :mod:`.power`
 (initial split, power actions), :mod:`.reward` (energy and reward),
-:mod:`.transition` (reset, prepare, step). This package re-exports their names.
+:mod:`.transition` (reset, prepare, step: the entry points), :mod:`.ops` (the primitives
+an implementation may substitute, and the reference's). This package re-exports their
+names.
+
+This package is the numpy reference and imports nothing from :mod:`..kernels`: the
+compiled implementation (:mod:`..kernels.step`) plugs in through :mod:`.seam`, and each
+entry point asks it once whether to run instead (``UAVRIS_KERNELS``, ``kernels.use``).
+The info dict and the next :class:`WorldState` are built by one function each
+(:func:`.state.slot_info`, :func:`.state.world_state`) on both paths.
 """
 
 from __future__ import annotations
 
-from .channels import Channels, _channels, _polar_t, draw_channels
+from .channels import Channels, _channels, _polar_t
 from .observation import feedback_columns, observe
 from .params import _FACING, SPEED_OF_LIGHT_MPS, WorldParams
 from .plan import StepPlan, _db_to_lin, _layout
@@ -43,13 +51,16 @@ from .rates import (
     compute_rates,
 )
 from .reward import reward_of, slot_energy
-from .state import SlotOutcome, WorldState
-from .transition import StepPrep, _evaluate, prepare_step, reset_world, step_world
+from .ops import REFERENCE, Ops
+from .state import SlotOutcome, WorldState, slot_info, world_state
+from .transition import (StepPrep, _evaluate, draw_channels, prepare_step, reset_world,
+                         step_world)
 
 _StepPlan = StepPlan  # the name it had when all of this was one module
 
 __all__ = [
-    "SPEED_OF_LIGHT_MPS", "Channels", "RateOutcome", "SlotOutcome", "StepPlan", "StepPrep",
-    "WorldParams", "WorldState", "combined", "combined_t", "compute_rates", "draw_channels",
-    "observe", "prepare_step", "reset_world", "reward_of", "slot_energy", "step_world",
+    "REFERENCE", "SPEED_OF_LIGHT_MPS", "Channels", "Ops", "RateOutcome", "SlotOutcome",
+    "StepPlan", "StepPrep", "WorldParams", "WorldState", "combined", "combined_t",
+    "compute_rates", "draw_channels", "observe", "prepare_step", "reset_world", "reward_of",
+    "slot_energy", "slot_info", "step_world", "world_state",
 ]

@@ -1,4 +1,7 @@
-"""The channels of one slot from the fused counter-based draw (eqs. (1)-(4), (7)-(8))."""
+"""The channels of one slot from the fused counter-based draw (eqs. (1)-(4), (7)-(8)).
+
+The public :func:`draw_channels` is in :mod:`.transition` (it picks the implementation).
+"""
 
 from __future__ import annotations
 
@@ -6,9 +9,7 @@ import itertools
 
 import numpy as np
 
-from .. import kernels
 from ..physics import links
-from ..physics.shadowing import correlated_shadow
 from ..physics.rng import BatchRng, polar_from_words, uniform_from_words
 from .params import WorldParams
 
@@ -83,55 +84,40 @@ def _polar_t(words_t: np.ndarray, n_normal: int, sizes) -> tuple:
     return _SQRT2 * normals.astype(np.float64), blocks
 
 
-def _channels(uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar=None,
+def _channels(ops, uav_xy_m, user_xy_m, params: WorldParams, words_t, layout, polar,
               ris_user: links.RisUserLinks | None = None, shadow_prev_t=None,
               moved_t=None) -> Channels:
-    """Channels from the words of a fused batch-innermost draw laid out by ``layout``
-    (``ris_user``: the RIS->user links, drawn ahead from the same words, or None).
+    """Channels from the words of a fused batch-innermost draw laid out by ``layout`` and
+    their polar form (``ops.draw``); ``ris_user``: the RIS->user links, drawn ahead from
+    the same words, or None. ``ops``: the implementation's primitives (:mod:`.ops`).
 
     shadow_prev_t: (K, B) the standardised shadowing of the last slot, or None (a fresh
     value); moved_t: (K, B) metres both ends of each UAV-user link moved since then
     (:mod:`.physics.shadowing`)."""
-    _, _, cols, n_normal, n_polar = layout
+    _, _, cols, _, _ = layout
     lp = params.plan.links
-    normals, scatter = polar if polar is not None else _polar_t(words_t, n_normal,
-                                                                lp.scatter_sizes)
+    normals, scatter = polar
     shadow = None
     if "shadow" in cols:
-        corr = kernels.compiled.correlated_shadow if kernels.is_compiled() else correlated_shadow
-        shadow = corr(shadow_prev_t, normals[cols["shadow"]], moved_t,
-                      params.scenario.channel.shadowing_decorrelation_m)
+        shadow = ops.correlated_shadow(shadow_prev_t, normals[cols["shadow"]], moved_t,
+                                       params.scenario.channel.shadowing_decorrelation_m)
     los_u = uniform_from_words(words_t[cols["los"]]) if "los" in cols else None
-    draw = kernels.compiled.draw_links_t if kernels.is_compiled() else links.draw_links_t
-    t = draw(lp, np.ascontiguousarray(uav_xy_m.T),
-                           np.ascontiguousarray(user_xy_m.transpose(2, 1, 0)), scatter, shadow,
-                           los_u, ris_user)
+    t = ops.draw_links_t(lp, np.ascontiguousarray(uav_xy_m.T),
+                         np.ascontiguousarray(user_xy_m.transpose(2, 1, 0)), scatter, shadow,
+                         los_u, ris_user)
     return Channels(t, lp, shadow)
 
 
-def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng,
-                  shadow_normal=None, moved_m=None) -> Channels:
-    """Eqs. (1)-(4) for the direct link, C0 d^-alpha RIS links (Table II).
-
-    Draws, in this order: the 3GPP LoS uniforms (3gpp mode), the shadowing
-    normals (UMi-AV with shadow fading), the CN(0, 1) scatter of the direct, the
-    UAV-RIS (finite K only) and the RIS-user links. See :mod:`.physics.links`.
-    shadow_normal: (B, K) standardised shadowing to continue (e.g. a state's
-    ``shadow_normal``), or None for a fresh one; moved_m: (B, K) metres the link ends
-    moved since (default 0: the same places, so the same shadowing when it is correlated).
-    """
+def draw_channels_with(ops, uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng,
+                       shadow_normal=None, moved_m=None) -> Channels:
+    """:func:`.transition.draw_channels` on the primitives ``ops`` (:mod:`.ops`)."""
     layout = params.plan.channel_draws
-    polar = None
-    if kernels.is_compiled():
-        words_t, polar = kernels.compiled.fused_draw(rng, layout,
-                                                     params.plan.links.scatter_sizes)
-    else:
-        words_t = rng.words_t(layout[0], layout[1])
+    words_t, polar = ops.draw(rng, layout, params.plan.links.scatter_sizes)
     prev_t = moved_t = None
     if shadow_normal is not None and np.size(shadow_normal):
         prev_t = np.asarray(shadow_normal, dtype=np.float64).T
         moved_t = np.zeros_like(prev_t) if moved_m is None else np.asarray(
             moved_m, dtype=np.float64).T
-    return _channels(np.asarray(uav_xy_m, dtype=np.float64),
+    return _channels(ops, np.asarray(uav_xy_m, dtype=np.float64),
                      np.asarray(user_xy_m, dtype=np.float64), params, words_t, layout,
                      polar, shadow_prev_t=prev_t, moved_t=moved_t)

@@ -53,7 +53,7 @@ def reward_of(energy_j, prev_energy_j, satisfied, rate_bps, params: WorldParams)
         sat_term = -c * (k - n_sat) / k
         r = energy_term + sat_term
         terms = {"energy_term": energy_term, "satisfaction_term": sat_term}
-    else:
+    elif cfg.variant == "energy_efficiency":
         # Sum rate per joule, normalised by (K R_min) / E_hover so that 1 means
         # "every user at R_min while hovering"; the same rate penalty as 'shaped'.
         ee = rate_bps.sum(axis=1) / energy_j
@@ -61,5 +61,7 @@ def reward_of(energy_j, prev_energy_j, satisfied, rate_bps, params: WorldParams)
         sat_term = -c * (k - n_sat) / k
         r = ee_norm + sat_term
         terms = {"energy_efficiency_bits_per_j": ee, "satisfaction_term": sat_term}
+    else:
+        raise ValueError(f"unknown reward variant {cfg.variant!r}")
     terms["num_satisfied"] = n_sat
     return r.astype(np.float64, copy=False), terms
