@@ -11,7 +11,7 @@ __all__ = ["BatchedSim", "UavRisEnv", "UavRisVectorEnv", "make_env", "make_vecto
 
 ENV_ID = "uavris/UavRis-v0"
 
-# installs the compiled implementation's chooser in world.seam (world never imports kernels)
+# installs the compiled implementation's resolver in world.seam (world never imports kernels)
 from . import kernels  # noqa: E402, F401
 
 try:

@@ -7,7 +7,7 @@ the numba kernels (:mod:`.compiled`) compute the same slot (links, LoS, combined
 channel, rates) and are tested against it (``tests/sim/test_kernels_equivalence.py``).
 Within one backend the same seed gives bit-identical episodes.
 
-The seam: ``world`` imports nothing from here. This package installs a chooser in
+The seam: ``world`` imports nothing from here. This package installs a resolver in
 ``world.seam`` when it is imported (``uavris_sim/__init__`` imports it), and each of the
 world's entry points (``reset_world``, ``prepare_step``, ``step_world``,
 ``draw_channels``) asks it once: on numba it runs :mod:`.step`'s function of the same
@@ -74,6 +74,7 @@ def set_backend(name: str) -> None:
     if name == "numba" and not numba_available():
         raise ImportError("the numba backend needs numba (pip install 'numba==0.68.1')")
     _active = name
+    _seam.forget()  # the world asks again which implementation runs
 
 
 @contextlib.contextmanager
@@ -118,8 +119,8 @@ _step_module = None
 
 
 def _implementation():
-    """:mod:`.step` while the numba backend is active, else None (``world.seam``'s chooser;
-    numba is imported on the first compiled step)."""
+    """:mod:`.step` while the numba backend is active, else None (``world.seam``'s
+    resolver; numba is imported on the first compiled step)."""
     global _step_module
     if active() != "numba":
         return None

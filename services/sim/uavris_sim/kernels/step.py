@@ -3,7 +3,7 @@ signatures: :func:`reset_world`, :func:`prepare_step`, :func:`step_world` and
 :func:`draw_channels` (``world.transition``), and the only caller of :mod:`.compiled`.
 
 ``world`` runs these while the numba backend is active (``world.seam``; this package
-installs the chooser). The slot is one call of :func:`.slot_nb.act_kernel` after the
+installs the resolver). The slot is one call of :func:`.slot_nb.act_kernel` after the
 slot's draw where :func:`.slot.covers` the scenario; elsewhere it is the reference's
 step (``world.transition.step_with``) on the compiled primitives of :data:`COMPILED`,
 call by call. Both give the same numbers bit for bit; the reference gives them within

@@ -98,7 +98,11 @@ def world_state(*, uav_xy_m, uav_speed_mps, uav_velocity_mps, user_xy_m, user_he
         strong = np.zeros(clusters.shape[:2], dtype=np.int64)
     else:
         strong = np.asarray(strong_index, dtype=np.int64)
-    return WorldState(
+    # the fields straight into a new instance: the frozen dataclass' __init__ would set
+    # each of the 16 through object.__setattr__, a few us of a slot that takes ~45 us on
+    # the compiled path at B = 1 (the same object: tests/sim/test_world_state.py)
+    state = object.__new__(WorldState)
+    state.__dict__.update(
         uav_xy_m=uav_xy_m,
         uav_speed_mps=uav_speed_mps,
         user_xy_m=user_xy_m,
@@ -116,3 +120,4 @@ def world_state(*, uav_xy_m, uav_speed_mps, uav_velocity_mps, user_xy_m, user_he
         last_rate_bps=rate_bps.copy(),
         last_strong_index=strong,
     )
+    return state
