@@ -171,7 +171,7 @@ def test_peers_meeting_through_a_router_get_a_direct_link():
     loopback ports that connect to the router; they learn each other's address from it
     and link directly, so the lockstep messages skip the router. A client (the gateway)
     still reaches both through the router."""
-    from uavris_common.launcher import LOCAL_PEER_LISTEN
+    from uavris_common.cli_support import LOCAL_PEER_LISTEN
 
     ep = free_endpoint()
     router = open_router(ep)

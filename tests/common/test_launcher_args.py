@@ -5,23 +5,23 @@ import json
 
 import pytest
 
+from uavris_common.cli_support import endpoint_port as _endpoint_port
 from uavris_common.launcher import (
     UsageError,
-    _add_run_args,
-    _endpoint_port,
     _saved_request,
+    add_run_args,
     build_request,
     node_env,
     port_free,
     run_main,
-    up_main,
 )
+from uavris_common.up import main as up_main
 from uavris_common.settings import run_dir
 
 
 def parse(*argv):
     parser = argparse.ArgumentParser()
-    _add_run_args(parser, defaults=False)
+    add_run_args(parser, defaults=False)
     return parser.parse_args(list(argv))
 
 

@@ -164,7 +164,8 @@ def load_learner(run_dir: str | Path, num_envs: int):
     scenario (``compare`` writes it; ``uavris eval`` reads both)."""
     from uavris_common.config import scenario_from_dict
 
-    from .run_files import CHECKPOINT_NAME, CONFIG_NAME, CheckpointError, load_checkpoint
+    from .run_files import (CHECKPOINT_NAME, CONFIG_NAME, CheckpointError, checkpoint_scenario,
+                            load_checkpoint)
 
     from .run_files import sb3_run_dir
 
@@ -189,10 +190,9 @@ def load_learner(run_dir: str | Path, num_envs: int):
     if not (d / CHECKPOINT_NAME).is_file() and not d.is_file():
         raise CheckpointError(f"{str(d)!r} holds neither {CHECKPOINT_NAME} nor ppo.zip")
     from .learner import make_policy
-    from .train import _checkpoint_scenario
 
     ckpt = load_checkpoint(d)
-    sc = _checkpoint_scenario(ckpt)
+    sc = checkpoint_scenario(ckpt)
     policy = make_policy(ckpt["algo"], spec_of(sc, num_envs), ckpt["options"], int(ckpt["seed"]))
     policy.load_state_dict(ckpt["agent"]["policy"])
     return sc, PolicyActor(policy), ckpt["algo"]

@@ -26,6 +26,7 @@ from dataclasses import replace
 from typing import Any, Literal
 
 import numpy as np
+from uavris_common.algorithms import CEILINGS
 from uavris_common.config import ScenarioConfig, load_scenario
 from uavris_sim.physics.rng import BatchRng, seed_to_key
 from uavris_sim.runner import SimRun
@@ -36,8 +37,6 @@ from .greedy import WeakestUserPolicy
 from .learner import AgentRun
 
 __all__ = ["CEILINGS", "full_budget_splits", "CeilingPolicy", "evaluate_ceiling"]
-
-CEILINGS = ("oracle", "causal")
 
 
 def full_budget_splits(levels: int, num_users: int) -> np.ndarray:

@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from uavris_common.algorithms import LEARNERS
 
 from . import episodes
 from .episodes import check_disjoint_streams
@@ -57,7 +58,7 @@ __all__ = ["REFERENCES", "compare", "main", "slim_checkpoint", "summarise_existi
 
 REFERENCES = ("static", "weakest", "greedy", "random")
 PPO = "ppo"
-LEARNED = ("ddqn", "dqn", "qlearning", "ddqn-tuned", PPO, "ppo-batched")
+LEARNED = (*LEARNERS, PPO)  # the registry's learners and SB3's PPO
 HEADLINE = ("mean_return", "mean_energy_j", "satisfied_fraction")
 # spaced so that no two runs share an environment stream at up to 1,000 rows
 DEFAULT_SEEDS = (0, 1000, 2000)
@@ -524,9 +525,9 @@ def _plot_trajectories(out: Path, scenario, algos, seeds, eval_seed, overrides) 
             if not (ckpt_dir / "checkpoint.pt").is_file():
                 continue
             ckpt = load_checkpoint(ckpt_dir)
-            from .train import _checkpoint_scenario
+            from .run_files import checkpoint_scenario
 
-            sc = _checkpoint_scenario(ckpt)
+            sc = checkpoint_scenario(ckpt)
             sim = SimRun(sc, rows_shown, eval_seed, 1)
             agent = AgentRun(sim.spec(), algo, ckpt["options"], int(ckpt["seed"]), learn=False,
                              explore=False)

@@ -13,24 +13,15 @@ from typing import Any
 
 import numpy as np
 
-from .figures import BEST_CONSTANT, EVAL_SEED, SELECTION_SEED, Point
+from .figures import (  # noqa: F401  (point_scenario: also figure_point's, for its callers)
+    BEST_CONSTANT,
+    EVAL_SEED,
+    SELECTION_SEED,
+    Point,
+    point_scenario,
+)
 
 TRAIN_CHECKPOINT_EVERY = 100  # rounds between a point's training checkpoints
-
-
-def point_scenario(point: Point):
-    """The environment a point plays: its scenario with what its algorithm needs (a
-    'controlled' RIS aligned for the references; a control scenario's 'random' or 'none'
-    RIS is kept). The best constant plays the paper's D-DQN's environment."""
-    from uavris_common.config import load_scenario
-
-    from .learner import algo_scenario_overrides
-
-    algo = "ddqn" if point.algo == BEST_CONSTANT else point.algo
-    overrides = dict(point.overrides)
-    base = load_scenario(point.scenario, overrides or None)
-    overrides.update(algo_scenario_overrides(algo, overrides, base=base))
-    return load_scenario(point.scenario, overrides)
 
 
 def train_id(point: Point, env) -> str:
@@ -53,7 +44,8 @@ def _train(point: Point, env, out_dir: Path) -> tuple[list[dict], Any]:
     import torch
 
     from .run_files import CHECKPOINT_NAME
-    from .train import _checkpoint_scenario, load_checkpoint, train
+    from .run_files import checkpoint_scenario, load_checkpoint
+    from .train import train
 
     tid = train_id(point, env)
     store = out_dir / "trained"
@@ -77,7 +69,7 @@ def _train(point: Point, env, out_dir: Path) -> tuple[list[dict], Any]:
                             progress=False, checkpoint_every=every, device="cpu")
             curve = [{k: row[k] for k in CURVE_KEYS} for row in res.metrics]
             ckpt = load_checkpoint(run_dir / CHECKPOINT_NAME)
-            trained_in = _checkpoint_scenario(ckpt).stable_hash()
+            trained_in = checkpoint_scenario(ckpt).stable_hash()
             if trained_in != env.stable_hash():
                 raise RuntimeError(f"{point.series}: trained in environment {trained_in}, "
                                    f"evaluated in {env.stable_hash()}")

@@ -131,6 +131,20 @@ def _grid(budget: Budget, short: list, long: list) -> list:
     return short if budget.grid == "short" else long
 
 
+def point_scenario(point: Point):
+    """The environment a point plays: its scenario with what its algorithm needs (a
+    'controlled' RIS aligned for the references; a control scenario's 'random' or 'none'
+    RIS is kept). The best constant plays the paper's D-DQN's environment."""
+    from uavris_common.algorithms import algo_scenario_overrides
+    from uavris_common.config import load_scenario
+
+    algo = "ddqn" if point.algo == BEST_CONSTANT else point.algo
+    overrides = dict(point.overrides)
+    base = load_scenario(point.scenario, overrides or None)
+    overrides.update(algo_scenario_overrides(algo, overrides, base=base))
+    return load_scenario(point.scenario, overrides)
+
+
 def same_space_overrides(scenario: str, overrides: dict[str, Any], algo: str) -> dict[str, Any]:
     """``overrides`` plus, for each setting ``algo`` would change (ppo-batched takes
     ddqn-tuned's spaces), the value the paper's D-DQN runs with: ``algo`` then acts in

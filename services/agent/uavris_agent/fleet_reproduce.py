@@ -79,8 +79,7 @@ def train_on_fleet(url: str, points: list[Point], out_dir: str | Path, *,
     import os
 
     from .figure_point import CURVE_KEYS, point_scenario, save_trained, train_id
-    from .run_files import load_checkpoint
-    from .train import _checkpoint_scenario
+    from .run_files import checkpoint_scenario, load_checkpoint
 
     out = Path(out_dir)
     need: dict[str, tuple[Point, Any]] = {}
@@ -143,7 +142,7 @@ def train_on_fleet(url: str, points: list[Point], out_dir: str | Path, *,
             path = Path(tmp) / f"{rid}.pt"
             _download(gw, f"/runs/{rid}/checkpoint", path)
             ckpt = load_checkpoint(path)
-            trained_in = _checkpoint_scenario(ckpt).stable_hash()
+            trained_in = checkpoint_scenario(ckpt).stable_hash()
             if trained_in != env.stable_hash():
                 raise RuntimeError(f"run {rid} of {point.series}: trained in environment "
                                    f"{trained_in}, the point plays {env.stable_hash()}")

@@ -58,10 +58,8 @@ def _scenario_hash_of_dict(data: dict) -> str:
 
 def _reference_hash(body: dict) -> str | None:
     """The hash a reference or ceiling evaluation's scenario has today."""
-    from uavris_common.algorithms import ALGORITHMS, algo_scenario_overrides
+    from uavris_common.algorithms import ALGORITHMS, CEILINGS, algo_scenario_overrides
     from uavris_common.config import load_scenario
-
-    from .ceilings import CEILINGS
 
     algo, name = body.get("algo"), body.get("scenario_name")
     if not name:
@@ -149,8 +147,7 @@ def _check_csv(path: Path, rel: str, current: int) -> list[Finding]:
 def _figure_hashes(figure: str, summary: dict) -> dict[tuple, str]:
     """{(series, x): the scenario hash this code gives that point} for a reproduced
     figure, from the budget, seeds and grid its JSON records."""
-    from .figures import points_for
-    from .figure_point import point_scenario
+    from .figures import point_scenario, points_for
 
     points = points_for(figure, summary["budget"], int(summary["seeds"]),
                         grid=summary.get("grid"))

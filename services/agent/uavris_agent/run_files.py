@@ -28,6 +28,7 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
+from uavris_common.config import ScenarioConfig, ScenarioError, scenario_from_dict
 from uavris_common.settings import CHECKPOINT_FILE, CONFIG_FILE, CURVE_FILE, METRICS_FILE
 
 from .learner import METRIC_COLUMNS, AgentRun
@@ -211,6 +212,14 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         return _unpack(raw)
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {str(p)!r} holds a damaged array ({exc})") from None
+
+
+def checkpoint_scenario(ckpt: dict[str, Any]) -> ScenarioConfig:
+    """The scenario a loaded checkpoint was trained in; CheckpointError if it is not valid."""
+    try:
+        return scenario_from_dict(ckpt["scenario"])
+    except (ScenarioError, TypeError) as exc:
+        raise CheckpointError(f"checkpoint scenario is not valid: {exc}") from None
 
 
 # -- metrics.csv ------------------------------------------------------------------------

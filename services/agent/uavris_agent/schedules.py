@@ -179,12 +179,6 @@ def learning_rate_for_episode(config, n_e) -> float:
     return float(config.lr0)
 
 
-def check_learning_rate_schedule(config) -> None:
-    """Validate a config's lr fields; the floor only bounds the decaying schedule
-    (a fixed rate may lie below it)."""
-    floor = config.lr_floor
-    if config.lr_schedule == "decaying" and floor is not None and floor > config.lr0:
-        raise ValueError(f"lr_floor={floor} must be <= lr0={config.lr0}")
 
 
 def linear_epsilon(start: float, final: float, decay_episodes: int, episode: int) -> float:

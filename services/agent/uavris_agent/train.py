@@ -30,7 +30,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
-from uavris_common.config import ScenarioConfig, ScenarioError, load_scenario, scenario_from_dict
+from uavris_common.config import ScenarioConfig, ScenarioError, load_scenario
 from uavris_common.episode_log import PART_SUFFIX
 from uavris_common.topics import validate_id
 from uavris_sim.episode_sink import EpisodeLogger
@@ -54,6 +54,7 @@ from .run_files import (  # re-exported: ``from uavris_agent.train import load_c
     append_metrics,
     atomic_write_text,
     checkpoint_payload,
+    checkpoint_scenario,
     curve_title,
     load_checkpoint,
     package_versions,
@@ -207,13 +208,6 @@ def _resolve_scenario(scenario, overrides: dict[str, Any]) -> ScenarioConfig:
         raise TrainError(f"scenario: {exc}") from None
 
 
-def _checkpoint_scenario(ckpt: dict[str, Any]) -> ScenarioConfig:
-    try:
-        return scenario_from_dict(ckpt["scenario"])
-    except (ScenarioError, TypeError) as exc:
-        raise CheckpointError(f"checkpoint scenario is not valid: {exc}") from None
-
-
 def _agent_config_dump(agent: AgentRun) -> dict[str, Any]:
     cfg = getattr(agent.policy, "config", None)
     return cfg.model_dump(mode="json") if cfg is not None else {}
@@ -309,7 +303,7 @@ def train(
         algo, seed, num_envs = saved["algo"], saved["seed"], saved["num_envs"]
         options, user_overrides = dict(saved["options"]), dict(saved["overrides"])
         auto_overrides = dict(ckpt.get("auto_overrides", {}))
-        sc = _checkpoint_scenario(ckpt)
+        sc = checkpoint_scenario(ckpt)
         if scenario is not None:
             given_sc = _resolve_scenario(scenario, {**user_overrides, **auto_overrides})
             if given_sc.stable_hash() != sc.stable_hash():
@@ -503,7 +497,7 @@ def evaluate(
         checkpoint_path = sb3_dir
     else:
         ckpt = load_checkpoint(checkpoint_path)
-        sc = _checkpoint_scenario(ckpt)
+        sc = checkpoint_scenario(ckpt)
         b = int(ckpt["num_envs"]) if num_envs is None else _check_int("num_envs", num_envs, 1)
         sim = SimRun(sc, b, seed, episodes)
         try:

@@ -19,7 +19,7 @@ from pydantic import (
     WithJsonSchema,
     model_validator,
 )
-from uavris_agent.algorithms import ALGORITHMS
+from uavris_common.algorithms import REGISTRY
 from uavris_common.config import ScenarioConfig
 from uavris_common.topics import ID_PATTERN
 
@@ -45,18 +45,18 @@ def json_int(ge: int, le: int) -> Any:
     return Annotated[int, Field(ge=ge, le=le), BeforeValidator(_json_int)]
 
 def _known_algorithm(name: str) -> str:
-    # Read at request time: an algorithm added to the agent's registry is accepted
-    # without a change here.
-    if name not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {name!r}; allowed: {', '.join(ALGORITHMS)}")
+    # Read at request time: an algorithm added to the registry is accepted without a
+    # change here.
+    if name not in REGISTRY:
+        raise ValueError(f"unknown algorithm {name!r}; allowed: {', '.join(REGISTRY)}")
     return name
 
 
 RunStatus = Literal["queued", "running", "completed", "failed", "stopped"]
 Algorithm = Annotated[str, AfterValidator(_known_algorithm),
-                      WithJsonSchema({"type": "string", "enum": list(ALGORITHMS),
+                      WithJsonSchema({"type": "string", "enum": list(REGISTRY),
                                       "description": "An algorithm of the agent's registry "
-                                      "(uavris_agent.algorithms)."})]
+                                      "(uavris_common.algorithms)."})]
 
 MAX_EPISODES = 100_000
 MAX_NUM_ENVS = 4096
@@ -177,7 +177,8 @@ class RunCreate(_Request):
     num_envs: json_int(1, MAX_NUM_ENVS) = Field(16, description="Batch of worlds B.")
     options: dict[str, JsonValue] = Field(
         default_factory=dict, description="Agent options: fields of the algorithm's config "
-        "model (uavris_agent.configs: DQNConfig for ddqn/dqn, QLearningConfig for qlearning; "
+        "model (uavris_common.agent_configs: DQNConfig for ddqn/dqn, QLearningConfig for "
+        "qlearning; "
         "'lr' = 'lr0'), with their bounds; the baselines take none. Checked before the run "
         "is queued (422 naming the option).")
     telemetry_every: json_int(0, 1_000_000) | None = Field(
@@ -202,7 +203,7 @@ class SweepCreate(_Request):
     ``algorithms`` x ``seeds``, each a run of ``episodes`` on ``scenario``."""
 
     scenario: ScenarioName = Field(description="Built-in or stored base scenario.")
-    algorithms: list[Algorithm] = Field(min_length=1, max_length=len(ALGORITHMS),
+    algorithms: list[Algorithm] = Field(min_length=1, max_length=len(REGISTRY),
                                         json_schema_extra={"uniqueItems": True})
     seeds: list[json_int(0, MAX_SEED)] = Field(min_length=1, max_length=1000,
                                                json_schema_extra={"uniqueItems": True})

@@ -4,7 +4,7 @@
 valid scenario; the options must fit each algorithm: errors name the field, for a
 422); ``summary`` derives a sweep's status and progress from its runs and, per cell
 and algorithm, the mean and 95 % t-interval over seeds of each final metric (the last
-episode's row; ``uavris_agent.stats``, torch-free); ``results_csv`` is one row per run.
+episode's row; ``uavris_common.stats``, torch-free); ``results_csv`` is one row per run.
 """
 
 from __future__ import annotations
@@ -17,11 +17,10 @@ import secrets
 from datetime import datetime, timezone
 from typing import Any
 
-from uavris_agent.algorithms import OptionsInvalid, check_options
-from uavris_agent.stats import mean_ci
-from uavris_common.algorithms import algo_scenario_overrides
+from uavris_common.algorithms import OptionsInvalid, algo_scenario_overrides, check_options
 from uavris_common.config import ScenarioConfig, ScenarioError, load_scenario
 from uavris_common.control import new_run_id
+from uavris_common.stats import mean_ci
 
 from .fleet_store import FleetStore, SweepRecord
 from .store import RunRecord, Store

@@ -6,15 +6,15 @@
   from their Status, exit 0 when it completes, 1 with the reason when it fails.
 * ``up``: the whole twin as separate OS processes (``up.py``; the processes:
   ``supervisor.py``). The sim and agent nodes are Zenoh peers with a direct link
-  (:func:`peer_env`).
+  (:func:`.cli_support.peer_env`).
 
-Nothing here imports the simulator or torch.
+What the three commands share is in :mod:`.cli_support`. Nothing here imports the
+simulator, the agent or torch.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import logging
 import os
@@ -26,31 +26,28 @@ from typing import Any
 
 import yaml
 
-from .algorithms import ALGORITHMS, algo_scenario_overrides
+from .algorithms import ALGORITHMS, algo_scenario_overrides, check_options
+from .cli_support import (  # noqa: F401  (the exit statuses: also launcher's, for its callers)
+    DEFAULT_ROUTER,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_UNAVAILABLE,
+    EXIT_USAGE,
+    UsageError,
+    api_available,
+    node_env,
+    peer_env,
+)
+from .cli_support import endpoint_port as _endpoint_port
 from .parent import die_with_parent
 from .settings import SIM_INFO_FILE, Settings, run_dir
 from .supervisor import GRACE_S, Child, port_free, stop_children, wait_port  # noqa: F401
 
 log = logging.getLogger(__name__)
 
-DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 # `uavris up` default run: the paper's scenario, D-DQN, a few minutes on 2 cores.
 UP_SCENARIO, UP_ALGO, UP_EPISODES, UP_NUM_ENVS = "paper-default", "ddqn", 60, 16
-
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_UNAVAILABLE, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
-
-
-class UsageError(SystemExit):
-    """Bad command-line input: the message (``str(exc)``) goes to stderr and the exit
-    status is 2. A SystemExit, so a caller that does not catch it still exits."""
-
-    def __init__(self, message: str):
-        super().__init__(EXIT_USAGE)
-        self.message = message
-
-    def __str__(self) -> str:
-        return self.message
-
 
 class _Shutdown(Exception):
     """SIGTERM / SIGINT arrived (raised in the main thread by the handler)."""
@@ -80,14 +77,6 @@ def _pairs(items: list[str], flag: str) -> dict[str, Any]:
             raise UsageError(f"uavris: {flag} expects key=value, got {item!r}")
         out[key.strip()] = _parse_value(value)
     return out
-
-
-def _endpoint_port(endpoint: str) -> tuple[str, int]:
-    proto, _, address = endpoint.partition("/")
-    host, _, port = address.rpartition(":")
-    if proto != "tcp" or not host or not port.isdigit():
-        raise UsageError(f"uavris: router endpoint must look like tcp/HOST:PORT, got {endpoint!r}")
-    return host.strip("[]"), int(port)
 
 
 # --- router ----------------------------------------------------------------------------
@@ -142,7 +131,8 @@ def router_main(argv: list[str]) -> int:
 # --- run -------------------------------------------------------------------------------
 
 
-def _add_run_args(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
+def add_run_args(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
+    """The run's arguments of ``uavris run`` and ``uavris up`` (``defaults``: up's run)."""
     parser.add_argument("--scenario", default=UP_SCENARIO if defaults else None,
                         help="packaged scenario name or scenario file")
     parser.add_argument("--algo", default=UP_ALGO if defaults else None,
@@ -195,16 +185,14 @@ def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) ->
 
 def check_agent_options(algo: str, options: dict[str, Any]) -> None:
     """``--algo`` and ``--opt`` against the algorithm's config model (the registry the
-    agent node builds from, ``uavris_agent.algorithms``): UsageError naming the option."""
-    from uavris_agent.algorithms import check_options  # torch-free
-
+    agent node builds from, :mod:`.algorithms`): UsageError naming the option."""
     try:
         check_options(algo, options)
     except ValueError as exc:  # UnknownAlgorithm, OptionsInvalid
         raise UsageError(f"uavris: {exc}") from None
 
 
-class _Progress:
+class RunProgress:
     """tqdm bar fed by the agent's Status (episodes done, last reward and energy)."""
 
     def __init__(self, enabled: bool, assignment: Any):
@@ -239,7 +227,7 @@ class _Progress:
 def follow_run(controller: Any, assignment: Any, *, progress: bool,
                timeout_s: float | None = None) -> Any:
     """Show progress until the run ends; returns the RunOutcome."""
-    bar = _Progress(progress, assignment)
+    bar = RunProgress(progress, assignment)
     handle = controller.watch(bar)
     try:
         return controller.wait_run(assignment.run_id, timeout_s)
@@ -248,7 +236,8 @@ def follow_run(controller: Any, assignment: Any, *, progress: bool,
         bar.close()
 
 
-def _report(outcome: Any, data_dir: Path | None) -> int:
+def report_outcome(outcome: Any, data_dir: Path | None) -> int:
+    """Print how a run ended; its exit status."""
     if outcome.state == "completed":
         where = f" -> {run_dir(data_dir, outcome.run_id)}" if data_dir is not None else ""
         agent = outcome.statuses.get("agent")
@@ -266,7 +255,7 @@ def run_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="uavris run", description="Start a run on the live sim and agent nodes and "
         "follow it (connection: UAVRIS_ZENOH_* variables).")
-    _add_run_args(parser, defaults=False)
+    add_run_args(parser, defaults=False)
     parser.add_argument("--run-id", help="run id (default: generated)")
     parser.add_argument("--resume", action="store_true",
                         help="continue --run-id from its checkpoints")
@@ -309,7 +298,7 @@ def run_main(argv: list[str]) -> int:
             controller.stop_run(assignment.run_id, "uavris run timed out")
             print(f"uavris run: {exc}", file=sys.stderr)
             return EXIT_FAILED
-        return _report(outcome, settings.data_dir)
+        return report_outcome(outcome, settings.data_dir)
     except _Shutdown:
         if controller is not None and assignment is not None:
             controller.stop_run(assignment.run_id, "interrupted (uavris run)")
@@ -339,40 +328,3 @@ def _saved_request(data_dir: Path, run_id: str, episodes: int | None) -> Any:
     if episodes is not None:
         saved["episodes"] = episodes
     return RunRequest.model_validate(saved)
-
-
-# --- up (uavris_common/up.py) -----------------------------------------------------------
-
-
-def api_available() -> bool:
-    try:
-        return importlib.util.find_spec("uavris_api.__main__") is not None
-    except ImportError:
-        return False
-
-
-#: where the nodes of a twin on one machine listen: an ephemeral loopback port each
-LOCAL_PEER_LISTEN = "tcp/127.0.0.1:0"
-
-
-def peer_env(env: dict[str, str]) -> dict[str, str]:
-    """``env`` for a sim or agent node of a twin on one machine: a Zenoh *peer* that
-    listens on its own loopback port and connects to the router (``UAVRIS_ZENOH_CONNECT``
-    as in ``env``). Peers learn each other's address from the router (gossip) and open a
-    direct link, so States and Actions take one hop instead of two through the router:
-    raw RTT ~250 vs ~395 µs here, and no copy of each message in the router process
-    (docs/performance.md). If the direct link cannot be made, the router forwards between
-    the peers (zenoh's failover brokering)."""
-    return {**env, "UAVRIS_ZENOH_MODE": "peer", "UAVRIS_ZENOH_LISTEN": LOCAL_PEER_LISTEN}
-
-
-def node_env(env: dict[str, str], kind: str) -> dict[str, str]:
-    """The environment of ``uavris up``'s sim or agent child: a peer (:func:`peer_env`)."""
-    return {**peer_env(env), "UAVRIS_NODE_ID": f"{kind}-local"}
-
-
-def up_main(argv: list[str]) -> int:
-    """``uavris up`` (``up.py``)."""
-    from .up import main
-
-    return main(argv)

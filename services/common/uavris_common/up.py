@@ -30,21 +30,18 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .launcher import (
+from .cli_support import (
     DEFAULT_ROUTER,
     EXIT_FAILED,
     EXIT_OK,
     EXIT_UNAVAILABLE,
     EXIT_USAGE,
     UsageError,
-    _add_run_args,
-    _endpoint_port,
-    _Progress,
-    _report,
     api_available,
-    build_request,
+    endpoint_port,
     node_env,
 )
+from .launcher import RunProgress, add_run_args, build_request, report_outcome
 from .settings import Settings
 from .supervisor import Child, GaveUp, Supervisor, port_free, wait_port
 from .worker import add_pairs
@@ -74,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uavris up", description="Start router, sim node, agent node (and the API) as "
         "separate processes and run a default training run; restart a child that crashes.")
-    _add_run_args(parser, defaults=True)
+    add_run_args(parser, defaults=True)
     parser.add_argument("--router", default=DEFAULT_ROUTER, help="router endpoint")
     parser.add_argument("--no-api", action="store_true", help="do not start the API")
     parser.add_argument("--foxglove", action="store_true",
@@ -121,7 +118,7 @@ def main(argv: list[str]) -> int:
     try:
         if args.workers < 1:
             raise UsageError(f"uavris up: --workers must be >= 1, got {args.workers}")
-        host, port = _endpoint_port(args.router)
+        host, port = endpoint_port(args.router)
         request = None if args.no_run else build_request(args, None, False)
     except UsageError as exc:
         print(exc, file=sys.stderr)
@@ -232,7 +229,7 @@ def main(argv: list[str]) -> int:
 def _follow(controller: Any, assignment: Any, supervisor: Supervisor, *, progress: bool,
             data_dir: Path) -> int:
     """Show the run's progress until it ends, restarting crashed children meanwhile."""
-    bar = _Progress(progress, assignment)
+    bar = RunProgress(progress, assignment)
     handle = controller.watch(bar)
     try:
         while True:
@@ -245,7 +242,7 @@ def _follow(controller: Any, assignment: Any, supervisor: Supervisor, *, progres
     finally:
         handle.close()
         bar.close()
-    code = _report(outcome, data_dir)
+    code = report_outcome(outcome, data_dir)
     if outcome.state == "failed":
         _say(f"continue it with: uavris run --resume --run-id {assignment.run_id}")
     return code

@@ -4,7 +4,7 @@ Each pair is one sim node and one agent node (separate OS processes, restarted w
 they crash: ``supervisor.Supervisor``), Zenoh peers that connect to the router given
 by ``--connect`` (default ``UAVRIS_ZENOH_CONNECT``) and listen on a loopback port of
 their own, so the sim and agent of a run keep their direct peer link on this host
-(``launcher.peer_env``). The nodes carry the labels ``host`` and ``pair``: the
+(``cli_support.peer_env``). The nodes carry the labels ``host`` and ``pair``: the
 gateway's dispatch gives a run to a sim and an agent of one host, the sim's own pair
 first (``control.pair_agents``); ``GET /nodes`` lists them.
 
@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .launcher import EXIT_FAILED, EXIT_OK, EXIT_USAGE, peer_env
+from .cli_support import EXIT_FAILED, EXIT_OK, EXIT_USAGE, peer_env
 from .settings import Settings, _check_endpoints
 from .supervisor import Child, GaveUp, Supervisor
 from .topics import validate_id

@@ -10,8 +10,7 @@ import anyio
 from fastapi import APIRouter, Depends, Header, Query, Response, status
 from fastapi.responses import FileResponse
 from fastapi.exceptions import RequestValidationError
-from uavris_agent.algorithms import OptionsInvalid, check_options
-from uavris_common.algorithms import algo_scenario_overrides
+from uavris_common.algorithms import OptionsInvalid, algo_scenario_overrides, check_options
 from uavris_common.config import ScenarioConfig, load_scenario
 from uavris_common.control import new_run_id
 from uavris_common.settings import CHECKPOINT_FILE, run_dir
@@ -46,7 +45,7 @@ router = APIRouter(prefix="/runs", tags=["runs"])
 
 
 def check_run_options(algorithm: str, options: dict) -> None:
-    """The options against the algorithm's own config model (uavris_agent.algorithms),
+    """The options against the algorithm's own config model (uavris_common.algorithms),
     so a run that the agent would refuse, or that would not fit the machine, is never
     queued: 422 with one entry per option."""
     try:
