@@ -23,3 +23,23 @@ def test_help(script):
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "usage" in out.stdout.lower()
+
+
+@pytest.mark.slow
+def test_the_soak_benchmark_measures_every_process_of_the_twin(tmp_path):
+    """A 30-second soak: the twin comes up, a run goes, every process is sampled, and the
+    projection uses the run's effective retention (the defaults here)."""
+    import json
+
+    script = next(p for p in BENCHMARKS if p.stem == "bench_soak")
+    out = subprocess.run([sys.executable, str(script), "--minutes", "0.5", "--sample-s", "3",
+                          "--warmup", "0.2"], capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout)
+    assert result["episodes"] > 0 and result["samples"] >= 3
+    assert {"router", "sim", "agent", "api"} <= set(result["per_process"])
+    assert all(p["rss_mb_last"] > 0 for p in result["per_process"].values())
+    assert result["retention"] == {"log_every": 1, "keep_last": 1000, "keep_every": 100}
+    files, done = result["disk"]["episode_files"], result["episodes"]
+    assert min(done, 1000) - 2 <= files <= done + 1  # sampled between two episode ends
+    assert result["disk"]["files_kept_at_projection"] == 1490

@@ -338,3 +338,47 @@ def test_real_sim_and_agent_nodes_complete_a_run_on_any_bus(tmp_path, threaded):
         c.close()
         sim_node.shutdown(timeout_s=5)
         agent_node.shutdown(timeout_s=5)
+
+
+def test_a_long_run_holds_a_bounded_tail_of_metrics_rows(net, node, ctl, tmp_path,
+                                                         monkeypatch):
+    """With METRICS_KEPT = 1 the node holds at most 2 rows (trimmed in blocks) and
+    checkpoints 1, while metrics.csv and the learning curve have every episode; a
+    resumed run gets its earlier rows back from the file."""
+    monkeypatch.setattr(node_module, "METRICS_KEPT", 1)
+    sim = FakeSim(net, "r1", "x1", episodes=3)
+    start(ctl, request("r1", episodes=4))  # the run wants 4, the fake plays 3
+    sim.handshake()
+    sim.play()
+    folder = run_dir(tmp_path, "r1")
+    wait_for(lambda: node.runs["r1"].agent.metrics_count == 3, what="3 episodes")
+    w = node.runs["r1"]
+    assert len(w.agent.metrics) <= 2
+    wait_for(lambda: load_checkpoint(folder / "checkpoint.pt")["episodes_done"] == 3,
+             what="checkpoint of 3 episodes")
+    state = load_agent_checkpoint(folder / "checkpoint.pt")["agent"]
+    assert len(state["metrics"]) == 1 and state["metrics_count"] == 3
+    assert state["metrics"][0]["episode"] == 2
+    assert [r["episode"] for r in read_metrics(folder / "metrics.csv")] == [0, 1, 2]
+    ctl.stop_run("r1")
+    wait_for(lambda: node.runs["r1"].state == "stopped", what="stop")
+    reply = start(ctl, request("r1", episodes=4, resume=True), assignment_id="x2")
+    assert reply.ok and reply.payload == {"start_episode": 3}
+    sim2 = FakeSim(net, "r1", "x2", episodes=4)
+    sim2.sim.load_state_dict(sim.sim.state_dict())
+    sim2.handshake()
+    rec = sim2.sim.next_episode()
+    while rec is not None:
+        act = sim2.send(sim2.state_payload(rec))
+        rec = sim2.sim.next_episode() if rec.episode_over else sim2.sim.advance(act.actions)
+    wait_for(lambda: node.runs["r1"].state == "completed", what="the resumed run to end")
+    rows = read_metrics(folder / "metrics.csv")
+    assert [r["episode"] for r in rows] == [0, 1, 2, 3]
+    assert (folder / "learning_curve.png").is_file()
+
+
+def test_metrics_kept_must_be_a_positive_integer():
+    spec = SimRun(SMALL, 2, 0, 1).spec()
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="metrics_kept"):
+            AgentRun(spec, "static", metrics_kept=bad)

@@ -136,3 +136,50 @@ def test_a_recovered_episode_is_listed_and_summarised_as_partial(client, run_id,
     assert summary["partial"] is True and summary["metadata"]["recovered"]["partial"] == "true"
     assert client.get(f"/runs/{run_id}/episodes/0/summary").json()["partial"] is False
     assert client.get(f"/runs/{run_id}/episodes/2").status_code == 200
+
+
+def test_the_listing_says_which_episodes_exist_and_why_others_do_not(client, settings):
+    """A run of 30 episodes with log_every=2, keep_last=3, keep_every=10, whose disk
+    guard skipped 14-16: its files are 0, 10, 20, 24, 26, 28 (the newest three and every
+    10th); the listing counts the rest by reason, and a missing one's 404 names it."""
+    from uavris_api.store import RunUpdate, Store
+    from uavris_common.retention import EpisodeRetention, RetentionRecord, write_record
+    from uavris_common.settings import run_dir
+
+    body = {"scenario": "small", "episodes": 30, "log_every": 2, "keep_last": 3,
+            "keep_every": 10}
+    created = client.post("/runs", json=body).json()
+    rid = created["id"]
+    assert {k: created["knobs"][k] for k in ("log_every", "keep_last", "keep_every")} == \
+        {"log_every": 2, "keep_last": 3, "keep_every": 10}
+    rec = RetentionRecord(EpisodeRetention(2, 3, 10), episodes_total=30, min_free_mb=300)
+    for e in (14, 15, 16):
+        rec.add_low_disk(e)
+    write_record(run_dir(settings.data_dir, rid), rec)
+    for e in (0, 10, 20, 24, 26, 28):
+        write_episode(settings.data_dir, rid, e, 2)
+    store = Store.in_data_dir(settings.data_dir)
+    try:
+        store.update_run(rid, RunUpdate(episode=29))
+    finally:
+        store.close()
+    listing = client.get(f"/runs/{rid}/episodes").json()
+    assert [e["index"] for e in listing["episodes"]] == [0, 10, 20, 24, 26, 28]
+    assert listing["episodes_done"] == 29
+    assert listing["retention"] == {"log_every": 2, "keep_last": 3, "keep_every": 10,
+                                    "min_free_mb": 300.0, "low_disk": [[14, 16]]}
+    # 0..28: 14 odd ones not logged; 14 and 16 skipped by the guard; of the other 13
+    # even ones, 0/10/20/24/26/28 are files and 2, 4, 6, 8, 12, 18, 22 were pruned
+    assert listing["absent"] == {"not_logged": 14, "low_disk": 2, "pruned": 7}
+    for index, words in [(3, "log_every=2"), (14, "disk guard"), (12, "pruned: keep_last=3"),
+                         (29, "not finished yet")]:
+        r = client.get(f"/runs/{rid}/episodes/{index}")
+        assert r.status_code == 404 and words in r.json()["detail"], (index, r.json())
+
+
+@pytest.mark.parametrize("field,value", [("log_every", 0), ("keep_last", -1),
+                                         ("keep_every", "x")])
+def test_bad_retention_is_a_422_naming_the_field(client, field, value):
+    r = client.post("/runs", json={"scenario": "small", "episodes": 3, field: value})
+    assert r.status_code == 422
+    assert any(d["loc"][-1] == field for d in r.json()["detail"]), r.json()

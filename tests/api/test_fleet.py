@@ -12,7 +12,7 @@ import math
 import pytest
 from uavris_common.bus import InMemoryBus, InMemoryNetwork
 from uavris_common.control import RunController
-from uavris_common.settings import Settings, episode_path, run_dir
+from uavris_common.settings import Settings, episode_path, list_episodes, run_dir
 from uavris_common.shipping import Shipper, fetch_run
 
 from .conftest import client_for
@@ -281,6 +281,40 @@ def test_shipping_is_checked_idempotent_and_refuses_other_attempts(settings, tmp
             assert fetch_run(bus, rid, other) == ["checkpoint.pt", "episodes/000000.mcap"]
             assert (run_dir(other, rid) / "checkpoint.pt").read_bytes() == big.read_bytes()
             assert fetch_run(bus, rid, other) == []
+            bus.close()
+    finally:
+        fleet.close()
+
+
+def test_the_store_keeps_what_the_workers_retention_keeps(settings, tmp_path):
+    """A worker prunes its episode files by the run's retention; the gateway's store,
+    given the run's retention.json, prunes its copies the same way, and the shipper
+    forgets the files that are gone."""
+    from uavris_common.retention import EpisodeRetention, RetentionRecord, prune, write_record
+
+    from .fakes import write_episode
+
+    fleet = Fleet(tmp_path / "worker", {"h1": 1})
+    try:
+        with client_for(settings, bus=fleet.gateway_bus) as c:
+            rid = c.post("/runs", json={"scenario": "small", "episodes": 9,
+                                        "algorithm": "random"}).json()["id"]
+            attempt = wait_for(lambda: c.app.state.gateway.store.get_run(rid).assignment_id,
+                               what="assigned")
+            worker_dir = tmp_path / "worker"
+            policy = EpisodeRetention(log_every=1, keep_last=2, keep_every=4)
+            write_record(run_dir(worker_dir, rid), RetentionRecord(policy, episodes_total=9))
+            bus = InMemoryBus(fleet.network)
+            shipper = Shipper(bus, worker_dir, "sim", "sim-h1-0")
+            for e in range(7):  # the worker writes, prunes and ships episode by episode
+                write_episode(worker_dir, rid, e, 2)
+                prune(run_dir(worker_dir, rid) / "episodes", policy)
+                assert shipper.ship_run(rid, attempt) is True
+            assert list_episodes(worker_dir, rid) == [0, 4, 5, 6]
+            assert list_episodes(settings.data_dir, rid) == [0, 4, 5, 6]
+            shipped = {k[1] for k in shipper._acked if k[0] == rid}
+            assert {p for p in shipped if p.startswith("episodes/")} == {
+                f"episodes/{e:06d}.mcap" for e in (0, 4, 5, 6)}
             bus.close()
     finally:
         fleet.close()

@@ -156,3 +156,45 @@ def test_a_kill_at_any_step_loses_at_most_two_steps(tmp_path):
         worst = max(worst, lost)
     assert 0 < worst <= 2 * 4 - 1, worst
     logger.abort()
+
+
+# -- retention and the disk guard ---------------------------------------------------------
+
+def play_policy(tmp_path, episodes, **kw):
+    """Run ``episodes`` episodes of ``small`` (B = 2) through a logger built with ``kw``."""
+    logger = EpisodeLogger(tmp_path, "r1", "small", seed=0, algorithm="static", num_envs=2,
+                           episodes_total=episodes, **kw)
+    run = SimRun("small", 2, 0, episodes, episode_sink=logger)
+    rec = run.start()
+    while rec is not None:
+        rec = run.next_episode() if rec.episode_over else run.advance(np.ones((2, 7),
+                                                                              np.int64))
+    return logger
+
+
+def test_retention_writes_and_keeps_what_the_policy_says(tmp_path):
+    from uavris_common.retention import EpisodeRetention, read_record
+
+    policy = EpisodeRetention(log_every=3, keep_last=2, keep_every=4)
+    logger = play_policy(tmp_path, 10, retention=policy)
+    # written: 0, 3, 6, 9 (9 is the last); kept: the newest two (6, 9) and 0 (e % 4 == 0)
+    assert list_episodes(tmp_path, "r1") == [0, 6, 9]
+    assert logger.finished_count == 4
+    rec = read_record(tmp_path / "runs" / "r1")
+    assert rec.policy == policy and rec.episodes_total == 10 and rec.low_disk == []
+    summary = read_episode(episode_path(tmp_path, "r1", 6))
+    assert summary.message_counts["/state"] == 21  # a logged episode is whole
+
+
+def test_disk_guard_skips_episodes_and_says_so_once(tmp_path):
+    from uavris_common.retention import EpisodeRetention, read_record
+
+    notes = []
+    logger = play_policy(tmp_path, 3, retention=EpisodeRetention.keep_all(),
+                         min_free_mb=1e12, on_notice=notes.append)  # more than any disk
+    assert list_episodes(tmp_path, "r1") == []
+    assert logger.episodes_skipped_low_disk == 3 and logger.low_disk
+    assert len(notes) == 1 and "paused at episode 0" in notes[0]
+    assert read_record(tmp_path / "runs" / "r1").low_disk == [[0, 2]]
+    assert not list((tmp_path / "runs" / "r1" / "episodes").glob("*.part")) \
+        if (tmp_path / "runs" / "r1" / "episodes").exists() else True

@@ -399,3 +399,40 @@ def test_node_honours_the_feedback_observation_and_transfer_action(net, node, ct
     assert spec.action_branch_names[-1] == "transfer_0"
     assert {s.observations.shape for s in agent.states} == {(2, 22)}
     assert w.counters["malformed_actions"] == 0
+
+
+def test_a_run_keeps_the_episodes_its_retention_says(net, node, ctl, tmp_path):
+    """log_every=2, keep_last=2 over 6 episodes: 0, 2, 4 and the last (5) are written;
+    2 is pruned once 4 and 5 exist (0, the first, is always kept)."""
+    from uavris_common.retention import EpisodeRetention, read_record
+
+    FakeAgent(net, "a1", "r1", "x1")
+    assert start(ctl, request("r1", episodes=6, log_every=2, keep_last=2, keep_every=0)).ok
+    w = finish(ctl, node, "r1")
+    assert w.state == "completed", w.reason
+    assert list_episodes(tmp_path, "r1") == [0, 4, 5]
+    assert read_record(run_dir(tmp_path, "r1")).policy == EpisodeRetention(2, 2, 0)
+
+
+def test_the_node_settings_are_the_default_policy_and_the_guard(net, ctl, tmp_path):
+    from uavris_common.settings import Settings
+
+    n = SimNode(InMemoryBus(net), "s1", tmp_path, max_runs=1, status_period_s=0.1)
+    n.configure(Settings(data_dir=tmp_path, episode_log_every=3, episode_keep_last=0,
+                         min_free_mb=1e12))  # more free space than any disk has
+    n.start()
+    seen = []
+    watcher = InMemoryBus(net)
+    watcher.subscribe(topics.status("r1"), lambda k, p: seen.append(decode_json(p, Status)))
+    try:
+        FakeAgent(net, "a1", "r1", "x1")
+        assert start(ctl, request("r1", episodes=4)).ok
+        w = finish(ctl, n, "r1")
+        assert w.state == "completed", w.reason
+        assert list_episodes(tmp_path, "r1") == []  # the guard held every episode
+        assert w.counters["episodes_unlogged_low_disk"] == 2  # 0 and 3 (log_every=3)
+        notes = [s.reason for s in seen if s.node_kind == "sim" and s.state == "running"
+                 and s.reason]
+        assert notes and "episode logs paused at episode 0" in notes[0]
+    finally:
+        n.shutdown(timeout_s=5)

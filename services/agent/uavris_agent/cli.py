@@ -104,8 +104,19 @@ def _train_parser() -> _Parser:
                    help="torch CPU threads (default 1, fastest for 50-unit networks; "
                    "ppo-batched: every core)")
     p.add_argument("--log-episodes", action="store_true",
-                   help="log every episode to OUT/episodes/NNNNNN.mcap (as a sim node does)")
+                   help="log episodes to OUT/episodes/NNNNNN.mcap (as a sim node does)")
+    from uavris_common.launcher import add_retention_args
+
+    add_retention_args(p)
     return p
+
+
+def _retention(args: argparse.Namespace):
+    """The --log-every / --keep-* choices over the defaults (None: none given)."""
+    from uavris_common.retention import RETENTION_KNOBS, EpisodeRetention
+
+    given = {k: getattr(args, k) for k in RETENTION_KNOBS if getattr(args, k) is not None}
+    return EpisodeRetention(**given) if given else None
 
 
 def train_main(argv: list[str] | None = None) -> int:
@@ -163,6 +174,7 @@ def train_main(argv: list[str] | None = None) -> int:
             progress=not args.no_progress,
             checkpoint_every=args.checkpoint_every,
             log_episodes=args.log_episodes,
+            retention=_retention(args),
             wall_clock_s=args.wall_clock,
             device=args.device,
         )

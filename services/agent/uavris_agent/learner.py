@@ -108,10 +108,14 @@ class AgentRun:
         explore: eq. (27) exploration (False: greedy actions).
         device: where a torch learner runs ('auto' | 'cpu' | 'cuda[:N]'); not part of the
             options, so a run trained on a GPU evaluates on a CPU.
+        metrics_kept: hold only the newest this many rows (None: every row). A node
+            streams each row to metrics.csv, so a 50,000-episode run need not keep
+            50,000 rows in memory and in every checkpoint.
 
     ``on_record(record)`` returns (B, nb) int64 actions, or None for an episode's last
-    record; ``metrics`` is the list of finished rows (``METRIC_COLUMNS``), ``last_metrics``
-    the latest one.
+    record; ``metrics`` is the list of finished rows (``METRIC_COLUMNS``; the newest
+    ``metrics_kept``), ``metrics_count`` how many rows the run has finished in all,
+    ``last_metrics`` the latest one.
     """
 
     def __init__(
@@ -123,7 +127,14 @@ class AgentRun:
         learn: bool = True,
         explore: bool = True,
         device: str = "cpu",
+        metrics_kept: int | None = None,
     ):
+        if metrics_kept is not None and (isinstance(metrics_kept, bool)
+                                         or int(metrics_kept) != metrics_kept
+                                         or metrics_kept < 1):
+            raise ValueError(f"metrics_kept must be an integer >= 1 or None, got "
+                             f"{metrics_kept!r}")
+        self.metrics_kept = None if metrics_kept is None else int(metrics_kept)
         self.spec = dict(spec)
         self.algo = algo  # checked by make_policy
         self.options = dict(options or {})
@@ -143,6 +154,7 @@ class AgentRun:
         self.episodes_done = 0  # n_e of eq. (28): finished training episodes
         self.env_steps = 0  # transitions seen, over all rows
         self.metrics: list[dict[str, float]] = []
+        self.metrics_count = 0  # rows finished, including those no longer held
         self._reset_episode()
 
     # -- the lockstep answer ------------------------------------------------------
@@ -269,6 +281,9 @@ class AgentRun:
             "wall_s": time.perf_counter() - self._t0,
         }
         self.metrics.append(row)
+        self.metrics_count += 1
+        if self.metrics_kept is not None and len(self.metrics) > 2 * self.metrics_kept:
+            del self.metrics[:-self.metrics_kept]  # amortised: trimmed in blocks
         if self.learn:
             self.episodes_done += 1
             self.policy.on_episode_end(self.episodes_done)
@@ -291,7 +306,8 @@ class AgentRun:
             "policy": self.policy.state_dict(),
             "episodes_done": self.episodes_done,
             "env_steps": self.env_steps,
-            "metrics": [dict(r) for r in self.metrics],
+            "metrics": [dict(r) for r in self._held()],
+            "metrics_count": self.metrics_count,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -308,7 +324,15 @@ class AgentRun:
         self.episodes_done = int(state["episodes_done"])
         self.env_steps = int(state["env_steps"])
         self.metrics = [dict(r) for r in state["metrics"]]
+        # checkpoints before metrics_count held every row
+        self.metrics_count = int(state.get("metrics_count", len(self.metrics)))
+        self.metrics = self._held()
         self._reset_episode()
+
+    def _held(self) -> list[dict[str, float]]:
+        if self.metrics_kept is None:
+            return self.metrics
+        return self.metrics[-self.metrics_kept:]
 
 
 def metrics_summary(rows: list[dict[str, float]], last: int = 10) -> dict[str, float]:

@@ -196,7 +196,8 @@ class AgentRunWorker(RunWorker):
         req = self.request
         try:
             run_files.write_learning_curve(
-                self.folder / run_files.CURVE_NAME, self.agent.metrics,
+                self.folder / run_files.CURVE_NAME,
+                run_files.read_metrics(self.folder / METRICS_NAME),
                 run_files.curve_title(req.algorithm, self.spec.scenario_name, req.seed,
                                       req.num_envs))
         except Exception as exc:  # noqa: BLE001 - matplotlib raises many kinds
@@ -243,18 +244,23 @@ class AgentRunWorker(RunWorker):
         try:
             self.agent = AgentRun(self._spec_dict(), self.request.algorithm,
                                   dict(self.request.options), self.request.seed,
-                                  device=DEVICE)
+                                  device=DEVICE, metrics_kept=METRICS_KEPT)
             if self.ckpt is not None:
                 self.agent.load_state_dict(self.ckpt["agent"])
         except (ValueError, KeyError, RuntimeError) as exc:
             raise RunEnded("failed", f"agent cannot take this run: {exc}") from None
-        if self.ckpt is not None and len(self.agent.metrics) != self.start_episode:
-            raise RunEnded("failed", f"checkpoint holds {len(self.agent.metrics)} metrics rows "
-                                     f"for {self.start_episode} episodes")
+        if self.ckpt is not None and self.agent.metrics_count != self.start_episode:
+            raise RunEnded("failed", f"checkpoint holds {self.agent.metrics_count} metrics "
+                                     f"rows for {self.start_episode} episodes")
         self._noop = np.tile(np.asarray(spec.noop_action, dtype=np.int64), (spec.num_envs, 1))
         self.folder.mkdir(parents=True, exist_ok=True)
         write_json_atomic(self.folder / CONFIG_NAME, self._config())
-        run_files.write_metrics(self.folder / METRICS_NAME, self.agent.metrics)
+        try:  # the rows up to the checkpoint; a resumed run writes the later ones again
+            rows = run_files.metrics_at_resume(self.folder / METRICS_NAME, self.start_episode,
+                                               self.agent.metrics)
+        except ValueError as exc:
+            raise RunEnded("failed", f"cannot resume: {exc}") from None
+        run_files.write_metrics(self.folder / METRICS_NAME, rows)
 
     # -- the loop ---------------------------------------------------------------------
     def _send(self, episode: int, step: int, actions: np.ndarray) -> None:
@@ -304,7 +310,7 @@ class AgentRunWorker(RunWorker):
         self._send(state.episode, state.step, self._noop)
         row = self.agent.last_metrics
         run_files.append_metrics(self.folder / METRICS_NAME, row)
-        done = len(self.agent.metrics)
+        done = self.agent.metrics_count
         last = done >= self.request.episodes
         if last or done % self.request.checkpoint_every == 0:
             self._checkpoint()
@@ -414,6 +420,9 @@ class AgentNode(RunNode):
 # where this node's learners run (``uavris agent --device``) and torch's CPU threads
 # (``--threads``); a node serves one machine
 DEVICE = "auto"
+# metrics rows an agent node holds (and checkpoints): the rest are in metrics.csv, so a
+# long run's memory and checkpoint size stay flat
+METRICS_KEPT = 100
 THREADS: int | None = None  # None: devices.default_threads of the run's algorithm
 
 

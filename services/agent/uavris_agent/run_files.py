@@ -149,7 +149,7 @@ def checkpoint_payload(*, agent: AgentRun, algo: str, seed: int, num_envs: int,
     ``scenario``: the full scenario dump; ``sim``: ``SimRun.state_dict()``, or None
     where the simulator keeps its own state (the agent node).
     """
-    done = len(agent.metrics)
+    done = agent.metrics_count
     return {
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
@@ -163,7 +163,7 @@ def checkpoint_payload(*, agent: AgentRun, algo: str, seed: int, num_envs: int,
         "scenario_hash": scenario_hash,
         "episodes_done": done,
         "episodes_target": episodes_target,
-        "metrics_rows": done,
+        "metrics_rows": done,  # rows of the run (the agent state holds the newest)
         "agent": agent.state_dict(),
         "sim": sim,
     }
@@ -246,6 +246,21 @@ def append_metrics(path: Path, row: dict[str, float]) -> None:
     with open(path, "a") as f:
         f.write(_metrics_line(row) + "\n")
         f.flush()
+
+
+def metrics_at_resume(path: Path, start_episode: int,
+                      held: list[dict[str, float]]) -> list[dict[str, float]]:
+    """The rows of episodes ``0 .. start_episode - 1`` of a run resumed there: the
+    checkpoint's ``held`` rows (its newest) and, before them, the file's. Raises
+    ValueError naming what is missing when the two do not cover every episode."""
+    first_held = start_episode - len(held)
+    rows = read_metrics(path) if first_held > 0 and path.is_file() else []
+    merged = [r for r in rows if r["episode"] < first_held] + list(held)
+    if [int(r["episode"]) for r in merged] != list(range(start_episode)):
+        raise ValueError(f"{path} and the checkpoint do not hold one metrics row for each of "
+                         f"the {start_episode} episodes done (the checkpoint holds the last "
+                         f"{len(held)}, the file {len(rows)} rows)")
+    return merged
 
 
 def read_metrics(path: str | Path) -> list[dict[str, float]]:

@@ -32,6 +32,7 @@ from typing import Any, Callable
 
 from uavris_common.config import ScenarioConfig, ScenarioError, load_scenario
 from uavris_common.episode_log import PART_SUFFIX
+from uavris_common.retention import EpisodeRetention
 from uavris_common.topics import validate_id
 from uavris_sim.episode_sink import EpisodeLogger
 from uavris_sim.runner import SimRun
@@ -231,6 +232,7 @@ def train(
     progress: bool = True,
     checkpoint_every: int = 50,
     log_episodes: bool = False,
+    retention: EpisodeRetention | None = None,
     run_id: str = "local",
     wall_clock_s: float | None = None,
     device: str = "auto",
@@ -256,6 +258,8 @@ def train(
             through the simulator node's ``EpisodeLogger`` (same messages as a run over
             Zenoh with the same ``run_id``); a resumed run rewrites the episodes after
             its checkpoint.
+        retention: which episodes are logged and which files kept
+            (``uavris_common.retention``; default ``EpisodeRetention()``).
         run_id: the run id stored in the logged messages and metadata.
         wall_clock_s: train until this many seconds of training wall time (summed over
             the sittings of a resumed run) have passed, stopping at the first episode
@@ -337,7 +341,8 @@ def train(
     # Build both sides before touching the folder: bad options fail here.
     sink = EpisodeLogger(out, run_id, sc, seed=seed, algorithm=algo, num_envs=num_envs,
                          episodes_total=episodes, overwrite=resume,
-                         folder=out / EPISODES_DIR) if log_episodes else None
+                         folder=out / EPISODES_DIR, retention=retention) \
+        if log_episodes else None
     sim = SimRun(sc, num_envs, seed, episodes, episode_sink=sink)
     try:
         agent = AgentRun(sim.spec(), algo, options, seed, device=device)

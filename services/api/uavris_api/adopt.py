@@ -18,11 +18,12 @@ from pydantic import ValidationError
 from uavris_common.config import ScenarioConfig
 from uavris_common.control import RunRequest
 from uavris_common.messages import ControlReply
+from uavris_common.retention import RETENTION_KNOBS
 from uavris_common.settings import METRICS_FILE, run_dir
 
 from .store import Store
 
-KNOBS = ("telemetry_every", "log_envs", "log_episodes", "checkpoint_every")
+KNOBS = ("telemetry_every", "log_envs", "log_episodes", "checkpoint_every", *RETENTION_KNOBS)
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from pydantic import (
 )
 from uavris_common.algorithms import REGISTRY
 from uavris_common.config import ScenarioConfig
+from uavris_common.retention import RETENTION_KNOBS
 from uavris_common.topics import ID_PATTERN
 
 from .store import RunRecord
@@ -190,9 +191,18 @@ class RunCreate(_Request):
                                       "(default true).")
     checkpoint_every: json_int(1, MAX_EPISODES) | None = Field(
         None, description="Episodes between checkpoints (default 10).")
+    log_every: json_int(1, MAX_EPISODES) | None = Field(
+        None, description="Write every k-th episode file, plus the first and the last "
+        "(default: the sim node's UAVRIS_EPISODE_LOG_EVERY, 1).")
+    keep_last: json_int(0, MAX_EPISODES) | None = Field(
+        None, description="Keep the newest N episode files, 0 = all (default: "
+        "UAVRIS_EPISODE_KEEP_LAST, 1000).")
+    keep_every: json_int(0, MAX_EPISODES) | None = Field(
+        None, description="Also keep every M-th episode whatever its age, 0 = none "
+        "(default: UAVRIS_EPISODE_KEEP_EVERY, 100).")
 
     KNOBS: ClassVar[tuple[str, ...]] = ("telemetry_every", "log_envs", "log_episodes",
-                                        "checkpoint_every")
+                                        "checkpoint_every", *RETENTION_KNOBS)
 
     def knobs(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.KNOBS if getattr(self, k) is not None}
@@ -219,9 +229,12 @@ class SweepCreate(_Request):
     log_envs: json_int(1, MAX_NUM_ENVS) | None = None
     log_episodes: bool | None = None
     checkpoint_every: json_int(1, MAX_EPISODES) | None = None
+    log_every: json_int(1, MAX_EPISODES) | None = None
+    keep_last: json_int(0, MAX_EPISODES) | None = None
+    keep_every: json_int(0, MAX_EPISODES) | None = None
 
     KNOBS: ClassVar[tuple[str, ...]] = ("telemetry_every", "log_envs", "log_episodes",
-                                        "checkpoint_every")
+                                        "checkpoint_every", *RETENTION_KNOBS)
 
     def knobs(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.KNOBS if getattr(self, k) is not None}
@@ -310,12 +323,33 @@ class EpisodeInfo(_Response):
                           "simulator (uavris recover): the episode stops short.")
 
 
+class EpisodeRetentionOut(_Response):
+    """The run's episode-log policy as its simulator recorded it (retention.json)."""
+
+    log_every: int = Field(description="Every k-th episode is written (and the first "
+                                       "and the last).")
+    keep_last: int = Field(description="The newest N files are kept (0: all).")
+    keep_every: int = Field(description="Every M-th episode is kept whatever its age.")
+    min_free_mb: float = Field(description="The disk guard's threshold.")
+    low_disk: list[list[int]] = Field(description="Episode ranges (inclusive) the disk "
+                                                  "guard did not write.")
+
+
 class EpisodeList(_Response):
     run_id: str
-    total: int = Field(ge=0, description="Finished episodes of the run.")
+    total: int = Field(ge=0, description="Finished episode files of the run.")
     offset: int = Field(ge=0)
     limit: int = Field(ge=1)
     episodes: list[EpisodeInfo]
+    episodes_done: int = Field(0, ge=0, description="Episodes the run has finished.")
+    retention: EpisodeRetentionOut | None = Field(
+        None, description="Which episodes are written and kept (None: the run recorded "
+        "no policy, e.g. it logs no episodes).")
+    absent: dict[str, int] = Field(
+        default_factory=dict, description="Finished episodes without a file, by reason: "
+        "not_logged (log_every), low_disk (the disk guard), pruned (keep_last / "
+        "keep_every), missing (removed otherwise), no_record (no policy recorded). "
+        "GET /runs/{id}/episodes/{n} names the reason of one.")
 
 
 class EpisodeSummaryOut(_Response):

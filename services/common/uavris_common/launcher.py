@@ -147,7 +147,21 @@ def add_run_args(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
     parser.add_argument("--checkpoint-every", type=int, default=10)
     parser.add_argument("--log-envs", type=int, default=4, help="batch rows logged to MCAP")
     parser.add_argument("--no-log", action="store_true", help="write no MCAP episode files")
+    add_retention_args(parser)
     parser.add_argument("--no-progress", action="store_true")
+
+
+def add_retention_args(parser: argparse.ArgumentParser) -> None:
+    """--log-every / --keep-last / --keep-every (uavris_common.retention)."""
+    parser.add_argument("--log-every", type=int, default=None, metavar="K",
+                        help="write every K-th episode file, plus the first and the last "
+                             "(default UAVRIS_EPISODE_LOG_EVERY, 1)")
+    parser.add_argument("--keep-last", type=int, default=None, metavar="N",
+                        help="keep the newest N episode files, 0 = all (default "
+                             "UAVRIS_EPISODE_KEEP_LAST, 1000)")
+    parser.add_argument("--keep-every", type=int, default=None, metavar="M",
+                        help="also keep every M-th episode, 0 = none (default "
+                             "UAVRIS_EPISODE_KEEP_EVERY, 100)")
 
 
 def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) -> Any:
@@ -178,7 +192,8 @@ def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) ->
                           num_envs=args.num_envs, options=options,
                           overrides=overrides, resume=resume,
                           checkpoint_every=args.checkpoint_every, log_envs=args.log_envs,
-                          log_episodes=not args.no_log)
+                          log_episodes=not args.no_log, log_every=args.log_every,
+                          keep_last=args.keep_last, keep_every=args.keep_every)
     except ValueError as exc:
         raise UsageError(f"uavris: {exc}") from None
 

@@ -14,6 +14,7 @@ import zenoh
 from pydantic import Field, SecretStr, ValidationInfo, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from .retention import DEFAULT_KEEP_EVERY, DEFAULT_KEEP_LAST, DEFAULT_LOG_EVERY, DEFAULT_MIN_FREE_MB
 from .topics import validate_id
 
 MAX_EPISODE = 999_999  # six digits keep episode files sorted by name
@@ -83,6 +84,13 @@ class Settings(BaseSettings):
     # has it on by default; UAVRIS_ZENOH_SHM=0 turns it off (docs/performance.md,
     # Transport, measured both ways). Both ends must have it on to use it.
     zenoh_shm: bool = True
+    # Episode logs (uavris_common.retention): a run that does not set log_every /
+    # keep_last / keep_every gets these; below min_free_mb free on the data dir's
+    # filesystem the simulator writes no episode files (checkpoints still are).
+    episode_log_every: int = Field(DEFAULT_LOG_EVERY, ge=1)
+    episode_keep_last: int = Field(DEFAULT_KEEP_LAST, ge=0)
+    episode_keep_every: int = Field(DEFAULT_KEEP_EVERY, ge=0)
+    min_free_mb: float = Field(DEFAULT_MIN_FREE_MB, ge=0)
 
     @field_validator("zenoh_connect", "zenoh_listen", mode="before")
     @classmethod

@@ -39,6 +39,8 @@ from typing import Any
 
 from . import topics
 from .bus import Bus
+from .retention import RECORD_NAME as RETENTION_FILE
+from .retention import prune, read_record
 from .settings import (
     CHECKPOINT_FILE,
     CONFIG_FILE,
@@ -56,7 +58,8 @@ QUERY_TIMEOUT_S = 10.0
 #: files of a run folder that travel, relative to it (nothing else is ever written)
 _AGENT = "|".join(re.escape(n) for n in (METRICS_FILE, CHECKPOINT_FILE, CONFIG_FILE))
 SHIPPED = re.compile(rf"(episodes/\d{{6}}\.mcap|sim/\d{{6}}\.npz|{_AGENT}"
-                     rf"|{re.escape(SIM_INFO_FILE)}|{re.escape(CURVE_FILE)})")
+                     rf"|{re.escape(SIM_INFO_FILE)}|{re.escape(CURVE_FILE)}"
+                     rf"|{re.escape(RETENTION_FILE)})")
 #: what a resumed run needs back, per node kind (episode files stay in the store); the
 #: agent also takes the simulator's checkpoints, to see that its own has a partner
 RESUME_FILES = {
@@ -185,7 +188,12 @@ class Shipper:
         this attempt for good."""
         folder = run_dir(self.data_dir, run_id)
         clean = True
-        for rel in run_files(folder):
+        present = run_files(folder)
+        # files pruned by the run's episode retention: forget them (flat memory)
+        keep = set(present)
+        for key in [k for k in self._acked if k[0] == run_id and k[1] not in keep]:
+            del self._acked[key]
+        for rel in present:
             path = folder / rel
             try:
                 st = path.stat()
@@ -388,6 +396,10 @@ class FileReceiver:
         os.replace(part, dest)
         self.received_files += 1
         self.received_bytes += size
+        if rel.startswith("episodes/"):  # the store keeps what the worker keeps
+            record = read_record(dest.parent.parent)
+            if record is not None:
+                prune(dest.parent, record.policy)
         if self.on_stored is not None:
             try:
                 self.on_stored(run_id, rel)

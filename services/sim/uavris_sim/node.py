@@ -68,6 +68,7 @@ from uavris_common.messages import (
     encode_json,
     encode_state,
 )
+from uavris_common.retention import DEFAULT_MIN_FREE_MB, EpisodeRetention
 from uavris_common.settings import SIM_INFO_FILE, episodes_dir, run_dir, sim_checkpoint_file
 
 from .episode_sink import EpisodeLogger, telemetry_message
@@ -187,7 +188,8 @@ class SimRunWorker(RunWorker):
                 node.data_dir, run_id, self.scenario, seed=request.seed,
                 algorithm=request.algorithm, num_envs=request.num_envs,
                 episodes_total=request.episodes, log_envs=request.log_envs,
-                overwrite=request.resume)
+                overwrite=request.resume, retention=node.retention_for(request),
+                min_free_mb=node.min_free_mb, on_notice=self._on_log_notice)
         self.start_episode = int(start_episode)
         self._sink = _DeferredSink(self.logger) if self.logger is not None else None
         self.sim = SimRun(self.scenario, request.num_envs, request.seed, request.episodes,
@@ -230,6 +232,13 @@ class SimRunWorker(RunWorker):
         self.watch_peer()
 
     # -- helpers ----------------------------------------------------------------------
+    def _on_log_notice(self, text: str) -> None:
+        """The disk guard paused or resumed episode logs: say so in a Status now."""
+        self.notice = text
+        if self.logger is not None:
+            self.counters["episodes_unlogged_low_disk"] = self.logger.episodes_skipped_low_disk
+        self.publish_status()
+
     def _log_malformed(self, what: str, exc: Exception) -> None:
         n = self.counters["malformed_actions"]
         if n <= 5 or n % _LOG_EVERY == 0:
@@ -414,6 +423,8 @@ class SimRunWorker(RunWorker):
             # State: our half must be on disk before that State goes out. Other
             # boundaries get none: a run resumes where the agent's checkpoint is.
             self._save_checkpoint(done)
+        if self.logger is not None and self.logger.episodes_skipped_low_disk:
+            self.counters["episodes_unlogged_low_disk"] = self.logger.episodes_skipped_low_disk
         self.metrics = {
             "episodes_done": float(done),
             "episode_reward": float(np.mean(self._reward_sum)) if self._reward_sum is not None
@@ -475,6 +486,23 @@ class SimRunWorker(RunWorker):
 
 class SimNode(RunNode):
     kind = "sim"
+    # episode logs of a run that does not choose (UAVRIS_EPISODE_*, UAVRIS_MIN_FREE_MB)
+    retention_defaults = EpisodeRetention()
+    min_free_mb = DEFAULT_MIN_FREE_MB
+
+    def configure(self, settings: Any) -> None:
+        self.retention_defaults = EpisodeRetention(
+            log_every=settings.episode_log_every, keep_last=settings.episode_keep_last,
+            keep_every=settings.episode_keep_every)
+        self.min_free_mb = float(settings.min_free_mb)
+
+    def retention_for(self, request: RunRequest) -> EpisodeRetention:
+        """The run's own choices, the node's defaults for the rest."""
+        d = self.retention_defaults
+        return EpisodeRetention(
+            log_every=d.log_every if request.log_every is None else request.log_every,
+            keep_last=d.keep_last if request.keep_last is None else request.keep_last,
+            keep_every=d.keep_every if request.keep_every is None else request.keep_every)
 
     def create_worker(self, run_id: str, assignment_id: str, request: RunRequest,
                       payload: dict[str, Any]) -> SimRunWorker:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from typing import Annotated
 
 import anyio
@@ -9,12 +10,13 @@ import anyio
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import FileResponse
 from uavris_common.episode_log import MEDIA_TYPE
-from uavris_common.settings import MAX_EPISODE
+from uavris_common.retention import absence_counts, absence_reason, read_record
+from uavris_common.settings import MAX_EPISODE, run_dir
 
 from ..deps import DigitsOnly, EpisodeIndexPath, GatewayDep, RunDep
 from ..episodes import ENERGY_KEYS, REWARD_KEYS, EpisodeFile
 from ..errors import INVALID, NOT_FOUND, ErrorResponse, http_error, responses
-from ..schemas import EpisodeInfo, EpisodeList, EpisodeSummaryOut
+from ..schemas import EpisodeInfo, EpisodeList, EpisodeRetentionOut, EpisodeSummaryOut
 
 router = APIRouter(prefix="/runs/{run_id}/episodes", tags=["episodes"])
 
@@ -45,7 +47,7 @@ async def list_run_episodes(run: RunDep, gw: GatewayDep,
     page = files[offset:offset + limit]
     rows_stamp = gw.store.episode_metrics_stamp(run.id, page[0].index, page[-1].index) \
         if page else (0, 0.0)
-    key = ("episodes", run.id, stamp, len(files), offset, limit, rows_stamp)
+    key = ("episodes", run.id, stamp, len(files), offset, limit, rows_stamp, run.episode)
     body = gw.bodies.get(key)
     if body is None:
         body = await anyio.to_thread.run_sync(_episode_list_body, run.id, files, page,
@@ -54,12 +56,34 @@ async def list_run_episodes(run: RunDep, gw: GatewayDep,
     return Response(body, media_type="application/json")
 
 
+def _episodes_done(gw, run_id: str) -> int:
+    run = gw.store.get_run(run_id)
+    return 0 if run is None else min(run.episode, run.episodes)
+
+
+def no_file_reason(gw, run_id: str, index: int) -> str:
+    """404 text: why episode ``index`` of the run has no file."""
+    record = read_record(run_dir(gw.episodes.data_dir, run_id))
+    why = absence_reason(index, record=record, episodes_done=_episodes_done(gw, run_id),
+                         present=False)
+    return f"run {run_id} has no finished episode {index}: {why}"
+
+
 def _episode_list_body(run_id: str, files: list[EpisodeFile], page: list[EpisodeFile],
                        offset: int, limit: int, gw) -> bytes:
     rows = {r.episode: r.metrics
             for r in gw.store.episode_metrics(run_id, page[0].index, page[-1].index)} \
         if page else {}
-    body = EpisodeList(run_id=run_id, total=len(files), offset=offset, limit=limit, episodes=[
+    record = read_record(run_dir(gw.episodes.data_dir, run_id))
+    done = _episodes_done(gw, run_id)
+    retention = None if record is None else EpisodeRetentionOut(
+        **asdict(record.policy), min_free_mb=record.min_free_mb, low_disk=record.low_disk)
+    body = EpisodeList(
+        run_id=run_id, total=len(files), offset=offset, limit=limit, episodes_done=done,
+        retention=retention,
+        absent={k: v for k, v in absence_counts(record, done, [f.index for f in files]).items()
+                if v},
+        episodes=[
         EpisodeInfo(index=ep.index, steps=ep.steps, bytes=ep.bytes,
                     energy_j=_metric(ep, ENERGY_KEYS, ("energy_j",), rows),
                     reward=_metric(ep, REWARD_KEYS, ("reward", "episode_reward"), rows),
@@ -83,7 +107,7 @@ _MCAP = {
 def download_episode(run: RunDep, index: EpisodeIndexPath, gw: GatewayDep) -> FileResponse:
     path = gw.episodes.path(run.id, index)
     if path is None:
-        raise http_error(404, f"run {run.id} has no finished episode {index}")
+        raise http_error(404, no_file_reason(gw, run.id, index))
     return FileResponse(path, media_type=MEDIA_TYPE,
                         filename=f"{run.id}-episode-{index:06d}.mcap",
                         content_disposition_type="attachment")
@@ -97,7 +121,7 @@ def download_episode(run: RunDep, index: EpisodeIndexPath, gw: GatewayDep) -> Fi
 def episode_summary(run: RunDep, index: EpisodeIndexPath, gw: GatewayDep) -> EpisodeSummaryOut:
     ep = gw.episodes.get(run.id, index)
     if ep is None:
-        raise http_error(404, f"run {run.id} has no finished episode {index}")
+        raise http_error(404, no_file_reason(gw, run.id, index))
     s = ep.summary
     if s is None:
         raise http_error(409, f"episode {index} of run {run.id} is not a readable MCAP file")

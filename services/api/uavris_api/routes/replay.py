@@ -16,6 +16,7 @@ from uavris_common.episode_log import iter_episode
 
 from ..deps import DigitsOnly, EpisodeIndexPath, GatewayDep, RunDep
 from ..errors import INVALID, NOT_FOUND, ErrorResponse, http_error, responses
+from .episodes import no_file_reason
 
 router = APIRouter(prefix="/runs/{run_id}/episodes", tags=["episodes"])
 
@@ -66,7 +67,7 @@ async def episode_messages(
         limit: Annotated[int, Query(ge=1, le=MAX_PAGE), DigitsOnly] = 5_000) -> Response:
     path = gw.episodes.path(run.id, index)
     if path is None:
-        raise http_error(404, f"run {run.id} has no finished episode {index}")
+        raise http_error(404, no_file_reason(gw, run.id, index))
     topics = sorted(set(topic)) if topic else None
     try:
         page, total = await anyio.to_thread.run_sync(_read, path, topics, offset, limit)

@@ -119,6 +119,7 @@ def serve_node(node_cls: type[RunNode], argv: list[str] | None = None) -> int:
         node = node_cls(bus, node_id, settings.data_dir, max_runs=max_runs,
                         health_file=args.health_file, host=settings.host,
                         pair=settings.pair, before_start=fetch)
+        node.configure(settings)
         if settings.ship:
             shipper.attach(node)
         node.start()

@@ -55,7 +55,9 @@ class RunRequest(BaseModel):
 
     ``scenario`` is a full ScenarioConfig dump (overrides already applied; ``overrides``
     is kept for the record). Node-side knobs: ``checkpoint_every`` (agent checkpoint and
-    sim checkpoints kept), ``log_episodes`` / ``log_envs`` (MCAP files, rows logged),
+    sim checkpoints kept), ``log_episodes`` / ``log_envs`` (MCAP files, rows logged), ``log_every`` /
+    ``keep_last`` / ``keep_every`` (which episodes are written and kept, None: the sim
+    node's ``UAVRIS_EPISODE_*`` settings),
     ``telemetry_every`` (steps between Telemetry samples, 0 = none), ``action_timeout_s``
     / ``max_rerequests`` (re-request policy of the sim).
     """
@@ -74,6 +76,10 @@ class RunRequest(BaseModel):
     checkpoint_every: int = Field(10, ge=1)
     log_episodes: bool = True
     log_envs: int = Field(4, ge=1)
+    # episode retention (uavris_common.retention); None: the sim node's settings
+    log_every: int | None = Field(None, ge=1)
+    keep_last: int | None = Field(None, ge=0)
+    keep_every: int | None = Field(None, ge=0)
     telemetry_every: int = Field(1, ge=0)
     action_timeout_s: float = Field(DEFAULT_ACTION_TIMEOUT_S, gt=0, le=3600)
     max_rerequests: int = Field(DEFAULT_MAX_REREQUESTS, ge=1)

@@ -59,6 +59,10 @@ class RunNode:
                                            name=f"{self.kind} node heartbeat")
 
     # -- to implement ------------------------------------------------------------------
+    def configure(self, settings: Any) -> None:
+        """Take what this kind of node reads from ``UAVRIS_*`` settings (``serve_node``
+        calls it before ``start``); nothing by default."""
+
     def create_worker(self, run_id: str, assignment_id: str, request: RunRequest,
                       payload: dict[str, Any]) -> RunWorker:
         """Build (not start) the worker; raise ValueError with a reason to refuse."""

@@ -70,6 +70,9 @@ class RunWorker:
         self.step = 0
         self.metrics: dict[str, float] = {}
         self.counters: dict[str, int] = {}
+        # a running node's latest one-line note (the disk guard pausing or resuming
+        # episode logs), sent as Status.reason while the run is active
+        self.notice: str | None = None
         self.reply_payload: dict[str, Any] = {}
         self.created = time.monotonic()
         self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_SIZE)
@@ -206,5 +209,7 @@ class RunWorker:
                       state=self.state, episode=self.episode,
                       episodes_total=self.request.episodes, step=self.step,
                       metrics=_finite_metrics(self.metrics), counters=dict(self.counters),
-                      reason=self.reason, wall_time_s=time.monotonic() - self.created,
+                      reason=self.notice if self.reason is None and self.active
+                      else self.reason,
+                      wall_time_s=time.monotonic() - self.created,
                       assignment_id=self.assignment_id)
