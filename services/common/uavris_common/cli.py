@@ -31,6 +31,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("uavris_common.sweep_cli:main", "submit a sweep to a gateway and follow it"),
     "recover": ("uavris_common.recover:main", "recover the torn episode files of a run"),
     "scenarios": ("uavris_common.cli:scenarios_main", "list packaged scenarios"),
+    "mavlink": ("uavris_common.mavlink_bridge:main",
+                "bridge a MAVLink vehicle (or SITL) into the twin's ingest keys"),
+    "replay-flight": ("uavris_common.mavlink_bridge:replay_main",
+                      "publish a recorded flight (.tlog or CSV) as the twin's UAV feed"),
 }
 
 

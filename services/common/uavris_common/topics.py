@@ -10,6 +10,10 @@ Layout (one run = one simulator and one agent exchanging lockstep messages)::
     uavris/control/{kind}/{node_id}  gateway -> one node, JSON Control
     uavris/nodes/{kind}/{node_id}    liveliness token of a running node
     uavris/store/files               node <-> gateway, run files shipped (query)
+    uavris/ingest/{twin}/uav         vehicle -> twin, JSON UavPose (uavris_common.ingest)
+    uavris/ingest/{twin}/users/{id}  receiver -> twin, JSON UserPosition
+    uavris/ingest/{twin}/bridge      MAVLink bridge -> anyone, JSON BridgeStatus
+    uavris/advice/{twin}             twin -> bridge/anyone, JSON Advice
 
 Every id that becomes a key chunk (and, in ``settings``, a path component) goes
 through :func:`validate_id`, so no crafted id can add chunks, wildcards or
@@ -116,3 +120,34 @@ def parse_node_token(key: str) -> tuple[str, str]:
     if len(parts) != 4 or parts[0] != ROOT or parts[1] != "nodes":
         raise ValueError(f"key must look like {ROOT}/nodes/<kind>/<node_id>, got {key!r}")
     return validate_id(parts[2], "kind"), validate_id(parts[3], "node_id")
+
+
+def _ingest_key(twin: str, *chunks: str) -> str:
+    return "/".join((ROOT, "ingest", validate_id(twin, "twin"), *chunks))
+
+
+def ingest_uav(twin: str) -> str:
+    """Key the vehicle's poses arrive on (a MAVLink bridge, a replay, any source)."""
+    return _ingest_key(twin, "uav")
+
+
+def ingest_user(twin: str, user_id: int) -> str:
+    """Key one user's positions arrive on."""
+    if isinstance(user_id, bool) or not isinstance(user_id, int) or user_id < 0:
+        raise ValueError(f"user_id must be an int >= 0, got {user_id!r}")
+    return _ingest_key(twin, "users", str(user_id))
+
+
+def ingest_users(twin: str) -> str:
+    """Key expression matching every user's position key of ``twin``."""
+    return _ingest_key(twin, "users", "*")
+
+
+def ingest_bridge(twin: str) -> str:
+    """Key the MAVLink bridge publishes its BridgeStatus on."""
+    return _ingest_key(twin, "bridge")
+
+
+def advice(twin: str) -> str:
+    """Key of the controller's advice (the move it would make) for ``twin``."""
+    return f"{ROOT}/advice/{validate_id(twin, 'twin')}"
