@@ -13,7 +13,6 @@ use; 1 turns it off).
 
 from __future__ import annotations
 
-import inspect
 import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -25,6 +24,8 @@ ENV_VAR = "UAVRIS_KERNEL_THREADS"
 # bench_env.py: at B = 256 two threads measured no faster here, at 1024 ~1.1-1.4x)
 MIN_ROWS_PER_THREAD = 256
 
+# the roles of a kernel's arguments: constant, per-row with the batch first or innermost,
+# outputs likewise, a per-row move table and its index (e.g. slot_nb.ACT_GROUPS)
 CONST, FIRST, INNER, OUT_FIRST, OUT_INNER, TABLE, TABLE_INDEX = range(7)
 
 _pool: ThreadPoolExecutor | None = None
@@ -77,36 +78,6 @@ def threads_for(rows: int) -> int:
     if n <= 1:
         return 1
     return max(1, min(n, rows // MIN_ROWS_PER_THREAD))
-
-
-def roles(fn, *, rows_first=(), rows_inner=(), out_first=(), out_inner=(), table=None):
-    """The role of each positional parameter of ``fn`` by name: per-row inputs with the
-    batch first or innermost, outputs (likewise), a per-row move table and its index
-    (``table``: the names of both; a per-row table's index is each row's own row), else
-    constant."""
-    names = list(inspect.signature(fn).parameters)
-    known = set(rows_first) | set(rows_inner) | set(out_first) | set(out_inner) | set(
-        table or ())
-    missing = known - set(names)
-    if missing:
-        raise ValueError(f"{fn.__name__} has no parameters {sorted(missing)}")
-    out = []
-    for name in names:
-        if name in rows_first:
-            out.append(FIRST)
-        elif name in rows_inner:
-            out.append(INNER)
-        elif name in out_first:
-            out.append(OUT_FIRST)
-        elif name in out_inner:
-            out.append(OUT_INNER)
-        elif table and name == table[0]:
-            out.append(TABLE)
-        elif table and name == table[1]:
-            out.append(TABLE_INDEX)
-        else:
-            out.append(CONST)
-    return tuple(out)
 
 
 def _chunk_args(args, roles_, lo: int, hi: int, temps: list):

@@ -24,23 +24,22 @@ _E_U8 = np.zeros(1, dtype=np.uint8)
 _E_IP = np.zeros(1, dtype=np.intp)
 _E_GEOM = np.zeros(8)
 _NO_BLOCK = (_E_F32, _E_F32, _E_F32)
-_NO_MAPS = (_E_U8_2, _E_U8_2, _E_GEOM, _E_U8, _E_IP, _E_IP, _E_GEOM, _E_U8, _E_IP, _E_IP,
-            _E_GEOM)
 
 
+def _group(name: str, **values) -> tuple:
+    """The arguments of act_kernel's group ``name`` (slot_nb.ACT_GROUPS), given by name, in
+    the kernel's order; every one of the group's names must be given, and no other."""
+    names = [n for n, _ in slot_nb.ACT_GROUPS[name]]
+    if set(values) != set(names):
+        raise ValueError(f"act_kernel's {name} group is {names}, got {sorted(values)}")
+    return tuple(values[n] for n in names)
+
+
+_NO_MAPS = _group("maps", uu_kappa=_E_U8_2, uu_building=_E_U8_2, uu_geom=_E_GEOM,
+                  ur_status=_E_U8, ur_start=_E_IP, ur_building=_E_IP, ur_geom=_E_GEOM,
+                  ru_status=_E_U8, ru_start=_E_IP, ru_building=_E_IP, ru_geom=_E_GEOM)
 # how each argument of slot_nb.act_kernel splits over chunks of rows (kernels.parallel)
-_ROLES = parallel.roles(
-    slot_nb.act_kernel.py_func,
-    rows_first=("uav_xy", "uav_speed", "uav_velocity", "prev_energy", "phase_index",
-                "power_w", "clusters", "fixed_strong", "action", "user_prev", "user_new",
-                "heading_new", "user_heading", "user_speed"),
-    rows_inner=("shadow_prev_t", "walk_normal_t", "innovation_t", "los_u", "mag_d", "cos_d",
-                "sin_d", "mag_h", "cos_h", "sin_h", "mag_ru", "cos_ru", "sin_ru", "ru_h",
-                "ru_los", "ru_in_front"),
-    out_first=("o_user", "o_heading", "o_uav", "o_uav3", "o_velocity", "o_phase", "o_power",
-               "o_flags", "o_rate", "o_strong", "o_sic", "o_satisfied", "o_target", "o_obs"),
-    out_inner=("o_rows", "o_shadow"),
-    table=("move_m", "move_index"))
+_ROLES = slot_nb.ACT_ROLES
 
 
 def covers(params) -> bool:
@@ -91,11 +90,15 @@ class _Consts:
                  is_noma=p.is_noma, fixed_order=s.access.decoding_order == "fixed",
                  zeng=zeng, accel=accel, reward_variant=compiled.reward_variant(params),
                  obs_phases=params.observations.num_phases > 0)
+        if set(f) != set(slot_nb.F_NAMES) or set(i) != set(slot_nb.I_NAMES):
+            raise ValueError("the packed scalars must be exactly slot_nb.F_NAMES and I_NAMES")
         self.fc = np.array([f[n] for n in slot_nb.F_NAMES], dtype=np.float64)
         self.ic = np.array([int(i[n]) for n in slot_nb.I_NAMES], dtype=np.int64)
         self.maps = None  # the radio maps' arguments, built on first use
         self.phi = (params.plan.phi if params.plan.phi is not None
                     else np.zeros(1, dtype=np.complex64))
+        self.fixed = _group("fixed", phi=self.phi, obs_offset=params.plan.obs_offset,
+                            obs_scale=params.plan.obs_scale)
         self.wrap = (params.plan.phase_wrap if s.ris.mode == "controlled" else _E_I1)
         self.reward_terms = compiled.reward_term_names(params)
         # LoS rows of a slot: K UAV-user, then (with a RIS) the UAV-RIS and K RIS-user links
@@ -122,10 +125,14 @@ class _Consts:
         args = self.tables.get(with_ru)
         if args is None:
             t = compiled._tables(lp, "all" if with_ru else "uav")
-            args = self.tables[with_ru] = (
-                t.kind, t.user_of, t.z_start, t.z_end, *t.pl, t.w_los, t.w_nlos, t.slot_axis,
-                t.slot_link, t.slot_a_coef, t.slot_f_col, t.slot_f_coef, t.slot_amp_col,
-                t.lo32, t.hi32, t.lo64, t.hi64, t.tol)
+            pl_a, pl_b, pl_an, pl_bn = t.pl
+            args = self.tables[with_ru] = _group(
+                "links", kind=t.kind, user_of=t.user_of, z_start=t.z_start, z_end=t.z_end,
+                pl_a=pl_a, pl_b=pl_b, pl_an=pl_an, pl_bn=pl_bn, w_los=t.w_los,
+                w_nlos=t.w_nlos, slot_axis=t.slot_axis, slot_link=t.slot_link,
+                slot_a_coef=t.slot_a_coef, slot_f_col=t.slot_f_col, slot_f_coef=t.slot_f_coef,
+                slot_amp_col=t.slot_amp_col, lo32=t.lo32, hi32=t.hi32, lo64=t.lo64,
+                hi64=t.hi64, tol=t.tol)
         return args
 
     def los_mode(self, lp, b: int, with_ru: bool):
@@ -140,8 +147,13 @@ class _Consts:
     def radio_maps(self, lp):
         """The radio-map accelerators' arrays (built on first use: large batches only)."""
         if self.maps is None:
-            kappa, building, geom, bins, run_scale, *fixed = compiled._map_tables(lp)
-            self.maps = (kappa, building, geom, *fixed)
+            (kappa, building, geom, bins, run_scale, ur_status, ur_start, ur_building, ur_geom,
+             ru_status, ru_start, ru_building, ru_geom) = compiled._map_tables(lp)
+            self.maps = _group(
+                "maps", uu_kappa=kappa, uu_building=building, uu_geom=geom,
+                ur_status=ur_status, ur_start=ur_start, ur_building=ur_building,
+                ur_geom=ur_geom, ru_status=ru_status, ru_start=ru_start,
+                ru_building=ru_building, ru_geom=ru_geom)
             self.fc[slot_nb.F["uu_bins"]] = bins
             self.fc[slot_nb.F["uu_run_scale"]] = run_scale
         return self.maps
@@ -192,21 +204,26 @@ def step(state: WorldState, a: np.ndarray, params, prep, move_m=None, move_index
     strong, sic_ok = e((b, l_count), dtype=np.int64), e((b, l_count), dtype=np.bool_)
     satisfied, target = e((b, k), dtype=np.bool_), e(b, dtype=np.int64)
     obs = e((b, c.obs_dim), dtype=np.float32)
-    args = (
+    args = (  # act_kernel's groups (slot_nb.ACT_GROUPS), in its order
+        # scalars
         c.fc, c.ic, los_mode, c.need_moved, with_ru,
+        # state and action
         state.uav_xy_m, state.uav_speed_mps, state.uav_velocity_mps, state.prev_energy_j,
         prep.random_phase_index if c.random_phases else state.phase_index, state.power_w,
         state.clusters, state.fixed_strong,
         cc(state.shadow_normal.T) if c.need_moved else _E_F, move_m, move_index, c.wrap, a,
         c.phase_start, c.power_start,
-        params.area_min_m, params.area_max_m, params.user_min_m, params.user_max_m, walk,
-        state.user_xy_m, state.user_xy_m if walk else prep.user_xy_m,
+        params.area_min_m, params.area_max_m, params.user_min_m, params.user_max_m,
+        # prep
+        walk, state.user_xy_m, state.user_xy_m if walk else prep.user_xy_m,
         state.user_heading_rad if walk else prep.user_heading_rad, state.user_heading_rad,
         state.user_speed_mps, normals[c.walk_cols], innovation,
-        los_u, *blocks[0], *h_blk, *ru_blk, ru_h, ru_los, ru_front, *c.table_args(lp, with_ru),
-        *maps, c.phi, plan.obs_offset, plan.obs_scale,
-        user_xy, heading, new_uav, uav3, velocity, rows, phases, power_w, shadow_t, flags, rate, strong,
-        sic_ok, satisfied, target, obs)
+        los_u, *blocks[0], *h_blk, *ru_blk, ru_h, ru_los, ru_front,
+        # links, maps, fixed (built by name, once per scenario)
+        *c.table_args(lp, with_ru), *maps, *c.fixed,
+        # outputs
+        user_xy, heading, new_uav, uav3, velocity, rows, phases, power_w, shadow_t, flags,
+        rate, strong, sic_ok, satisfied, target, obs)
     threads = parallel.threads_for(b)
     if threads > 1:
         parallel.run_in_chunks(slot_nb.act_kernel, args, _ROLES, b, threads)

@@ -7,6 +7,11 @@ order on the same arrays, so its numbers are that path's bit for bit (tested); w
 saves is Python: one dispatch instead of ~15, no per-kernel argument checks, no boxing
 of the intermediate arrays. The per-scenario scalars come in two packed arrays
 (:data:`F_NAMES`, :data:`I_NAMES`): each scalar argument costs a dispatch check.
+
+The kernel's parameters are declared once, group by group, with the role of each when a
+batch's rows are split over threads (:data:`ACT_GROUPS`); the signature must list the same
+names in the same order (checked when this module is imported), and :mod:`.slot` takes
+the roles and the constant groups' order from the declaration.
 """
 
 from __future__ import annotations
@@ -14,7 +19,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+import inspect
+
 from . import draws_nb, links_nb, post_nb, rates_nb
+from .parallel import CONST, FIRST, INNER, OUT_FIRST, OUT_INNER, TABLE, TABLE_INDEX
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -37,35 +45,88 @@ I = {name: i for i, name in enumerate(I_NAMES)}
 ROW_NAMES = ("speed_mps", "propulsion_power_w", "energy_j", "sum_rate_bps", "tx_power_w",
              "reward", "term1", "term2", "num_satisfied", "rate_min_bps")
 
-_F_SLOT, _F_STEP, _F_DCORR, _F_RX, _F_RY, _F_RZ, _F_MARGIN, _F_D1, _F_P1 = range(9)
-(_F_SH_LOS, _F_SH_NLOS, _F_FSIGN, _F_INVL, _F_NOISE, _F_BW, _F_RMIN, _F_BLADE, _F_TIP2,
- _F_V02, _F_IND, _F_PAR, _F_HALFM, _F_MASS, _F_C, _F_HOVER, _F_EE, _F_BINS,
- _F_RUN, _F_ALT, _F_TURN) = range(9, 30)
-(_I_MOBILE, _I_CONTROLLED, _I_PDELTA, _I_LEVELS, _I_MEET, _I_SHADOW, _I_FAXIS, _I_K, _I_M,
- _I_NH, _I_NV, _I_RIS, _I_FULL, _I_NOMA, _I_FIXED, _I_ZENG, _I_ACCEL, _I_REWARD,
- _I_OBS_PH) = range(19)
+# their positions, by name (the kernel reads them as compile-time constants)
+_F_SLOT, _F_STEP, _F_DCORR = F["slot_s"], F["power_step_w"], F["decorrelation_m"]
+_F_RX, _F_RY, _F_RZ, _F_MARGIN = F["ris_x"], F["ris_y"], F["ris_z"], F["margin"]
+_F_D1, _F_P1 = F["los_d1_m"], F["los_p1_m"]
+_F_SH_LOS, _F_SH_NLOS, _F_FSIGN = F["shadow_los_db"], F["shadow_nlos_db"], F["front_sign"]
+_F_INVL, _F_NOISE, _F_BW = F["inv_wavelength_per_m"], F["noise_w"], F["bandwidth_hz"]
+_F_RMIN, _F_BLADE, _F_TIP2, _F_V02 = F["rate_min_bps"], F["p_blade"], F["tip2"], F["v0_2"]
+_F_IND, _F_PAR, _F_HALFM = F["p_induced"], F["c_parasite"], F["half_mass"]
+_F_MASS, _F_C, _F_HOVER, _F_EE = F["mass"], F["penalty_c"], F["hover_energy_j"], F["ee_scale"]
+_F_BINS, _F_RUN, _F_ALT = F["uu_bins"], F["uu_run_scale"], F["altitude_m"]
+_F_TURN = F["turn_std_rad"]
+_I_MOBILE, _I_CONTROLLED, _I_PDELTA = I["mobile"], I["controlled"], I["power_deltas"]
+_I_LEVELS, _I_MEET, _I_SHADOW = I["power_levels"], I["ends_can_meet"], I["has_shadow"]
+_I_FAXIS, _I_K, _I_M = I["front_axis"], I["num_users"], I["num_antennas"]
+_I_NH, _I_NV, _I_RIS, _I_FULL = I["num_h"], I["num_v"], I["has_ris"], I["full_H"]
+_I_NOMA, _I_FIXED, _I_ZENG = I["is_noma"], I["fixed_order"], I["zeng"]
+_I_ACCEL, _I_REWARD, _I_OBS_PH = I["accel"], I["reward_variant"], I["obs_phases"]
+
+# act_kernel's parameters, group by group, each with the role of its rows when a batch is
+# split over threads (kernels.parallel: batch first or innermost, outputs likewise, a move
+# table and its index, else constant)
+ACT_GROUPS: dict[str, tuple[tuple[str, int], ...]] = {
+    # the scenario's packed scalars (F_NAMES, I_NAMES) and the step's switches
+    "scalars": (("fc", CONST), ("ic", CONST), ("los_mode", CONST), ("need_moved", CONST),
+                ("with_ris_user", CONST)),
+    # the state and the action
+    "state": (
+        ("uav_xy", FIRST), ("uav_speed", FIRST), ("uav_velocity", FIRST),
+        ("prev_energy", FIRST), ("phase_index", FIRST), ("power_w", FIRST),
+        ("clusters", FIRST), ("fixed_strong", FIRST), ("shadow_prev_t", INNER),
+        ("move_m", TABLE), ("move_index", TABLE_INDEX), ("phase_wrap", CONST),
+        ("action", FIRST), ("phase_start", CONST), ("power_start", CONST),
+        ("area_min", CONST), ("area_max", CONST), ("area_user_min", CONST),
+        ("area_user_max", CONST)),
+    # the prep: users before and after the walk (or the walk's inputs when ``walk``:
+    # heading, speed, turn normals (K, B)), the slot's draws, the RIS->user links drawn
+    # ahead
+    "prep": (
+        ("walk", CONST), ("user_prev", FIRST), ("user_new", FIRST), ("heading_new", FIRST),
+        ("user_heading", FIRST), ("user_speed", FIRST), ("walk_normal_t", INNER),
+        ("innovation_t", INNER), ("los_u", INNER), ("mag_d", INNER), ("cos_d", INNER),
+        ("sin_d", INNER), ("mag_h", INNER), ("cos_h", INNER), ("sin_h", INNER),
+        ("mag_ru", INNER), ("cos_ru", INNER), ("sin_ru", INNER), ("ru_h", INNER),
+        ("ru_los", INNER), ("ru_in_front", INNER)),
+    # the link group's tables (compiled._Tables)
+    "links": tuple((name, CONST) for name in (
+        "kind", "user_of", "z_start", "z_end", "pl_a", "pl_b", "pl_an", "pl_bn", "w_los",
+        "w_nlos", "slot_axis", "slot_link", "slot_a_coef", "slot_f_col", "slot_f_coef",
+        "slot_amp_col", "lo32", "hi32", "lo64", "hi64", "tol")),
+    # the radio maps' arrays (compiled._map_tables)
+    "maps": tuple((name, CONST) for name in (
+        "uu_kappa", "uu_building", "uu_geom", "ur_status", "ur_start", "ur_building",
+        "ur_geom", "ru_status", "ru_start", "ru_building", "ru_geom")),
+    # the scenario's fixed arrays
+    "fixed": (("phi", CONST), ("obs_offset", CONST), ("obs_scale", CONST)),
+    # the results, written in place (boxing returned arrays costs more)
+    "outputs": tuple((name, OUT_INNER if name in ("o_rows", "o_shadow") else OUT_FIRST)
+                     for name in ("o_user", "o_heading", "o_uav", "o_uav3", "o_velocity",
+                                  "o_rows", "o_phase", "o_power", "o_shadow", "o_flags",
+                                  "o_rate", "o_strong", "o_sic", "o_satisfied", "o_target",
+                                  "o_obs")),
+}
+ACT_PARAMS = tuple(name for group in ACT_GROUPS.values() for name, _ in group)
+ACT_ROLES = tuple(role for group in ACT_GROUPS.values() for _, role in group)
 
 
 @njit(**_JIT)
-def act_kernel(fc, ic, los_mode, need_moved, with_ris_user,
-               # the state and the action
+def act_kernel(fc, ic, los_mode, need_moved, with_ris_user,  # ACT_GROUPS, in its order
                uav_xy, uav_speed, uav_velocity, prev_energy, phase_index, power_w, clusters,
                fixed_strong, shadow_prev_t, move_m, move_index, phase_wrap, action,
                phase_start, power_start, area_min, area_max, area_user_min, area_user_max,
-               # the prep: users before and after the walk (or the walk's inputs when
-               # ``walk``: heading, speed, turn normals (K, B)), the slot's draws
                walk, user_prev, user_new, heading_new, user_heading, user_speed, walk_normal_t,
-               innovation_t, los_u, mag_d, cos_d, sin_d, mag_h, cos_h,
-               sin_h, mag_ru, cos_ru, sin_ru, ru_h, ru_los, ru_in_front,
-               # the link group's tables (compiled._Tables) and the radio maps
+               innovation_t, los_u, mag_d, cos_d, sin_d, mag_h, cos_h, sin_h, mag_ru, cos_ru,
+               sin_ru, ru_h, ru_los, ru_in_front,
                kind, user_of, z_start, z_end, pl_a, pl_b, pl_an, pl_bn, w_los, w_nlos,
                slot_axis, slot_link, slot_a_coef, slot_f_col, slot_f_coef, slot_amp_col,
-               lo32, hi32, lo64, hi64, tol, uu_kappa, uu_building, uu_geom, ur_status,
-               ur_start, ur_building, ur_geom, ru_status, ru_start, ru_building, ru_geom,
+               lo32, hi32, lo64, hi64, tol,
+               uu_kappa, uu_building, uu_geom, ur_status, ur_start, ur_building, ur_geom,
+               ru_status, ru_start, ru_building, ru_geom,
                phi, obs_offset, obs_scale,
-               # the results, written in place (boxing returned arrays costs more)
-               o_user, o_heading, o_uav, o_uav3, o_velocity, o_rows, o_phase, o_power, o_shadow, o_flags,
-               o_rate, o_strong, o_sic, o_satisfied, o_target, o_obs):
+               o_user, o_heading, o_uav, o_uav3, o_velocity, o_rows, o_phase, o_power,
+               o_shadow, o_flags, o_rate, o_strong, o_sic, o_satisfied, o_target, o_obs):
     """One slot after the draw, into the o_* arrays: the users' xy (B, K, 2) and heading
     (B, K) after the walk; new UAV xy (B, 2) and at its
     altitude (B, 3), velocity (B, 2); rows (ROW_NAMES, B) float64; phase index (B, N);
@@ -176,3 +237,7 @@ def act_kernel(fc, ic, los_mode, need_moved, with_ris_user,
     o_rows[3], o_rows[4], o_rows[5] = sum_rate, tx_power, r
     o_rows[6], o_rows[7], o_rows[8] = t1, t2, n_sat
     o_rows[9] = fc[_F_RMIN]
+
+
+if tuple(inspect.signature(act_kernel.py_func).parameters) != ACT_PARAMS:
+    raise RuntimeError("slot_nb.act_kernel's parameters differ from ACT_GROUPS")
