@@ -19,13 +19,13 @@ Decisions (see also docs/model.md):
 * Target network: theta* <- theta every ``target_update_every`` gradient steps
   (Algorithm 1 prints it reversed as theta <- theta*).
 * Practitioner options, all off by default (the paper has none of them; ``ddqn-tuned``
-  turns them on: ``algorithms.TUNED_OPTIONS``): Double-DQN targets (``double_q``, van Hasselt, Guez,
-  Silver, AAAI 2016: the online network picks argmax_a' Q(s', a'), the target network
-  values it), n-step returns (``n_step``, Sutton & Barto 2018 Sec. 7.1; y = sum_{i<n}
-  gamma^i r_{t+i} + gamma^n max Q(s_{t+n}), cut at a terminal step, and shorter at an
-  episode's end, where the window bootstraps from the last state: truncation is not
-  terminal), a linear epsilon schedule (``epsilon_start`` -> ``epsilon`` over
-  ``epsilon_decay_episodes``), dueling streams for both heads.
+  turns them on: ``uavris_common.algorithms.TUNED_OPTIONS``): Double-DQN targets
+  (``double_q``, van Hasselt, Guez, Silver, AAAI 2016: the online network picks argmax_a'
+  Q(s', a'), the target network values it), n-step returns (``n_step``, Sutton & Barto
+  2018 Sec. 7.1; y = sum_{i<n} gamma^i r_{t+i} + gamma^n max Q(s_{t+n}), cut at a terminal
+  step, and shorter at an episode's end, where the window bootstraps from the last state:
+  truncation is not terminal), a linear epsilon schedule (``epsilon_start`` -> ``epsilon``
+  over ``epsilon_decay_episodes``), dueling streams for both heads.
 * Exploration: eq. (27) per branch (``EpsilonGreedy``). While the replay holds fewer
   than ``learning_starts`` transitions, exploring actions are uniform per branch
   ("at the early stage of training, the agent carries out random actions", Sec. III).

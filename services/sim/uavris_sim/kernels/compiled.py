@@ -57,12 +57,12 @@ class _Tables:
         if p.los_model == "radiomap" and bm is not None and bm.num_buildings:
             self.lo64, self.hi64 = c(bm.lo_m.T), c(bm.hi_m.T)
             self.lo32, self.hi32 = self.lo64.astype(np.float32), self.hi64.astype(np.float32)
-            # the cull's margin: ~150 x the float32 test's error at these coordinates
+            # the cull's margin at these coordinates (radiomap.float32_margin_m)
             scale = float(max(np.abs(bm.lo_m).max(), np.abs(bm.hi_m).max(),
                               np.abs(p.ris_position_m).max(),
                               0.0 if p.area_max_m is None else np.abs(p.area_max_m).max(),
                               0.0 if p.area_min_m is None else np.abs(p.area_min_m).max()))
-            self.margin = 1e-4 * scale + 1e-3
+            self.margin = radiomap.float32_margin_m(scale)
         else:
             self.lo64 = self.hi64 = np.zeros((3, 0))
             self.lo32 = self.hi32 = np.zeros((3, 0), dtype=np.float32)

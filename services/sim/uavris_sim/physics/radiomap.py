@@ -38,6 +38,15 @@ _MIN_GENERATED_HEIGHT_M = 0.01
 # 500 m link; float64: 50 nm).
 _T_TOLERANCE = {np.dtype(np.float32): 1e-6, np.dtype(np.float64): 1e-10}
 
+
+def float32_margin_m(coordinate_scale_m: float) -> float:
+    """The margin (m) by which a decision taken ahead of the float32 slab test stays that
+    test's answer, for coordinates up to ``coordinate_scale_m`` in magnitude: 1e-4 x the
+    scale + 1 mm, ~150 times the test's largest error there (each slab time is the exact
+    one of faces and ends moved by < 1e-6 x the scale). The radio-map accelerators'
+    cells and the compiled kernels' bounding-box cull use it."""
+    return 1e-4 * coordinate_scale_m + 1e-3
+
 _LIST_KEYS = ("x_min_m", "x_max_m", "y_min_m", "y_max_m", "height_m")
 
 
@@ -793,7 +802,7 @@ class FixedEndMap:
         zp = float(plane_z_m)
         scale = max(1.0, float(np.abs(np.concatenate([lo_b.ravel(), hi_b.ravel(), F,
                                                       [x0, x1, y0, y1, zp]])).max()))
-        g = 1e-4 * scale + 1e-3
+        g = float32_margin_m(scale)
         nx = max(1, min(cells, int(np.ceil((x1 - x0) / (4.0 * g)))))
         ny = max(1, min(cells, int(np.ceil((y1 - y0) / (4.0 * g)))))
         xs = x0 + (x1 - x0) * np.arange(nx + 1) / nx  # cell edges (corner lattice)
@@ -1021,7 +1030,7 @@ class TwoPlaneMap:
         x1, y1 = (float(v) for v in xy_max_m)
         scale = max(1.0, float(np.abs(np.concatenate([lo_b.ravel(), hi_b.ravel(),
                                                       [x0, x1, y0, y1, z_lo_m, z_hi_m]])).max()))
-        g = 1e-4 * scale + 1e-3  # the margin of FixedEndMap.build
+        g = float32_margin_m(scale)  # the margin of FixedEndMap.build
         nx, ny = cells, cells
         xs = x0 + (x1 - x0) * np.arange(nx + 1) / nx
         ys = y0 + (y1 - y0) * np.arange(ny + 1) / ny
