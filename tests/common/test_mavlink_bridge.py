@@ -23,7 +23,13 @@ from uavris_common import topics  # noqa: E402
 from uavris_common.bus import InMemoryBus, InMemoryNetwork  # noqa: E402
 from uavris_common.config import load_scenario  # noqa: E402
 from uavris_common.geo import LocalFrame  # noqa: E402
-from uavris_common.ingest import Advice, BridgeStatus, UavPose, decode_ingest, encode_ingest  # noqa: E402
+from uavris_common.ingest import (  # noqa: E402
+    Advice,
+    BridgeStatus,
+    UavPose,
+    decode_ingest,
+    encode_ingest,
+)
 from uavris_common.mavlink_bridge import (  # noqa: E402
     POSITION_ONLY_MASK,
     Geofence,

@@ -22,7 +22,6 @@ monitor says so once when it goes stale and once when it comes back.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -245,10 +244,3 @@ class IngestMonitor:
             names = ["uav"] if self._uav.stale else []
             return names + [f"user {i}" for i, f in enumerate(self._users) if f.stale]
 
-
-def finite3(values) -> list[float]:
-    """Three finite floats, or ValueError."""
-    out = [float(v) for v in values]
-    if len(out) != 3 or not all(math.isfinite(v) for v in out):
-        raise ValueError(f"expected three finite numbers, got {values!r}")
-    return out

@@ -15,7 +15,8 @@ of a 50,000-episode run (the newest 1,000 and every 100th): 1,490 x 188 KB ~ 274
 
 A low-disk guard (``min_free_mb``, the simulator's setting) skips episodes while the
 data dir's filesystem has less free space; those episodes are recorded as ranges in the
-run folder's ``retention.json`` (:func:`write_record`, beside ``episodes/``), with the policy, so the
+run folder's ``retention.json`` (:func:`write_record`, beside ``episodes/``), with the
+policy, so the
 gateway can say why any episode has no file (:func:`absence_reason`).
 
 Pure functions of episode numbers (no clock, no RNG): the in-process trainer and the
@@ -31,7 +32,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 __all__ = ["DEFAULT_KEEP_EVERY", "DEFAULT_KEEP_LAST", "DEFAULT_LOG_EVERY",
-           "DEFAULT_MIN_FREE_MB", "RECORD_NAME", "RETENTION_KNOBS", "EpisodeRetention", "RetentionRecord",
+           "DEFAULT_MIN_FREE_MB", "RECORD_NAME", "RETENTION_KNOBS", "EpisodeRetention",
+           "RetentionRecord",
            "ABSENCE_KINDS", "absence", "absence_counts", "absence_reason",
            "finished_episode_files", "prune", "read_record",
            "write_record"]
