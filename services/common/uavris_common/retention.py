@@ -16,8 +16,7 @@ of a 50,000-episode run (the newest 1,000 and every 100th): 1,490 x 188 KB ~ 274
 A low-disk guard (``min_free_mb``, the simulator's setting) skips episodes while the
 data dir's filesystem has less free space; those episodes are recorded as ranges in the
 run folder's ``retention.json`` (:func:`write_record`, beside ``episodes/``), with the
-policy, so the
-gateway can say why any episode has no file (:func:`absence_reason`).
+policy, so the gateway can say why any episode has no file (:func:`absence_reason`).
 
 Pure functions of episode numbers (no clock, no RNG): the in-process trainer and the
 simulator node keep the same files for the same run.
