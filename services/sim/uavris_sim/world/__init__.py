@@ -23,8 +23,8 @@ SlotOutcome), :mod:`.observation`, :mod:`.channels` (the slot's channels from th
 fused draw), :mod:`.rates` (combined channels, aligned RIS, rates), :mod:`.power`
 (initial split, power actions), :mod:`.reward` (energy and reward),
 :mod:`.transition` (reset, prepare, step: the entry points), :mod:`.ops` (the primitives
-an implementation may substitute, and the reference's). This package re-exports their
-names.
+an implementation may substitute, and the reference's), :mod:`.shadow` (a slot with the
+UAV and users where a live system observed them). This package re-exports their names.
 
 This package is the numpy reference and imports nothing from :mod:`..kernels`: the
 compiled implementation (:mod:`..kernels.step`) plugs in through :mod:`.seam`, and each
