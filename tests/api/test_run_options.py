@@ -56,3 +56,13 @@ def test_an_algorithm_added_to_the_registry_is_validated_by_the_gateway(client, 
     monkeypatch.delitem(ALGORITHMS, "ddqn-tuned")
     r = _post(client, algorithm="ddqn-tuned")
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "algorithm"]
+
+
+def test_a_shadow_run_is_one_env_and_a_valid_twin_id(client):
+    ok = _post(client, shadow_twin="field1", num_envs=1)
+    assert ok.status_code == 201 and ok.json()["knobs"]["shadow_twin"] == "field1"
+    many = _post(client, shadow_twin="field1", num_envs=4)
+    assert many.status_code == 422 and "num_envs must be 1" in many.text
+    bad = _post(client, shadow_twin="a/b", num_envs=1)
+    assert bad.status_code == 422
+    assert any(d["loc"][-1] == "shadow_twin" for d in bad.json()["detail"])

@@ -125,3 +125,17 @@ def test_agent_options_are_checked_before_anything_starts(opt, name, capsys):
     with pytest.raises(UsageError, match="unknown algorithm 'alphazero'"):
         build_request(parse("--scenario", "small", "--algo", "alphazero", "--episodes", "1"),
                       None, False)
+
+
+def test_shadow_needs_one_env():
+    import argparse
+
+    from uavris_common.launcher import UsageError, add_run_args, build_request
+
+    parser = argparse.ArgumentParser()
+    add_run_args(parser, defaults=True)
+    args = parser.parse_args(["--shadow", "field1"])
+    with pytest.raises(UsageError, match="--num-envs 1"):
+        build_request(args, None, False)
+    args = parser.parse_args(["--shadow", "field1", "--num-envs", "1"])
+    assert build_request(args, None, False).shadow_twin == "field1"

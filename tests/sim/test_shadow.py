@@ -115,5 +115,59 @@ def test_bad_positions_name_the_argument():
         shadow_step(state, hold, params, rng, np.zeros((B, 3)))
     with pytest.raises(ValueError, match="user_xy_m must be finite"):
         bad = state.user_xy_m.copy()
-        bad[0, 0, 0] = np.nan
+        bad[0, 0, 0] = np.inf
         shadow_step(state, hold, params, rng, state.uav_xy_m, bad)
+    with pytest.raises(ValueError, match="user_xy_m must have shape"):
+        shadow_step(state, hold, params, rng, state.uav_xy_m, np.zeros((B, 9, 2)))
+
+
+def test_an_unobserved_user_moves_by_the_simulators_mobility():
+    """A NaN row: that user walks as in the simulated slot; the others are observed."""
+    params = WorldParams.from_scenario(load_scenario("small"))
+    hold = np.tile(np.asarray(params.actions.noop), (B, 1))
+    with kernels.use("numpy"):
+        rng = BatchRng.from_seeds(np.arange(B))
+        state, _ = reset_world(params, rng)
+        sim, _ = step_world(state, hold, params, rng)
+        rng = BatchRng.from_seeds(np.arange(B))
+        state, _ = reset_world(params, rng)
+        users = np.full_like(state.user_xy_m, np.nan)
+        users[:, 0] = [5.0, 7.0]
+        new, _ = shadow_step(state, hold, params, rng, sim.uav_xy_m, users)
+    np.testing.assert_array_equal(new.user_xy_m[:, 0], np.broadcast_to([5.0, 7.0], (B, 2)))
+    np.testing.assert_array_equal(new.user_xy_m[:, 1:], sim.user_xy_m[:, 1:])
+
+
+def test_a_shadow_episode_starts_where_the_vehicle_is():
+    from uavris_sim.world.shadow import shadow_reset
+
+    params = WorldParams.from_scenario(load_scenario("ris-compact"))
+    rng = BatchRng.from_seeds(np.arange(B))
+    assert np.all(params.area_min_m <= 40.0) and np.all(params.area_max_m >= 60.0)
+    uav = np.tile([40.0, 60.0], (B, 1))
+    users = np.full((B, params.num_users, 2), np.nan)
+    users[:, 1] = [150.0, 160.0]
+    state, out = shadow_reset(params, rng, uav, users)
+    np.testing.assert_array_equal(state.uav_xy_m, uav)
+    np.testing.assert_array_equal(out.info["uav_position_m"][:, :2], uav)
+    np.testing.assert_array_equal(state.user_xy_m[:, 1], np.tile([150.0, 160.0], (B, 1)))
+    rng_sim = BatchRng.from_seeds(np.arange(B))
+    with kernels.use("numpy"):
+        drawn, _ = reset_world(params, rng_sim)
+    np.testing.assert_array_equal(state.user_xy_m[:, 0], drawn.user_xy_m[:, 0])
+    np.testing.assert_array_equal(rng.counters, rng_sim.counters)  # the same draws
+
+
+def test_the_advice_is_where_the_move_branch_would_fly():
+    from uavris_sim.world.shadow import advised_position
+
+    params = WorldParams.from_scenario(load_scenario("small"))
+    rng = BatchRng.from_seeds(np.arange(B))
+    state, _ = reset_world(params, rng)
+    a = np.tile(np.asarray(params.actions.noop), (B, 1))
+    a[:, 0] = np.arange(B) % params.actions.nvec[0]
+    advice = advised_position(state, a, params)
+    want = np.clip(state.uav_xy_m + params.plan.move_m[a[:, 0]], params.area_min_m,
+                   params.area_max_m)
+    np.testing.assert_array_equal(advice[:, :2], want)
+    assert np.all(advice[:, 2] == params.altitude_m)

@@ -436,3 +436,102 @@ def test_the_node_settings_are_the_default_policy_and_the_guard(net, ctl, tmp_pa
         assert notes and "episode logs paused at episode 0" in notes[0]
     finally:
         n.shutdown(timeout_s=5)
+
+
+# -- shadow runs (a live twin) -------------------------------------------------------------
+
+class Vehicle:
+    """Publishes a UavPose (and user 0's position) on the twin's ingest keys at 100 Hz."""
+
+    def __init__(self, net, twin, uav_xy, user0_xy=None):
+        from uavris_common.ingest import UavPose, UserPosition, encode_ingest
+
+        self.bus = InMemoryBus(net)
+        self.stop = threading.Event()
+        self.paused = threading.Event()
+
+        def loop():
+            t = 0.0
+            while not self.stop.wait(0.01):
+                if self.paused.is_set():
+                    continue
+                t += 0.01
+                self.bus.publish(topics.ingest_uav(twin), encode_ingest(UavPose(
+                    twin=twin, t_s=t, position_m=[*uav_xy, 100.0])), reliable_block=False)
+                if user0_xy is not None:
+                    self.bus.publish(topics.ingest_user(twin, 0), encode_ingest(UserPosition(
+                        twin=twin, t_s=t, user_id=0, position_m=[*user0_xy, 1.5])),
+                        reliable_block=False)
+
+        self.thread = threading.Thread(target=loop, daemon=True)
+        self.thread.start()
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(2)
+
+
+def test_a_shadow_run_follows_the_vehicle_and_advises(net, node, ctl, tmp_path):
+    """slot_s 0.05 s: the run is paced in real time; every slot has the UAV where the
+    vehicle is (hovering: no displacement, the hover energy), user 0 where its receiver
+    is; the agent's moves come back as advice."""
+    from uavris_common.ingest import Advice, decode_ingest
+    from uavris_sim.world import WorldParams
+
+    advice = []
+    watcher = InMemoryBus(net)
+    watcher.subscribe(topics.advice("field1"),
+                      lambda k, p: advice.append(decode_ingest(p, Advice)))
+    vehicle = Vehicle(net, "field1", (30.0, 40.0), user0_xy=(12.0, 34.0))
+    try:
+        scenario = load_scenario("small", {"episode.slot_s": 0.05}).model_dump(mode="json")
+        FakeAgent(net, "a1", "r1", "x1")
+        t0 = time.monotonic()
+        assert start(ctl, request("r1", scenario=scenario, num_envs=1, episodes=2,
+                                  shadow_twin="field1")).ok
+        w = finish(ctl, node, "r1")
+        took = time.monotonic() - t0
+    finally:
+        vehicle.close()
+    assert w.state == "completed", w.reason
+    assert took >= 2 * 20 * 0.05 * 0.9  # 40 slots of 0.05 s, paced (not as fast as it can)
+    params = WorldParams.from_scenario(load_scenario("small", {"episode.slot_s": 0.05}))
+    for ep in (0, 1):
+        tel = [m.data for m in iter_episode(episode_path(tmp_path, "r1", ep), "/telemetry")]
+        assert len(tel) == 21
+        assert all(t["uav_position_m"][0][:2] == [30.0, 40.0] for t in tel)
+        assert all(t["user_positions_m"][0][0] == [12.0, 34.0] for t in tel)
+        powers = [t["propulsion_power_w"][0] for t in tel[2:]]
+        assert max(powers) == pytest.approx(min(powers))  # hovering, slot after slot
+    assert len(advice) == 40 and all(a.run_id == "r1" for a in advice)
+    for a in advice:
+        x, y, z = a.target_position_m
+        assert params.area_min_m[0] <= x <= params.area_max_m[0] and z == params.altitude_m
+
+
+def test_a_shadow_run_waits_for_its_feed_and_says_so(net, node, ctl, tmp_path, monkeypatch):
+    from uavris_sim import shadow_feed
+
+    monkeypatch.setattr(shadow_feed, "WAIT_NOTICE_AFTER_S", 0.2)
+    seen = []
+    watcher = InMemoryBus(net)
+    watcher.subscribe(topics.status("r1"), lambda k, p: seen.append(decode_json(p, Status)))
+    scenario = load_scenario("small", {"episode.slot_s": 0.02}).model_dump(mode="json")
+    FakeAgent(net, "a1", "r1", "x1")
+    assert start(ctl, request("r1", scenario=scenario, num_envs=1, episodes=1,
+                              shadow_twin="field2")).ok
+    wait_for(lambda: any(s.reason and "waiting for the UAV feed" in s.reason for s in seen),
+             10, "the waiting notice")
+    assert node.runs["r1"].active and node.runs["r1"].step == 0  # nothing stepped
+    vehicle = Vehicle(net, "field2", (10.0, 10.0))
+    try:
+        w = finish(ctl, node, "r1")
+    finally:
+        vehicle.close()
+    assert w.state == "completed", w.reason
+    assert any(s.reason and "following the UAV feed again" in s.reason for s in seen)
+
+
+def test_a_shadow_run_needs_one_env(net, node, ctl):
+    reply = start(ctl, request("r1", num_envs=2, shadow_twin="field3"))
+    assert not reply.ok and "num_envs must be 1" in reply.reason

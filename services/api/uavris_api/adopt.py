@@ -23,7 +23,8 @@ from uavris_common.settings import METRICS_FILE, run_dir
 
 from .store import Store
 
-KNOBS = ("telemetry_every", "log_envs", "log_episodes", "checkpoint_every", *RETENTION_KNOBS)
+KNOBS = ("telemetry_every", "log_envs", "log_episodes", "checkpoint_every", *RETENTION_KNOBS,
+         "shadow_twin")
 
 
 @dataclass(frozen=True)

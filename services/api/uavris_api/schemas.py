@@ -200,9 +200,21 @@ class RunCreate(_Request):
     keep_every: json_int(0, MAX_EPISODES) | None = Field(
         None, description="Also keep every M-th episode whatever its age, 0 = none "
         "(default: UAVRIS_EPISODE_KEEP_EVERY, 100).")
+    shadow_twin: str | None = Field(
+        None, pattern=f"^{ID_PATTERN}$", description="A shadow run: the simulator follows "
+        "this twin's ingest feed (uavris/ingest/{twin}/...) in real time instead of its "
+        "mobility models, and the agent's moves become advice on uavris/advice/{twin}; "
+        "needs num_envs 1 (docs/telemetry.md).")
 
     KNOBS: ClassVar[tuple[str, ...]] = ("telemetry_every", "log_envs", "log_episodes",
-                                        "checkpoint_every", *RETENTION_KNOBS)
+                                        "checkpoint_every", *RETENTION_KNOBS, "shadow_twin")
+
+    @model_validator(mode="after")
+    def _shadow_one_env(self) -> RunCreate:
+        if self.shadow_twin is not None and self.num_envs != 1:
+            raise ValueError(f"shadow_twin: a shadow run mirrors one vehicle, so num_envs "
+                             f"must be 1, got {self.num_envs}")
+        return self
 
     def knobs(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.KNOBS if getattr(self, k) is not None}

@@ -148,6 +148,9 @@ def add_run_args(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
     parser.add_argument("--log-envs", type=int, default=4, help="batch rows logged to MCAP")
     parser.add_argument("--no-log", action="store_true", help="write no MCAP episode files")
     add_retention_args(parser)
+    parser.add_argument("--shadow", metavar="TWIN", default=None,
+                        help="a shadow run: follow TWIN's ingest feed (uavris mavlink) in "
+                             "real time; the agent's moves become advice (num-envs 1)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -171,6 +174,9 @@ def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) ->
 
     if not args.scenario or not args.algo or not args.episodes:
         raise UsageError("uavris: --scenario, --algo and --episodes are required")
+    if getattr(args, "shadow", None) is not None and args.num_envs != 1:
+        raise UsageError(f"uavris: --shadow mirrors one vehicle: give --num-envs 1 "
+                         f"(got {args.num_envs})")
     options = _pairs(args.opt, "--opt")
     check_agent_options(args.algo, options)
     overrides = _pairs(args.set, "--set")
@@ -193,7 +199,8 @@ def build_request(args: argparse.Namespace, run_id: str | None, resume: bool) ->
                           overrides=overrides, resume=resume,
                           checkpoint_every=args.checkpoint_every, log_envs=args.log_envs,
                           log_episodes=not args.no_log, log_every=args.log_every,
-                          keep_last=args.keep_last, keep_every=args.keep_every)
+                          keep_last=args.keep_last, keep_every=args.keep_every,
+                          shadow_twin=args.shadow)
     except ValueError as exc:
         raise UsageError(f"uavris: {exc}") from None
 

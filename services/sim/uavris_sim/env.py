@@ -20,6 +20,7 @@ from uavris_common.config import ScenarioConfig, load_scenario
 
 from .physics.rng import BatchRng
 from .world import WorldParams, WorldState, prepare_step, reset_world, step_world
+from .world.shadow import shadow_reset, shadow_step
 
 
 def _squeeze_info(info: dict[str, Any], row: int = 0) -> dict[str, Any]:
@@ -75,9 +76,11 @@ class BatchedSim:
         return spaces.MultiDiscrete(np.asarray(self.action_nvec, dtype=np.int64))
 
     # -- dynamics -------------------------------------------------------
-    def reset(self, seeds=None):
+    def reset(self, seeds=None, observed=None):
         """Start a new episode in every row. ``seeds``: int (row i gets seed+i), a
-        sequence of B ints, or None to continue each row's stream."""
+        sequence of B ints, or None to continue each row's stream. ``observed``: (UAV
+        (B, 2), users (B, K, 2) with NaN rows, or None) where a live system says they
+        are (``world.shadow``), instead of the drawn start."""
         if seeds is not None:
             if np.isscalar(seeds):
                 seeds = int(seeds) + np.arange(self.num_envs)
@@ -89,15 +92,28 @@ class BatchedSim:
         elif self.rng is None:
             entropy = np.random.SeedSequence().generate_state(self.num_envs, dtype=np.uint32)
             self.rng = BatchRng.from_seeds(entropy.astype(np.int64))
+        if observed is not None:
+            self._drop_ahead()
+            self.state, out = shadow_reset(self.params, self.rng, *observed)
+            self.episode += 1
+            return out.observation, out.info
         ahead = self._ahead_for("reset")
         self._ahead = None
         self.state, out = ahead if ahead is not None else reset_world(self.params, self.rng)
         self.episode += 1
         return out.observation, out.info
 
-    def step(self, actions):
+    def step(self, actions, observed=None):
+        """One slot of every row; ``observed`` as for :meth:`reset` (a shadow slot:
+        the UAV and users where they were seen at the slot's end)."""
         if self.state is None:
             raise RuntimeError("call reset() before step()")
+        if observed is not None:
+            self._drop_ahead()
+            self.state, out = shadow_step(self.state, actions, self.params, self.rng,
+                                          *observed)
+            terminated = np.zeros(self.num_envs, dtype=bool)
+            return out.observation, out.reward, terminated, out.truncated, out.info
         prep = self._ahead_for("step")
         # a bad action raises before anything changes (the prep stays for the retry)
         self.state, out = step_world(self.state, actions, self.params, self.rng, prep)

@@ -73,6 +73,8 @@ from uavris_common.settings import SIM_INFO_FILE, episodes_dir, run_dir, sim_che
 
 from .episode_sink import EpisodeLogger, telemetry_message
 from .runner import SimRun, StepRecord
+from .shadow_feed import ShadowFeed
+from .world import WorldParams
 
 log = logging.getLogger(__name__)
 
@@ -192,8 +194,17 @@ class SimRunWorker(RunWorker):
                 min_free_mb=node.min_free_mb, on_notice=self._on_log_notice)
         self.start_episode = int(start_episode)
         self._sink = _DeferredSink(self.logger) if self.logger is not None else None
+        self.shadow: ShadowFeed | None = None
+        if request.shadow_twin is not None:
+            if request.num_envs != 1:
+                raise ValueError(f"shadow_twin: a shadow run mirrors one vehicle, so "
+                                 f"num_envs must be 1, got {request.num_envs}")
+            self.shadow = ShadowFeed(node.bus, request.shadow_twin,
+                                     WorldParams.from_scenario(self.scenario), run_id,
+                                     check=self.check, on_notice=self._on_log_notice)
         self.sim = SimRun(self.scenario, request.num_envs, request.seed, request.episodes,
-                          episode_sink=self._sink)
+                          episode_sink=self._sink,
+                          positions=None if self.shadow is None else self.shadow.positions)
         if self.start_episode > 0:
             path = sim_checkpoint_path(self.folder, self.start_episode)
             if not path.is_file():
@@ -226,14 +237,19 @@ class SimRunWorker(RunWorker):
         self._in_a_row = 0  # re-requests of the pending State
         self._finished = False
         self._error: BaseException | None = None  # raised by the callback, for the worker
-        # Subscribe now (before replying ok) so nothing the agent sends is missed.
-        self.subscribe_hot(topics.action(run_id), "action", self._handle_action_locked)
+        # Subscribe now (before replying ok) so nothing the agent sends is missed. A shadow
+        # run's slots wait for real time: its actions go through the worker thread.
+        if self.shadow is None:
+            self.subscribe_hot(topics.action(run_id), "action", self._handle_action_locked)
+        else:
+            self.subscribe(topics.action(run_id), "action")
         self.subscribe(topics.status(run_id), "status")
         self.watch_peer()
 
     # -- helpers ----------------------------------------------------------------------
     def _on_log_notice(self, text: str) -> None:
-        """The disk guard paused or resumed episode logs: say so in a Status now."""
+        """The disk guard paused or resumed episode logs, or a shadow run waits for its
+        feed: say so in a Status now."""
         self.notice = text
         if self.logger is not None:
             self.counters["episodes_unlogged_low_disk"] = self.logger.episodes_skipped_low_disk
@@ -365,6 +381,8 @@ class SimRunWorker(RunWorker):
             self.node.bus.publish(topics.status(self.run_id), encode_json(status),
                                   reliable_block=True)
             return
+        if self.shadow is not None:
+            self.shadow.advise(self.sim.sim.state, actions)
         nxt = self.sim.advance(actions)
         self._episode_steps += 1
         self._run_steps += 1
@@ -482,6 +500,8 @@ class SimRunWorker(RunWorker):
                 log.exception("run %s: episode records not written", self.run_id)
         if self.logger is not None:
             self.logger.abort()  # an unfinished episode stays a recoverable .part
+        if self.shadow is not None:
+            self.shadow.close()
 
 
 class SimNode(RunNode):

@@ -15,6 +15,7 @@ boundary replays exactly what the uninterrupted run would have done.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -101,6 +102,10 @@ class SimRun:
         start_episode: index of the first episode this object plays (0 for a fresh run;
             ``load_state_dict`` sets it from a checkpoint).
         episode_sink: optional ``EpisodeSink``.
+        positions: a shadow run's source of where the UAV and the users are (a live
+            twin): called before each reset and step, it returns (UAV (B, 2), users
+            (B, K, 2) with NaN rows for users not seen, or None), and the slot is
+            ``world.shadow``'s; None: the simulator's own mobility.
 
     Protocol: ``start()`` -> record; ``advance(actions)`` -> record, until
     ``record.episode_over``; then ``next_episode()`` -> the next step-0 record, or
@@ -115,6 +120,7 @@ class SimRun:
         episodes: int,
         start_episode: int = 0,
         episode_sink: EpisodeSink | None = None,
+        positions: Callable[[], tuple[np.ndarray, np.ndarray | None]] | None = None,
     ):
         if int(seed) != seed or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
@@ -132,6 +138,7 @@ class SimRun:
         self.episode = int(start_episode)
         self.step = 0
         self.episode_sink = episode_sink
+        self.positions = positions
         self._started = False  # a reset of the current episode has happened
         self._episode_over = False
         self._noma = self.sim.params.is_noma
@@ -175,7 +182,7 @@ class SimRun:
             raise RuntimeError("start() was already called; use next_episode()")
         if self.sim.rng is not None:
             raise RuntimeError("state was loaded at an episode boundary; call next_episode()")
-        obs, info = self.sim.reset(self.seed)
+        obs, info = self.sim.reset(self.seed, observed=self._observed())
         return self._begin(obs, info)
 
     def advance(self, actions) -> StepRecord:
@@ -187,7 +194,7 @@ class SimRun:
                 f"episode {self.episode} is over (step {self.step}); call next_episode()"
             )
         a = self.sim.params.actions.validate(actions, self.num_envs)
-        obs, reward, terminated, truncated, info = self.sim.step(a)
+        obs, reward, terminated, truncated, info = self.sim.step(a, observed=self._observed())
         self.step += 1
         rec = StepRecord(
             self.episode,
@@ -214,15 +221,18 @@ class SimRun:
         if self.episode + 1 >= self.episodes:
             return None
         self.episode += 1
-        obs, info = self.sim.reset(None)
+        obs, info = self.sim.reset(None, observed=self._observed())
         return self._begin(obs, info)
 
     def prepare(self) -> None:
         """Draw ahead what the next ``advance`` or ``next_episode`` needs whatever the
         actions are (``BatchedSim.prepare``): call it while the agent picks them. The
         records are the same with or without it."""
-        if self._started and not self.done:
-            self.sim.prepare()
+        if self._started and not self.done and self.positions is None:
+            self.sim.prepare()  # (a shadow slot draws at its own time)
+
+    def _observed(self):
+        return None if self.positions is None else self.positions()
 
     def _begin(self, obs, info) -> StepRecord:
         self._started = True

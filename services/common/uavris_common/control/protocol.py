@@ -80,6 +80,9 @@ class RunRequest(BaseModel):
     log_every: int | None = Field(None, ge=1)
     keep_last: int | None = Field(None, ge=0)
     keep_every: int | None = Field(None, ge=0)
+    # a shadow run: the sim follows this twin's ingest feed in real time (num_envs 1;
+    # uavris_sim.shadow_feed)
+    shadow_twin: str | None = Field(None, pattern=f"^{ID_PATTERN}$")
     telemetry_every: int = Field(1, ge=0)
     action_timeout_s: float = Field(DEFAULT_ACTION_TIMEOUT_S, gt=0, le=3600)
     max_rerequests: int = Field(DEFAULT_MAX_REREQUESTS, ge=1)

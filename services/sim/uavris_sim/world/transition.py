@@ -110,8 +110,12 @@ def draw_channels(uav_xy_m, user_xy_m, params: WorldParams, rng: BatchRng,
                               moved_m)
 
 
-def reset_with(ops: Ops, params: WorldParams, rng: BatchRng) -> tuple[WorldState, SlotOutcome]:
-    """:func:`reset_world` on the primitives ``ops``."""
+def reset_with(ops: Ops, params: WorldParams, rng: BatchRng, uav_xy_m=None,
+               user_xy_m=None) -> tuple[WorldState, SlotOutcome]:
+    """:func:`reset_world` on the primitives ``ops``. ``uav_xy_m`` (B, 2) / ``user_xy_m``
+    (B, K, 2; NaN rows: not given) put the UAV and users where a live system observed
+    them (``world.shadow.shadow_reset``) instead of the drawn start; the draws are the
+    same either way."""
     s = params.scenario
     b = rng.batch_size
     k, n = params.num_users, params.num_elements
@@ -125,6 +129,10 @@ def reset_with(ops: Ops, params: WorldParams, rng: BatchRng) -> tuple[WorldState
     else:
         user_xy = mobility.start_unchecked(rng.uniform((b, k, 2)), params.user_min_m,
                                           params.user_max_m)
+    if uav_xy_m is not None:
+        uav_xy = uav_xy_m
+    if user_xy_m is not None:
+        user_xy = np.where(np.isfinite(user_xy_m).all(axis=2)[:, :, None], user_xy_m, user_xy)
     heading = 2 * np.pi * rng.uniform((b, k))
     speed = s.users.speed_mps * (0.5 + rng.uniform((b, k)))
     if params.has_ris:
