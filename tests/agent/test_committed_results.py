@@ -152,3 +152,22 @@ def test_the_committed_headline_claims_are_computed_from_the_committed_claims_fi
     table = markdown(got)
     assert (ROOT / "headline.md").read_text().strip() == table
     assert table in (ROOT.parent / "results.md").read_text()
+
+
+def test_the_paper_budget_tables_are_computed_from_its_committed_figure():
+    """results.md's budget comparison and its paper-budget claims table are what
+    figure_tables.budget_markdown and headline give for the committed files."""
+    from uavris_agent.figure_tables import budget_markdown
+    from uavris_agent.headline import answer, markdown
+
+    paper = ROOT / "paper-budget"
+    summary = json.loads((paper / "claims.json").read_text())
+    assert (summary["budget"], summary["seeds"]) == ("paper", 1)
+    table = budget_markdown(json.loads((ROOT / "claims.json").read_text()), summary)
+    results = (ROOT.parent / "results.md").read_text()
+    assert table in results
+    got = answer(paper)
+    assert json.loads(json.dumps(got["claims"], default=float)) == \
+        json.loads((paper / "headline.json").read_text())["claims"]
+    assert (paper / "headline.md").read_text().strip() == markdown(got)
+    assert markdown(got) in results

@@ -105,6 +105,42 @@ def training_markdown(summary: dict[str, Any]) -> str:
             "where the 95 % interval of the change holds 0): " + "; ".join(parts) + ".")
 
 
+def budget_markdown(shorter: dict[str, Any], longer: dict[str, Any], seed: int = 0) -> str:
+    """Two reproductions of one figure at two budgets, side by side: per configuration
+    and learner, its training rounds and paired return difference to the best constant
+    (training seed ``seed`` of both, the same evaluation episodes), and whether the
+    longer run's curve is flat."""
+    def by_key(summary):
+        vs = {r["series"]: r for r in summary.get("vs_best_constant", [])
+              if r["seed"] == seed and r["x"] is None}
+        fl = {r["series"]: r for r in summary.get("training_flatness", [])
+              if r["seed"] == seed and r["x"] is None}
+        return vs, fl
+
+    def paired(r):
+        ret = r["return"]
+        ci = "" if ret["ci95"] is None else f" ± {ret['ci95']:.1f}"
+        mark = " (beats it)" if ret.get("excludes_zero") and ret["mean"] > 0 else (
+            " (trails it)" if ret.get("excludes_zero") else "")
+        return f"{ret['mean']:+.1f}{ci}{mark}"
+
+    (vs_a, fl_a), (vs_b, fl_b) = by_key(shorter), by_key(longer)
+    lines = [f"| configuration | learner | {shorter['budget']}: rounds, vs best constant | "
+             f"{longer['budget']}: rounds, vs best constant | {longer['budget']}: last fifth "
+             f"vs the one before |", "|---|---|---|---|---|"]
+    for series in vs_b:
+        if series not in vs_a or series not in fl_b:
+            continue  # the references (static, greedy) are not trained
+        group, learner = series.split(" | ")
+        a, b, f = vs_a[series], vs_b[series], fl_b[series]
+        ra = fl_a[series]["rounds"] if series in fl_a else ""
+        change = f["last_minus_previous"]
+        lines.append(f"| {group} | {learner} | {ra}: {paired(a)} | {f['rounds']}: {paired(b)} "
+                     f"| {change['mean']:+.1f} ± {change['ci95']:.1f}"
+                     f"{' (flat)' if f['flat'] else ''} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv:
