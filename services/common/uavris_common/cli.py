@@ -33,6 +33,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "scenarios": ("uavris_common.cli:scenarios_main", "list packaged scenarios"),
     "mavlink": ("uavris_common.mavlink_bridge:main",
                 "bridge a MAVLink vehicle (or SITL) into the twin's ingest keys"),
+    "calibrate": ("uavris_sim.calibrate:main",
+                  "fit a scenario's direct link to measured received power"),
     "replay-flight": ("uavris_common.mavlink_bridge:replay_main",
                       "publish a recorded flight (.tlog or CSV) as the twin's UAV feed"),
 }
