@@ -272,6 +272,74 @@ def train(
     Raises: TrainError (a ValueError) for bad input, before anything is written.
     """
     out = Path(out_dir)
+    episodes, wall_clock_s, checkpoint_every = _checked_arguments(
+        episodes, wall_clock_s, checkpoint_every, resume, force, log_episodes, run_id)
+    if resume:
+        plan = _resumed_plan(out, scenario, algo, seed, num_envs, options, overrides,
+                             episodes, wall_clock_s)
+    else:
+        plan = _fresh_plan(scenario, algo, seed, num_envs, options, overrides, episodes,
+                           wall_clock_s)
+    sc = plan.scenario
+    # Build both sides before touching the folder: bad options fail here.
+    sink = EpisodeLogger(out, run_id, sc, seed=plan.seed, algorithm=plan.algo,
+                         num_envs=plan.num_envs, episodes_total=plan.episodes,
+                         overwrite=resume, folder=out / EPISODES_DIR, retention=retention) \
+        if log_episodes else None
+    sim = SimRun(sc, plan.num_envs, plan.seed, plan.episodes, episode_sink=sink)
+    try:
+        agent = AgentRun(sim.spec(), plan.algo, plan.options, plan.seed, device=device)
+    except ValueError as exc:
+        raise TrainError(str(exc)) from None
+    if plan.ckpt is not None:
+        try:
+            agent.load_state_dict(plan.ckpt["agent"])
+            sim.load_state_dict(plan.ckpt["sim"])
+        except (KeyError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"checkpoint does not fit this run: {exc}") from None
+        if len(agent.metrics) != plan.done:
+            raise CheckpointError(
+                f"checkpoint holds {len(agent.metrics)} metrics rows for {plan.done} episodes"
+            )
+    else:
+        _prepare_out_dir(out, force)
+
+    config = _write_config(out, plan, agent, sim, checkpoint_every, log_episodes)
+    # The CSV restarts from the checkpoint's rows (rows written after it are redone).
+    write_metrics(out / METRICS_NAME, agent.metrics)
+    trained_s = _sitting(out, plan, sim, agent, sink, checkpoint_every, progress)
+    if plan.wall_clock_s is not None:  # what the budget bought, for the record
+        config["episodes_trained"] = len(agent.metrics)
+        config["wall_s_trained"] = round(trained_s, 3)
+        atomic_write_text(out / CONFIG_NAME, json.dumps(config, indent=2) + "\n")
+    write_learning_curve(out / CURVE_NAME, agent.metrics,
+                         curve_title(plan.algo, sc.name, plan.seed, plan.num_envs))
+    return TrainResult(out, list(agent.metrics), metrics_summary(agent.metrics), config)
+
+
+@dataclass
+class _Plan:
+    """What a sitting of ``train`` runs: a fresh run's settings, or those its checkpoint
+    holds (``ckpt``, the checkpoint resumed from)."""
+
+    algo: str
+    seed: int
+    num_envs: int
+    episodes: int  # the run's total (WALL_CLOCK_MAX_EPISODES: a wall-clock budget only)
+    options: dict[str, Any]
+    user_overrides: dict[str, Any]
+    auto_overrides: dict[str, Any]
+    scenario: ScenarioConfig
+    done: int  # episodes trained before this sitting
+    wall_before_s: float  # training wall time of the earlier sittings
+    wall_clock_s: float | None
+    ckpt: dict[str, Any] | None = None
+
+
+def _checked_arguments(episodes, wall_clock_s, checkpoint_every, resume, force, log_episodes,
+                       run_id) -> tuple[int | None, float | None, int]:
+    """``train``'s arguments that need no run: (episodes, wall_clock_s, checkpoint_every)
+    checked; TrainError otherwise."""
     if wall_clock_s is not None:
         if isinstance(wall_clock_s, bool) or not (isinstance(wall_clock_s, int | float)
                                                   and math.isfinite(wall_clock_s)
@@ -291,88 +359,79 @@ def train(
             validate_id(run_id, "run_id")
         except ValueError as exc:
             raise TrainError(str(exc)) from None
+    return episodes, wall_clock_s, checkpoint_every
 
-    ckpt = None
-    if resume:
-        ckpt = load_checkpoint(out / CHECKPOINT_NAME)
-        saved = {"algo": ckpt["algo"], "seed": ckpt["seed"], "num_envs": ckpt["num_envs"],
-                 "options": ckpt["options"], "overrides": ckpt["overrides"]}
-        given = {"algo": algo, "seed": seed, "num_envs": num_envs, "options": options,
-                 "overrides": overrides}
-        for key, value in given.items():
-            if value is not None and value != saved[key]:
-                raise TrainError(
-                    f"resume: {key}={value!r} differs from the run's {key}={saved[key]!r}"
-                )
-        algo, seed, num_envs = saved["algo"], saved["seed"], saved["num_envs"]
-        options, user_overrides = dict(saved["options"]), dict(saved["overrides"])
-        auto_overrides = dict(ckpt.get("auto_overrides", {}))
-        sc = checkpoint_scenario(ckpt)
-        if scenario is not None:
-            given_sc = _resolve_scenario(scenario, {**user_overrides, **auto_overrides})
-            if given_sc.stable_hash() != sc.stable_hash():
-                raise TrainError("resume: the given scenario differs from the run's scenario")
-        done = int(ckpt["episodes_done"])
-        wall_before = float(ckpt.get("wall_s_trained", 0.0))
-        if wall_clock_s is None:
-            wall_clock_s = ckpt.get("wall_clock_s")
-        if episodes is None:
-            episodes = int(ckpt.get("episodes_target") or WALL_CLOCK_MAX_EPISODES)
-        if episodes < done:
-            raise TrainError(f"resume: episodes={episodes} is below the {done} already trained")
-    else:
-        if algo is None:
-            raise TrainError(f"algo is required; allowed: {', '.join(ALGOS)}")
-        if algo not in ALGOS:
-            raise TrainError(f"unknown algo {algo!r}; allowed: {', '.join(ALGOS)}")
-        if scenario is None:
-            raise TrainError("scenario is required (a packaged name or a scenario file)")
-        seed = 0 if seed is None else _check_int("seed", seed, 0)
-        num_envs = 16 if num_envs is None else _check_int("num_envs", num_envs, 1)
-        options = dict(options or {})
-        user_overrides = dict(overrides or {})
-        auto_overrides = algo_scenario_overrides(
-            algo, user_overrides, base=_resolve_scenario(scenario, user_overrides))
-        sc = _resolve_scenario(scenario, {**user_overrides, **auto_overrides})
-        done = 0
-        wall_before = 0.0
-        if episodes is None:
-            episodes = WALL_CLOCK_MAX_EPISODES
-    # Build both sides before touching the folder: bad options fail here.
-    sink = EpisodeLogger(out, run_id, sc, seed=seed, algorithm=algo, num_envs=num_envs,
-                         episodes_total=episodes, overwrite=resume,
-                         folder=out / EPISODES_DIR, retention=retention) \
-        if log_episodes else None
-    sim = SimRun(sc, num_envs, seed, episodes, episode_sink=sink)
-    try:
-        agent = AgentRun(sim.spec(), algo, options, seed, device=device)
-    except ValueError as exc:
-        raise TrainError(str(exc)) from None
-    if ckpt is not None:
-        try:
-            agent.load_state_dict(ckpt["agent"])
-            sim.load_state_dict(ckpt["sim"])
-        except (KeyError, ValueError, RuntimeError) as exc:
-            raise CheckpointError(f"checkpoint does not fit this run: {exc}") from None
-        if len(agent.metrics) != done:
-            raise CheckpointError(
-                f"checkpoint holds {len(agent.metrics)} metrics rows for {done} episodes"
+
+def _resumed_plan(out: Path, scenario, algo, seed, num_envs, options, overrides, episodes,
+                  wall_clock_s) -> _Plan:
+    """The run in ``out`` from its checkpoint: arguments left None are the run's, arguments
+    given must match it; ``episodes`` and ``wall_clock_s`` may change the budget."""
+    ckpt = load_checkpoint(out / CHECKPOINT_NAME)
+    saved = {"algo": ckpt["algo"], "seed": ckpt["seed"], "num_envs": ckpt["num_envs"],
+             "options": ckpt["options"], "overrides": ckpt["overrides"]}
+    given = {"algo": algo, "seed": seed, "num_envs": num_envs, "options": options,
+             "overrides": overrides}
+    for key, value in given.items():
+        if value is not None and value != saved[key]:
+            raise TrainError(
+                f"resume: {key}={value!r} differs from the run's {key}={saved[key]!r}"
             )
-    else:
-        _prepare_out_dir(out, force)
+    user_overrides = dict(saved["overrides"])
+    auto_overrides = dict(ckpt.get("auto_overrides", {}))
+    sc = checkpoint_scenario(ckpt)
+    if scenario is not None:
+        given_sc = _resolve_scenario(scenario, {**user_overrides, **auto_overrides})
+        if given_sc.stable_hash() != sc.stable_hash():
+            raise TrainError("resume: the given scenario differs from the run's scenario")
+    done = int(ckpt["episodes_done"])
+    if wall_clock_s is None:
+        wall_clock_s = ckpt.get("wall_clock_s")
+    if episodes is None:
+        episodes = int(ckpt.get("episodes_target") or WALL_CLOCK_MAX_EPISODES)
+    if episodes < done:
+        raise TrainError(f"resume: episodes={episodes} is below the {done} already trained")
+    return _Plan(saved["algo"], saved["seed"], saved["num_envs"], episodes,
+                 dict(saved["options"]), user_overrides, auto_overrides, sc, done,
+                 float(ckpt.get("wall_s_trained", 0.0)), wall_clock_s, ckpt)
 
+
+def _fresh_plan(scenario, algo, seed, num_envs, options, overrides, episodes,
+                wall_clock_s) -> _Plan:
+    """A new run's settings, with their defaults and the scenario settings ``algo`` needs
+    (``learner.algo_scenario_overrides``) where the user did not set them."""
+    if algo is None:
+        raise TrainError(f"algo is required; allowed: {', '.join(ALGOS)}")
+    if algo not in ALGOS:
+        raise TrainError(f"unknown algo {algo!r}; allowed: {', '.join(ALGOS)}")
+    if scenario is None:
+        raise TrainError("scenario is required (a packaged name or a scenario file)")
+    seed = 0 if seed is None else _check_int("seed", seed, 0)
+    num_envs = 16 if num_envs is None else _check_int("num_envs", num_envs, 1)
+    user_overrides = dict(overrides or {})
+    auto_overrides = algo_scenario_overrides(
+        algo, user_overrides, base=_resolve_scenario(scenario, user_overrides))
+    sc = _resolve_scenario(scenario, {**user_overrides, **auto_overrides})
+    return _Plan(algo, seed, num_envs, WALL_CLOCK_MAX_EPISODES if episodes is None else episodes,
+                 dict(options or {}), user_overrides, auto_overrides, sc, 0, 0.0, wall_clock_s)
+
+
+def _write_config(out: Path, plan: _Plan, agent: AgentRun, sim: SimRun, checkpoint_every: int,
+                  log_episodes: bool) -> dict[str, Any]:
+    """config.json of the run (a resumed run keeps its creation time and adds this
+    sitting's start to ``resumed_at_episodes``); returns what it wrote."""
+    sc = plan.scenario
     config = {
-        "algo": algo,
-        "seed": seed,
-        "num_envs": num_envs,
-        "episodes": None if episodes == WALL_CLOCK_MAX_EPISODES else episodes,
-        "wall_clock_s": wall_clock_s,
+        "algo": plan.algo,
+        "seed": plan.seed,
+        "num_envs": plan.num_envs,
+        "episodes": None if plan.episodes == WALL_CLOCK_MAX_EPISODES else plan.episodes,
+        "wall_clock_s": plan.wall_clock_s,
         "device": agent.device,
         "checkpoint_every": checkpoint_every,
         "log_episodes": bool(log_episodes),
-        "options": options,
-        "overrides": user_overrides,
-        "auto_overrides": auto_overrides,
+        "options": plan.options,
+        "overrides": plan.user_overrides,
+        "auto_overrides": plan.auto_overrides,
         "scenario_name": sc.name,
         "scenario_hash": sc.stable_hash(),
         "scenario": sc.model_dump(mode="json"),
@@ -383,34 +442,41 @@ def train(
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "resumed_at_episodes": [],
     }
-    if ckpt is not None:
+    if plan.ckpt is not None:
         try:
             old = json.loads((out / CONFIG_NAME).read_text())
             config["created_utc"] = old.get("created_utc", config["created_utc"])
-            config["resumed_at_episodes"] = list(old.get("resumed_at_episodes", [])) + [done]
+            config["resumed_at_episodes"] = (list(old.get("resumed_at_episodes", []))
+                                             + [plan.done])
         except (OSError, ValueError):
-            config["resumed_at_episodes"] = [done]
+            config["resumed_at_episodes"] = [plan.done]
     atomic_write_text(out / CONFIG_NAME, json.dumps(config, indent=2, sort_keys=False) + "\n")
-    # The CSV restarts from the checkpoint's rows (rows written after it are redone).
-    write_metrics(out / METRICS_NAME, agent.metrics)
+    return config
 
+
+def _sitting(out: Path, plan: _Plan, sim: SimRun, agent: AgentRun, sink, checkpoint_every: int,
+             progress: bool) -> float:
+    """Train from where the run stands to its end or its wall-clock budget, with a
+    metrics row per episode, a checkpoint every ``checkpoint_every`` episodes and one at
+    the end; returns the run's training wall time over all its sittings (s)."""
+    sc, episodes, wall_clock_s = plan.scenario, plan.episodes, plan.wall_clock_s
     t_start = time.perf_counter()
 
     def trained_s() -> float:  # training wall time of all sittings
-        return wall_before + time.perf_counter() - t_start
+        return plan.wall_before_s + time.perf_counter() - t_start
 
     def checkpoint() -> None:
         payload = checkpoint_payload(
-            agent=agent, algo=algo, seed=seed, num_envs=num_envs, options=options,
-            overrides=user_overrides, auto_overrides=auto_overrides,
-            scenario=sc.model_dump(mode="json"), scenario_hash=sc.stable_hash(),
-            episodes_target=episodes, sim=sim.state_dict())
+            agent=agent, algo=plan.algo, seed=plan.seed, num_envs=plan.num_envs,
+            options=plan.options, overrides=plan.user_overrides,
+            auto_overrides=plan.auto_overrides, scenario=sc.model_dump(mode="json"),
+            scenario_hash=sc.stable_hash(), episodes_target=episodes, sim=sim.state_dict())
         payload["wall_clock_s"] = wall_clock_s
         payload["wall_s_trained"] = trained_s()
         save_checkpoint(out / CHECKPOINT_NAME, payload)
 
-    bar = _Progress(progress, episodes if wall_clock_s is None else None, done,
-                    f"{algo}/{sc.name}")
+    bar = _Progress(progress, episodes if wall_clock_s is None else None, plan.done,
+                    f"{plan.algo}/{sc.name}")
 
     def on_episode(row: dict[str, float]) -> None:
         append_metrics(out / METRICS_NAME, row)
@@ -422,22 +488,17 @@ def train(
     def out_of_time() -> bool:
         return wall_clock_s is not None and trained_s() >= wall_clock_s
 
+    done = plan.done
     try:
         if done < episodes and not (done > 0 and out_of_time()):
-            first = sim.start() if ckpt is None else sim.next_episode()
+            first = sim.start() if plan.ckpt is None else sim.next_episode()
             drive(sim, agent, first, on_episode, stop=out_of_time)
             checkpoint()
     finally:
         bar.close()
         if sink is not None:
             sink.abort()  # no-op after a finished episode; an interrupted one stays .part
-    if wall_clock_s is not None:  # what the budget bought, for the record
-        config["episodes_trained"] = len(agent.metrics)
-        config["wall_s_trained"] = round(trained_s(), 3)
-        atomic_write_text(out / CONFIG_NAME, json.dumps(config, indent=2) + "\n")
-    write_learning_curve(out / CURVE_NAME, agent.metrics,
-                         curve_title(algo, sc.name, seed, num_envs))
-    return TrainResult(out, list(agent.metrics), metrics_summary(agent.metrics), config)
+    return trained_s()
 
 
 # -- evaluate ---------------------------------------------------------------------------
