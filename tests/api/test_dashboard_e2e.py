@@ -321,3 +321,59 @@ def test_with_a_token_mutations_fail_visibly_until_it_is_given(tmp_path, browser
     finally:
         api.terminate()
         api.wait(10)
+
+
+def test_dashboard_mirrors_a_shadow_run_with_its_advice(twin, browser):
+    """A shadow run of twin 'dash-twin': a vehicle's poses arrive on the ingest key (as
+    `uavris mavlink` publishes them), the run's map puts the UAV there, the agent's
+    advice is drawn, and the MAVLink bridge's status shows in the caption."""
+    import threading
+
+    from uavris_common import topics
+    from uavris_common.bus import ZenohBus
+    from uavris_common.ingest import BridgeStatus, UavPose, encode_ingest
+    from uavris_common.settings import Settings
+
+    page, _problems = browser
+    bus = ZenohBus(Settings(zenoh_mode="client", zenoh_connect=[twin.endpoint],
+                            zenoh_listen=[]))
+    cfg = httpx.get(f"{twin.url}/scenarios/dash-city").json()["config"]
+    x = (cfg["area"]["x_min_m"] + cfg["area"]["x_max_m"]) / 2 + 7.0
+    y = (cfg["area"]["y_min_m"] + cfg["area"]["y_max_m"]) / 2 - 5.0
+    stop = threading.Event()
+
+    def vehicle():
+        while not stop.wait(0.05):
+            bus.publish(topics.ingest_uav("dash-twin"), encode_ingest(UavPose(
+                twin="dash-twin", t_s=time.time(), position_m=[x, y, 100.0])),
+                reliable_block=False)
+            bus.publish(topics.ingest_bridge("dash-twin"), encode_ingest(BridgeStatus(
+                twin="dash-twin", t_s=time.time(), connection="udpin:127.0.0.1:14550",
+                vehicle_alive=True, heartbeat_age_s=0.1, poses_published=3,
+                commanding=False, commands_sent=0, commands_refused=0)),
+                reliable_block=False)
+
+    feed = threading.Thread(target=vehicle, daemon=True)
+    feed.start()
+    try:
+        r = httpx.post(f"{twin.url}/runs", json={
+            "scenario": "dash-city", "algorithm": "random", "episodes": 20, "num_envs": 1,
+            "shadow_twin": "dash-twin"}, timeout=10)
+        assert r.status_code == 201, r.text
+        rid = r.json()["id"]
+        page.goto(f"{twin.url}/#/runs/{rid}")
+        page.wait_for_function(f"(document.querySelector('#map').dataset.uav || '')"
+                               f".startsWith('{x:.1f},{y:.1f}')")
+        page.wait_for_function("document.querySelector('#map').dataset.advice")
+        ax, ay, az = (float(v) for v in page.get_attribute("#map", "data-advice").split(","))
+        assert cfg["area"]["x_min_m"] <= ax <= cfg["area"]["x_max_m"]
+        assert cfg["area"]["y_min_m"] <= ay <= cfg["area"]["y_max_m"]
+        assert az == pytest.approx(cfg["uav"]["altitude_m"])
+        page.wait_for_function("document.querySelector('#scene-caption').dataset.vehicle "
+                               "=== 'alive'")
+        assert "vehicle alive" in page.text_content("#scene-caption")
+        _stop_and_release(twin, rid)
+    finally:
+        stop.set()
+        feed.join(2)
+        bus.close()

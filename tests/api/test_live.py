@@ -204,3 +204,32 @@ def test_sse_queued_note_names_missing_nodes(settings):
             assert "live: 0 sim, 0 agent" in note["reason"]
     finally:
         bus.close()
+
+
+def test_sse_of_a_shadow_run_relays_its_twins_advice_and_bridge(settings):
+    """A run with shadow_twin: its stream also carries the twin's advice and the MAVLink
+    bridge's status; another twin's advice is not relayed."""
+    from uavris_common.ingest import Advice, BridgeStatus, encode_ingest
+
+    net = InMemoryNetwork()
+    with client_for(settings, bus=InMemoryBus(net), options=FAST) as c:
+        rid = c.post("/runs", json={**SMALL, "num_envs": 1, "shadow_twin": "tw1"}).json()["id"]
+        pub = InMemoryBus(net)
+        gw = c.app.state.gateway
+        with c.stream("GET", f"/runs/{rid}/events") as r:
+            ev = Events(r)
+            ev.read(until="run", limit=1)
+            wait_for(lambda: rid in gw._relays, 5.0, "the relay")
+            pub.publish(topics.advice("other"), encode_ingest(Advice(
+                twin="other", t_s=1.0, target_position_m=[9.0, 9.0, 9.0])), reliable_block=True)
+            pub.publish(topics.advice("tw1"), encode_ingest(Advice(
+                twin="tw1", t_s=2.0, target_position_m=[1.0, 2.0, 100.0], run_id=rid)),
+                reliable_block=True)
+            pub.publish(topics.ingest_bridge("tw1"), encode_ingest(BridgeStatus(
+                twin="tw1", t_s=3.0, connection="udpin:127.0.0.1:14550", vehicle_alive=False,
+                poses_published=0, commanding=False, commands_sent=0, commands_refused=0,
+                reason="vehicle silent")), reliable_block=True)
+            events = ev.read(until="bridge")
+        advice = [d for n, d in events if n == "advice"]
+        assert [a["target_position_m"] for a in advice] == [[1.0, 2.0, 100.0]]
+        assert events[-1][1]["reason"] == "vehicle silent"

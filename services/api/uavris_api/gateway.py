@@ -192,15 +192,20 @@ class Gateway:
 
     def open_live(self, run_id: str):
         """A client queue for ``run_id``; the first client of a run subscribes its raw
-        telemetry and status."""
+        telemetry and status (and, for a shadow run, its twin's advice and MAVLink
+        bridge status)."""
         assert self.hub is not None
         q = self.hub.open(run_id)
         if self.bus is not None and run_id not in self._relays:
             hub = self.hub
             handles = []
+            keys = [("telemetry", topics.telemetry(run_id)), ("status", topics.status(run_id))]
+            run = self.store.get_run(run_id)
+            twin = run.knobs.get("shadow_twin") if run is not None else None
+            if isinstance(twin, str):
+                keys += [("advice", topics.advice(twin)), ("bridge", topics.ingest_bridge(twin))]
             try:
-                for channel, key in (("telemetry", topics.telemetry(run_id)),
-                                     ("status", topics.status(run_id))):
+                for channel, key in keys:
                     handles.append(self.bus.subscribe(
                         key, lambda _k, p, c=channel: hub.publish_threadsafe(
                             run_id, c, p.decode("utf-8", "replace"))))

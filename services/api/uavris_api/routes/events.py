@@ -10,6 +10,8 @@ Events (``event:`` name, ``data:`` JSON):
 * ``queued`` - ``{"run_id", "position", "reason"}``: the run is still waiting for nodes,
   and why; first after the snapshot, then every ``ApiOptions.sse_queued_every_s``
   while it waits (a stream of a run that never starts is not silent);
+* ``advice``, ``bridge`` - a shadow run's twin: the controller's Advice and the MAVLink
+  bridge's BridgeStatus (``uavris_common.ingest``), relayed;
 * ``end`` - the run is completed, failed or stopped (the ``Run`` body); the stream ends.
 
 Each client has a bounded queue (``ApiOptions.sse_queue_size``): a slow reader loses

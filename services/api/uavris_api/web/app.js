@@ -330,6 +330,16 @@ const runView = {
           scheduleRefresh();
         });
         events.addEventListener("telemetry", (ev) => view.show(frameFromTelemetry(JSON.parse(ev.data))));
+        // a shadow run (a live twin): the agent's advice and the vehicle link's state
+        events.addEventListener("advice", (ev) => view.showAdvice(JSON.parse(ev.data).target_position_m));
+        events.addEventListener("bridge", (ev) => {
+          const b = JSON.parse(ev.data);
+          const text = b.vehicle_alive ? `vehicle alive (${b.poses_published} poses)`
+            : `vehicle silent${b.reason ? `: ${b.reason}` : ""}`;
+          const cap = $("#scene-caption", root);
+          cap.dataset.vehicle = b.vehicle_alive ? "alive" : "silent";
+          cap.textContent = `${cap.textContent.split(" · ")[0]} · ${text}`;
+        });
       } catch (err) {
         showError(err);
       }

@@ -83,6 +83,7 @@ export class SceneView {
     this.layout = { buildings: [], ris: null };
     this.frame = null;
     this.trail = [];
+    this.advice = null; // a shadow run's advised next UAV position
     this.framesDrawn = 0;
     this._pending = false;
     this._lastDraw = -Infinity;
@@ -97,6 +98,12 @@ export class SceneView {
 
   /** A new frame; ``trail`` replaces the trajectory, else it grows (and restarts on a
    * new episode). */
+  /** A shadow run's advice: where the agent would fly the UAV next ([x, y, z] m). */
+  showAdvice(target) {
+    this.advice = target;
+    this.request();
+  }
+
   show(frame, trail) {
     if (trail) {
       this.trail = trail;
@@ -248,6 +255,17 @@ export class SceneView {
       ctx.fillStyle = COLORS.text;
       ctx.fillText(String(k + 1), X(u[0]) + 6, Y(u[1]) + 3);
     });
+    if (this.advice) {  // the advised next position: a dashed arrow and a ring
+      const [ax, ay] = this.advice;
+      ctx.strokeStyle = COLORS.uav;
+      ctx.lineWidth = 1.5;
+      ctx.setLineDash([3, 3]);
+      ctx.beginPath(); ctx.moveTo(X(f.uav[0]), Y(f.uav[1])); ctx.lineTo(X(ax), Y(ay));
+      ctx.stroke();
+      ctx.setLineDash([]);
+      ctx.beginPath(); ctx.arc(X(ax), Y(ay), 9, 0, 2 * Math.PI); ctx.stroke();
+      this.map.dataset.advice = this.advice.map((v) => v.toFixed(1)).join(",");
+    }
     ctx.fillStyle = COLORS.uav;
     ctx.beginPath(); ctx.arc(X(f.uav[0]), Y(f.uav[1]), 7, 0, 2 * Math.PI); ctx.fill();
     ctx.fillStyle = COLORS.text;
