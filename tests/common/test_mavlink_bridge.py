@@ -246,3 +246,39 @@ def test_the_cli_names_bad_input(capsys):
     with pytest.raises(SystemExit):
         replay_main(["/nonexistent.tlog", "--twin", "t1"])
     assert "no such file" in capsys.readouterr().err
+
+
+def test_the_stand_in_vehicle_script_circles_and_obeys_the_bridge(tmp_path):
+    """scripts/mavlink_vehicle.py (what docs/telemetry.md has a user run instead of a
+    drone) reaches the bridge, circles its home, and flies to a commanded target."""
+    import math
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "mavlink_vehicle.py"
+    port = free_udp_port()
+    net = InMemoryNetwork()
+    bus = InMemoryBus(net)
+    poses = []
+    bus.subscribe(topics.ingest_uav("t1"), lambda k, p: poses.append(decode_ingest(p, UavPose)))
+    bridge = MavlinkBridge(bus, "t1", LocalFrame(ned_origin_m=(250.0, 250.0, 0.0)),
+                           connect=f"udpin:127.0.0.1:{port}", command=True,
+                           geofence=Geofence.of_scenario(load_scenario("paper-default")))
+    bridge.start()
+    proc = subprocess.Popen([sys.executable, str(script), "--port", str(port), "--seconds",
+                             "20", "--speed-mps", "20", "--rate-hz", "20"])
+    try:
+        wait_for(lambda: len(poses) >= 10, 15, "poses from the script")
+        r = [math.dist(p.position_m[:2], (250.0, 250.0)) for p in poses[:10]]
+        # MAVLink carries float32 metres: equal to ~1e-5 m
+        assert all(abs(v - 40.0) < 1e-3 for v in r) and poses[0].position_m[2] == 100.0, r
+        bus.publish(topics.advice("t1"), encode_ingest(Advice(
+            twin="t1", t_s=1.0, target_position_m=[300.0, 250.0, 100.0])), reliable_block=True)
+        wait_for(lambda: bridge.counters["commands_sent"] == 1, 5, "the command")
+        wait_for(lambda: math.dist(poses[-1].position_m, (300.0, 250.0, 100.0)) < 0.5, 15,
+                 "the vehicle at the target")
+    finally:
+        proc.terminate()
+        proc.wait(5)
+        bridge.close()

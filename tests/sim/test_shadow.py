@@ -171,3 +171,36 @@ def test_the_advice_is_where_the_move_branch_would_fly():
                    params.area_max_m)
     np.testing.assert_array_equal(advice[:, :2], want)
     assert np.all(advice[:, 2] == params.altitude_m)
+
+
+def test_the_advice_carries_the_predicted_slot_and_leaves_the_streams_alone():
+    """ShadowFeed.advise: the prediction is the simulated slot of the agent's action from
+    this state (the vehicle flying the advice); the run's own streams do not move."""
+    from uavris_common import topics
+    from uavris_common.bus import InMemoryBus, InMemoryNetwork
+    from uavris_common.ingest import Advice, decode_ingest
+    from uavris_sim.shadow_feed import ShadowFeed
+
+    params = WorldParams.from_scenario(load_scenario("ris-compact"))
+    net = InMemoryNetwork()
+    got = []
+    InMemoryBus(net).subscribe(topics.advice("tw"), lambda k, p: got.append(
+        decode_ingest(p, Advice)))
+    feed = ShadowFeed(InMemoryBus(net), "tw", params, "r1", check=lambda: None)
+    with kernels.use("numpy"):
+        rng = BatchRng.from_seeds(np.arange(1))
+        state, _ = reset_world(params, rng)
+        a = np.tile(np.asarray(params.actions.noop), (1, 1))
+        a[0, 0] = 1  # a compass move
+        before = rng.counters.copy()
+        feed.advise(state, a, rng)
+        np.testing.assert_array_equal(rng.counters, before)
+        sim, out = step_world(state, a, params, rng)
+    feed.close()
+    (adv,) = got
+    assert adv.target_position_m[:2] == sim.uav_xy_m[0].tolist()
+    assert adv.predicted == {
+        "satisfied_fraction": float(np.mean(out.info["satisfied"])),
+        "sum_rate_mbps": float(out.info["sum_rate_bps"][0]) / 1e6,
+        "energy_j": float(out.info["energy_j"][0]),
+        "propulsion_power_w": float(out.info["propulsion_power_w"][0])}

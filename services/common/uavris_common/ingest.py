@@ -76,6 +76,9 @@ class Advice(_Ingest):
     target_position_m: Vec3
     run_id: str | None = None
     note: str = Field("", max_length=500)
+    predicted: dict[str, float] | None = Field(
+        None, description="the simulator's prediction of the next slot if the vehicle flew "
+        "the advice: satisfied_fraction, sum_rate_mbps, energy_j, propulsion_power_w")
 
 
 class BridgeStatus(_Ingest):

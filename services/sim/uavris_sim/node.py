@@ -382,7 +382,7 @@ class SimRunWorker(RunWorker):
                                   reliable_block=True)
             return
         if self.shadow is not None:
-            self.shadow.advise(self.sim.sim.state, actions)
+            self.shadow.advise(self.sim.sim.state, actions, self.sim.sim.rng)
         nxt = self.sim.advance(actions)
         self._episode_steps += 1
         self._run_steps += 1

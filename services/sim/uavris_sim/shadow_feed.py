@@ -23,7 +23,8 @@ import numpy as np
 from uavris_common import topics
 from uavris_common.ingest import Advice, IngestMonitor, encode_ingest
 
-from .world import WorldParams, WorldState
+from .physics.rng import BatchRng
+from .world import WorldParams, WorldState, step_world
 from .world.shadow import advised_position
 
 __all__ = ["ShadowFeed"]
@@ -92,11 +93,24 @@ class ShadowFeed:
         self.slots += 1
         return uav, users
 
-    def advise(self, state: WorldState, actions: np.ndarray) -> None:
-        """Publish where the agent's move would take the UAV from ``state``."""
+    def advise(self, state: WorldState, actions: np.ndarray, rng: BatchRng) -> None:
+        """Publish where the agent's move would take the UAV from ``state``, and what
+        the next slot would give if the vehicle flew it (a simulated slot on a copy of
+        the streams: the shadow slot's own draws are untouched)."""
         target = advised_position(state, actions, self.params)[0]
+        what_if = BatchRng(rng.keys.copy(), rng.counters.copy())
+        _, out = step_world(state, actions, self.params, what_if)
+        info = out.info
+        sat = np.asarray(info["satisfied"], dtype=bool)
+        predicted = {
+            "satisfied_fraction": float(sat.mean()),
+            "sum_rate_mbps": float(np.asarray(info["sum_rate_bps"])[0]) / 1e6,
+            "energy_j": float(np.asarray(info["energy_j"])[0]),
+            "propulsion_power_w": float(np.asarray(info["propulsion_power_w"])[0]),
+        }
         msg = Advice(twin=self.twin, t_s=time.time(), target_position_m=[float(v) for v in
                                                                           target],
-                     run_id=self.run_id, note=f"action {np.asarray(actions)[0].tolist()}")
+                     run_id=self.run_id, note=f"action {np.asarray(actions)[0].tolist()}",
+                     predicted=predicted)
         self.bus.publish(topics.advice(self.twin), encode_ingest(msg), reliable_block=False)
         self.advice_sent += 1
