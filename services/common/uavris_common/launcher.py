@@ -39,7 +39,6 @@ from .cli_support import (  # noqa: F401  (the exit statuses: also launcher's, f
     node_env,
     peer_env,
 )
-from .cli_support import endpoint_port as _endpoint_port
 from .parent import die_with_parent
 from .settings import SIM_INFO_FILE, Settings, run_dir
 from .supervisor import GRACE_S, Child, port_free, stop_children, wait_port  # noqa: F401
