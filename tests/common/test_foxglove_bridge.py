@@ -144,3 +144,35 @@ def test_malformed_samples_are_dropped_not_fatal(served):
     bridge.on_sample("k", b"{not json")
     got = _collect(client, bridge, [tel(step=3)], lambda g: any(t == "/reward" for t, _, _ in g))
     assert next(m for t, _, m in got if t == "/reward")["reward"] == -1.5
+
+
+def test_a_shadow_runs_advice_is_drawn_and_logged(served):
+    """Advice of the followed run: an 'advice' entity (a line from the UAV, a sphere at
+    the target) in its scenes, valid against Foxglove's schema, and /advice messages with
+    the predicted slot; another run's advice is neither."""
+    from uavris_common.ingest import Advice, encode_ingest
+
+    bridge, client, _ = served
+    client.wait_channels("/scene", "/advice")
+    client.subscribe("/scene")
+    client.subscribe("/advice")
+    time.sleep(0.3)
+    bridge.handle(tel(run_id="run-a", step=1))  # follow run-a
+    bridge.on_advice("uavris/advice/tw", encode_ingest(Advice(
+        twin="tw", t_s=1.0, target_position_m=[15.0, 25.0, 100.0], run_id="run-b")))
+    bridge.on_advice("uavris/advice/tw", encode_ingest(Advice(
+        twin="tw", t_s=2.0, target_position_m=[12.0, 22.0, 100.0], run_id="run-a",
+        predicted={"satisfied_fraction": 0.5, "sum_rate_mbps": 3.0, "energy_j": 150.0,
+                   "propulsion_power_w": 150.0})))
+    got = _collect(client, bridge, [tel(run_id="run-a", step=2)],
+                   lambda g: any(t == "/scene" and any(e["id"] == "advice"
+                                                       for e in m["entities"])
+                                 for t, _, m in g) and any(t == "/advice" for t, _, _ in g))
+    scene = next(m for t, _, m in got if t == "/scene"
+                 and any(e["id"] == "advice" for e in m["entities"]))
+    assert list(_validator().iter_errors(scene)) == []
+    adv = next(e for e in scene["entities"] if e["id"] == "advice")
+    assert adv["lines"][0]["points"] == [{"x": 10.0, "y": 20.0, "z": 100.0},
+                                         {"x": 12.0, "y": 22.0, "z": 100.0}]
+    logged = [m for t, _, m in got if t == "/advice"]
+    assert [m["run_id"] for m in logged] == ["run-a"] and logged[0]["satisfied_fraction"] == 0.5

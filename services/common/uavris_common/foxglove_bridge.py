@@ -35,7 +35,7 @@ from typing import Any
 
 from . import topics
 from .messages import MessageError, Telemetry, decode_json
-from .scene import scene_update_schema, telemetry_scene
+from .scene import advice_entity, scene_update_schema, telemetry_scene
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +61,13 @@ POWER_SCHEMA = _plot_schema("uavris.Power", "UAV power of env 0 in the slot", {
     "propulsion_power_w": _NUM, "tx_power_w": _NUM, "energy_j": _NUM})
 REWARD_SCHEMA = _plot_schema("uavris.Reward", "Reward of env 0 for the slot's action", {
     "reward": _NUM})
+ADVICE_SCHEMA = {"title": "uavris.Advice", "type": "object",
+                 "description": "A shadow run's advice and its predicted next slot",
+                 "properties": {"run_id": {"type": "string"}, "twin": {"type": "string"},
+                                "target_position_m": _NUMS, "satisfied_fraction": _NUM,
+                                "sum_rate_mbps": _NUM, "energy_j": _NUM,
+                                "propulsion_power_w": _NUM},
+                 "required": ["run_id", "twin", "target_position_m"]}
 
 StaticFetch = Callable[[str], "list[dict[str, Any]] | None"]
 
@@ -106,6 +113,8 @@ class Bridge:
         self.rates = foxglove.Channel("/rates", schema=RATES_SCHEMA, context=context)
         self.power = foxglove.Channel("/power", schema=POWER_SCHEMA, context=context)
         self.reward = foxglove.Channel("/reward", schema=REWARD_SCHEMA, context=context)
+        self.advice = foxglove.Channel("/advice", schema=ADVICE_SCHEMA, context=context)
+        self._advice: dict[str, list[float]] = {}  # run id -> its newest advised position
         self._queue: deque[bytes] = deque(maxlen=QUEUE_SIZE)
         self._ready = threading.Event()
         self._stop = threading.Event()
@@ -120,6 +129,26 @@ class Bridge:
         self._thread = threading.Thread(target=self._work, name="foxglove-bridge", daemon=True)
 
     # -- input (zenoh thread) ----------------------------------------------------------
+
+    def on_advice(self, _key: str, payload: bytes) -> None:
+        """A shadow run's advice (uavris/advice/*): drawn into that run's next scenes, and
+        logged on /advice for plots (the predicted slot)."""
+        from .ingest import Advice, decode_ingest
+
+        try:
+            adv = decode_ingest(payload, Advice)
+        except MessageError as exc:
+            log.warning("malformed advice dropped: %s", exc)
+            return
+        if adv.run_id is None:
+            return
+        if len(self._advice) > 64 and adv.run_id not in self._advice:
+            self._advice.clear()  # bounded: old runs are forgotten
+        self._advice[adv.run_id] = list(adv.target_position_m)
+        if adv.run_id == self.run_id:
+            self.advice.log({"run_id": adv.run_id, "twin": adv.twin,
+                             "target_position_m": list(adv.target_position_m),
+                             **(adv.predicted or {})}, log_time=time.time_ns())
 
     def on_sample(self, _key: str, payload: bytes) -> None:
         if len(self._queue) == self._queue.maxlen:
@@ -204,9 +233,12 @@ class Bridge:
         self._last_scene = now
         if with_static:
             self._send_static = False
-        self.scene.log(telemetry_scene(tel, timestamp_ns=t_ns,
-                                       static=static if with_static else None),
-                       log_time=t_ns)
+        scene = telemetry_scene(tel, timestamp_ns=t_ns, static=static if with_static else None)
+        target = self._advice.get(tel.run_id)
+        if target is not None:
+            scene["entities"].append(advice_entity(tel.uav_position_m[0], target,
+                                                   timestamp_ns=t_ns))
+        self.scene.log(scene, log_time=t_ns)
         self.published["scene"] += 1
 
 
@@ -282,20 +314,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uavris foxglove: cannot listen on {args.host}:{args.port}: {exc}",
               file=sys.stderr)
         return 3
-    bus = sub = None
+    bus = sub = advice_sub = None
     try:
         bus = open_bus(settings, retry_s=10.0)
         key = topics.telemetry(args.run) if args.run else topics.RUNS_ALL_TELEMETRY
         bridge.start()
         sub = bus.subscribe(key, bridge.on_sample)
+        advice_sub = bus.subscribe(topics.ADVICE_ALL, bridge.on_advice)
         print(f"foxglove bridge on ws://{args.host}:{server.port} (telemetry {key}; static "
               f"scene from {api if fetch else 'nowhere'})", flush=True)
         while not stop.wait(0.5):
             if args.exit_with_parent and os.getppid() != parent:
                 break
     finally:
-        if sub is not None:
-            sub.close()
+        for handle in (sub, advice_sub):
+            if handle is not None:
+                handle.close()
         bridge.close()
         if bus is not None:
             bus.close()

@@ -181,6 +181,21 @@ def dynamic_entities(uav_m: Any, users_m: Any, links: Sequence[tuple[Any, Any, b
     ]
 
 
+def advice_entity(uav_m: Any, target_m: Any, *, timestamp_ns: int = 0,
+                  frame_id: str = "world", diameter_m: float = 4.0,
+                  thickness_m: float = 0.5) -> dict[str, Any]:
+    """A live twin's advice: a blue line from the UAV to the advised next position and a
+    translucent sphere there."""
+    a = _points3("advice", [uav_m, target_m])
+    d = float(diameter_m)
+    color = {**UAV_BLUE, "a": 0.35}
+    line = {"type": 0, "pose": _pose((0.0, 0.0, 0.0)), "thickness": float(thickness_m),
+            "scale_invariant": False, "points": [_vec(a[0]), _vec(a[1])], "color": UAV_BLUE,
+            "colors": [], "indices": []}
+    return entity("advice", timestamp_ns, frame_id, lines=[line], spheres=[
+        {"pose": _pose(a[1]), "size": _vec((d, d, d)), "color": color}])
+
+
 def scene_update(buildings_lo_hi: Any, ris_corners_m: Any, uav_m: Any, users_m: Any,
                  links: Sequence[tuple[Any, Any, bool]], *, timestamp_ns: int = 0,
                  frame_id: str = "world", include_static: bool = True,

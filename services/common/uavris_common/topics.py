@@ -33,6 +33,7 @@ _ID_RE = re.compile(ID_PATTERN)
 RUNS_ALL_STATUS = f"{ROOT}/runs/*/status"
 RUNS_ALL_TELEMETRY = f"{ROOT}/runs/*/telemetry"
 CONTROL_ALL = f"{ROOT}/control/**"
+ADVICE_ALL = f"{ROOT}/advice/*"  # every twin's advice (the Foxglove bridge)
 NODES_ALL = f"{ROOT}/nodes/**"
 #: the gateway's file store: nodes ship finished run files to it and fetch checkpoints
 #: from it (uavris_common.shipping); one concrete key, the run id is in the request
