@@ -42,18 +42,30 @@ def test_good_options_are_accepted(client):
     assert r.json()["options"] == {"lr": 0.01, "hidden": 64, "learning_starts": 32}
 
 
-def test_an_algorithm_added_to_the_registry_is_validated_by_the_gateway(client, monkeypatch):
+@pytest.fixture
+def registry():
+    """The shared registry, restored afterwards in its own order (monkeypatch would
+    re-insert a replaced entry at the end, and other tests read the order)."""
+    saved = dict(ALGORITHMS)
+    try:
+        yield ALGORITHMS
+    finally:
+        ALGORITHMS.clear()
+        ALGORITHMS.update(saved)
+
+
+def test_an_algorithm_added_to_the_registry_is_validated_by_the_gateway(client, registry):
     class TunedConfig(DQNConfig):
         warmup_episodes: int = Field(3, ge=0, le=50)
 
-    monkeypatch.setitem(ALGORITHMS, "ddqn-tuned", Algorithm(
-        "ddqn-tuned", "dqn", "test entry", TunedConfig, fixed={"lr_schedule": "decaying"}))
+    registry["ddqn-tuned"] = Algorithm(
+        "ddqn-tuned", "dqn", "test entry", TunedConfig, fixed={"lr_schedule": "decaying"})
     assert _post(client, algorithm="ddqn-tuned",
                  options={"warmup_episodes": 10}).status_code == 201
     r = _post(client, algorithm="ddqn-tuned", options={"warmup_episodes": 51})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == \
         ["body", "options", "warmup_episodes"]
-    monkeypatch.delitem(ALGORITHMS, "ddqn-tuned")
+    del registry["ddqn-tuned"]
     r = _post(client, algorithm="ddqn-tuned")
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "algorithm"]
 
