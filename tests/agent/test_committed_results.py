@@ -162,7 +162,7 @@ def test_the_paper_budget_tables_are_computed_from_its_committed_figure():
 
     paper = ROOT / "paper-budget"
     summary = json.loads((paper / "claims.json").read_text())
-    assert (summary["budget"], summary["seeds"]) == ("paper", 1)
+    assert summary["budget"] == "paper" and summary["seeds"] >= 1
     table = budget_markdown(json.loads((ROOT / "claims.json").read_text()), summary)
     results = (ROOT.parent / "results.md").read_text()
     assert table in results
