@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 from uavris_common.config import ScenarioError, load_scenario
+from uavris_common.stats import t975
 
 from .physics.pathloss import (
     UMI_AV_MAX_HEIGHT_M,
@@ -60,13 +61,6 @@ class Measurements:
     los: np.ndarray | None  # (n,) bool, or None when not measured
 
 
-def _t975(dof: int) -> float:
-    """The 97.5 % quantile of Student's t (scipy-free: the shared helper)."""
-    from uavris_common.stats import t975
-
-    return t975(dof)
-
-
 @dataclass(frozen=True)
 class Fit:
     """gain = c0_db - 10 exponent log10(d); standard errors and 95 % half-widths."""
@@ -81,7 +75,7 @@ class Fit:
 
     def ci95(self, se: float | None) -> float | None:
         dof = self.rows - (1 if self.c0_se_db is None else 2)
-        return None if se is None else _t975(dof) * se
+        return None if se is None else t975(dof) * se
 
 
 def fit_log_distance(m: Measurements, mask: np.ndarray | None = None,
@@ -207,7 +201,7 @@ def calibrate(scenario_name: str, m: Measurements) -> dict:
         n = resid.size
         sd = float(resid.std(ddof=1)) if n > 1 else float("nan")
         report["umi_av"] = {"bias_db": float(resid.mean()),
-                            "bias_ci95_db": _t975(n - 1) * sd / math.sqrt(n) if n > 1
+                            "bias_ci95_db": t975(n - 1) * sd / math.sqrt(n) if n > 1
                             else None,
                             "residual_sigma_db": float(math.sqrt((resid ** 2).mean()))}
     better = "log-distance fit" if resid is None or \

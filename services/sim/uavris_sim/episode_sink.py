@@ -169,6 +169,7 @@ class EpisodeLogger:
         self.min_free_bytes = float(min_free_mb) * 2**20
         self.on_notice = on_notice
         self.record: RetentionRecord | None = None  # read or made at the first episode
+        self._record_saved = False
         self.low_disk = False  # the guard is holding episode logs
         self.episodes_skipped_low_disk = 0
         self.finished_count = 0
@@ -221,6 +222,7 @@ class EpisodeLogger:
     def _save_record(self) -> None:
         try:
             write_record(self.episodes_folder.parent, self._record())
+            self._record_saved = True
         except OSError as exc:  # a full disk: the ranges are written next time
             log.warning("run %s: %s not written: %s", self.run_id,
                         self.episodes_folder.parent / RECORD_NAME, exc)
@@ -267,7 +269,7 @@ class EpisodeLogger:
         """Step 0 of an episode: open its file, unless the policy or the disk says no."""
         rec = self._record()
         changed = rec.clear_from(episode)  # a resumed run replays these episodes
-        if changed or not (self.episodes_folder.parent / RECORD_NAME).is_file():
+        if changed or not self._record_saved:  # once per logger, then on a change
             self._save_record()
         if not self.retention.logged(episode, self.episodes_total):
             return
